@@ -1,0 +1,254 @@
+"""Serial-arm kinematic models: built-in UR DH tables and any 6-joint chain from URDF.
+
+A model is stored as a chain: for each revolute joint its fixed placement in the
+previous joint's frame (at zero angle) and its rotation axis in its own frame,
+then the flange placement in the last joint's frame. Standard DH is one case of
+this (joint i rotates about z_{i-1}; its placement is link i-1's fixed DH
+transform), a URDF is another. Pinocchio builds the model and serves as the
+oracle; the batched kernel in :mod:`calibration.kinematics` evaluates it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from calibration.errors import ModelError
+
+N_JOINTS = 6
+UR_ALPHA = (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0)
+
+# Public standard-DH values from Universal Robots ("DH parameters for
+# calculations of kinematics and dynamics"): (d1, a2, a3, d4, d5, d6) in metres.
+_UR_DH = {
+    "ur3": (0.1519, -0.24365, -0.21325, 0.11235, 0.08535, 0.0819),
+    "ur5": (0.089159, -0.425, -0.39225, 0.10915, 0.09465, 0.0823),
+    "ur10": (0.1273, -0.612, -0.5723, 0.163941, 0.1157, 0.0922),
+    "ur3e": (0.15185, -0.24355, -0.2132, 0.13105, 0.08535, 0.0921),
+    "ur5e": (0.1625, -0.425, -0.3922, 0.1333, 0.0997, 0.0996),
+    "ur10e": (0.1807, -0.6127, -0.57155, 0.17415, 0.11985, 0.11655),
+    "ur16e": (0.1807, -0.4784, -0.36, 0.17415, 0.11985, 0.11655),
+}
+# Every UR joint turns +-360 deg; the elbow is limited to +-180 deg in UR's own
+# description packages because the forearm would hit the upper arm beyond it.
+_UR_LIMITS = (
+    np.array([-2 * np.pi, -2 * np.pi, -np.pi, -2 * np.pi, -2 * np.pi, -2 * np.pi]),
+    np.array([2 * np.pi, 2 * np.pi, np.pi, 2 * np.pi, 2 * np.pi, 2 * np.pi]),
+)
+UR_JOINT_NAMES = (
+    "shoulder_pan_joint",
+    "shoulder_lift_joint",
+    "elbow_joint",
+    "wrist_1_joint",
+    "wrist_2_joint",
+    "wrist_3_joint",
+)
+BUILTIN_MODELS = tuple(_UR_DH)
+
+
+@dataclass(frozen=True, eq=False)
+class DHTable:
+    """Standard Denavit-Hartenberg parameters, one entry per joint [m, rad]."""
+
+    d: np.ndarray
+    a: np.ndarray
+    alpha: np.ndarray
+
+    def link_transform(self, i: int) -> np.ndarray:
+        """Return the fixed part Tz(d) Tx(a) Rx(alpha) of link ``i``, shape (4, 4)."""
+        ca, sa = np.cos(self.alpha[i]), np.sin(self.alpha[i])
+        return np.array(
+            [
+                [1.0, 0.0, 0.0, self.a[i]],
+                [0.0, ca, -sa, 0.0],
+                [0.0, sa, ca, self.d[i]],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class RobotModel:
+    """A 6-revolute-joint serial arm as a chain of fixed placements and joint axes.
+
+    Attributes
+    ----------
+    name : str
+        ``"ur5"`` etc. for a built-in model, the URDF robot name otherwise.
+    joint_in_parent : ndarray, shape (6, 4, 4)
+        Placement of joint i's frame in joint i-1's frame (the base for i = 0)
+        at zero joint angles [m].
+    joint_axes : ndarray, shape (6, 3)
+        Unit rotation axis of each joint in its own frame.
+    flange_in_last : ndarray, shape (4, 4)
+        Flange frame in the last joint's frame [m].
+    lower, upper : ndarray, shape (6,)
+        Joint position limits [rad].
+    joint_names : tuple of str
+    dh : DHTable or None
+        The DH table when the model came from one.
+    urdf_path : Path or None
+        The URDF file when the model came from one.
+    """
+
+    name: str
+    joint_in_parent: np.ndarray
+    joint_axes: np.ndarray
+    flange_in_last: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    joint_names: tuple[str, ...]
+    dh: DHTable | None = None
+    urdf_path: Path | None = None
+    tip_frame: str = "tool0"
+    _z_chain: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # Re-express the chain so that every joint turns about its local z:
+        # with A e_z = axis, R(axis, q) = A Rz(q) A^T, and A, A^T fold into the
+        # fixed placements. The batched kernel then needs only Rz.
+        turn = np.empty((N_JOINTS, 4, 4))
+        for i, axis in enumerate(np.asarray(self.joint_axes, dtype=float)):
+            turn[i] = np.eye(4)
+            turn[i][:3, :3] = _rotation_z_to(axis / np.linalg.norm(axis))
+        chain = np.empty((N_JOINTS + 1, 4, 4))
+        previous_inv = np.eye(4)
+        for i in range(N_JOINTS):
+            chain[i] = previous_inv @ self.joint_in_parent[i] @ turn[i]
+            previous_inv = turn[i].T  # a pure rotation: its inverse is its transpose
+        chain[N_JOINTS] = previous_inv @ self.flange_in_last
+        object.__setattr__(self, "_z_chain", chain)
+
+    def within_limits(self, q: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Return a bool per row of ``q`` (shape (n, 6), rad): inside the limits."""
+        return np.all((q >= self.lower + margin) & (q <= self.upper - margin), axis=-1)
+
+    def pinocchio_model(self, tcp_in_flange: np.ndarray | None = None) -> pin.Model:
+        """Build the Pinocchio model with frames ``flange`` and ``tcp`` (the oracle)."""
+        model = pin.Model()
+        model.name = self.name
+        parent = 0
+        for i in range(N_JOINTS):
+            placement = pin.SE3(self.joint_in_parent[i][:3, :3], self.joint_in_parent[i][:3, 3])
+            joint = pin.JointModelRevoluteUnaligned(self.joint_axes[i])
+            parent = model.addJoint(parent, joint, placement, self.joint_names[i])
+            model.lowerPositionLimit[i] = self.lower[i]
+            model.upperPositionLimit[i] = self.upper[i]
+            model.appendBodyToJoint(parent, pin.Inertia.Random(), pin.SE3.Identity())
+        flange = pin.SE3(self.flange_in_last[:3, :3], self.flange_in_last[:3, 3])
+        fid = model.addFrame(pin.Frame("flange", parent, flange, pin.FrameType.OP_FRAME))
+        tcp = np.zeros(3) if tcp_in_flange is None else np.asarray(tcp_in_flange, float)
+        model.addFrame(
+            pin.Frame("tcp", parent, fid, flange * pin.SE3(np.eye(3), tcp), pin.FrameType.OP_FRAME)
+        )
+        return model
+
+
+def _rotation_z_to(axis: np.ndarray) -> np.ndarray:
+    """Return a rotation, shape (3, 3), that maps the z axis onto the unit ``axis``."""
+    z = np.array([0.0, 0.0, 1.0])
+    v = np.cross(z, axis)
+    c = float(z @ axis)
+    if np.linalg.norm(v) < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    skew = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + skew + skew @ skew / (1.0 + c)
+
+
+def dh_model(name: str) -> RobotModel:
+    """Return the built-in standard-DH model ``name`` (``"ur5"``, ``"ur10e"``, ...)."""
+    key = name.lower()
+    if key not in _UR_DH:
+        raise ModelError(
+            "robot.model", f"unknown built-in model {name!r}; known: {', '.join(BUILTIN_MODELS)}"
+        )
+    d1, a2, a3, d4, d5, d6 = _UR_DH[key]
+    table = DHTable(
+        d=np.array([d1, 0.0, 0.0, d4, d5, d6]),
+        a=np.array([0.0, a2, a3, 0.0, 0.0, 0.0]),
+        alpha=np.array(UR_ALPHA),
+    )
+    return from_dh(key, table, _UR_LIMITS[0], _UR_LIMITS[1], UR_JOINT_NAMES)
+
+
+def from_dh(
+    name: str, table: DHTable, lower: np.ndarray, upper: np.ndarray, joint_names: tuple[str, ...]
+) -> RobotModel:
+    """Return the chain model of a standard-DH table (6 joints)."""
+    placements = np.empty((N_JOINTS, 4, 4))
+    placements[0] = np.eye(4)
+    for i in range(1, N_JOINTS):
+        placements[i] = table.link_transform(i - 1)
+    return RobotModel(
+        name=name,
+        joint_in_parent=placements,
+        joint_axes=np.tile([0.0, 0.0, 1.0], (N_JOINTS, 1)),
+        flange_in_last=table.link_transform(N_JOINTS - 1),
+        lower=np.asarray(lower, float),
+        upper=np.asarray(upper, float),
+        joint_names=joint_names,
+        dh=table,
+    )
+
+
+def _joint_axis(joint: pin.JointModel, where: str) -> np.ndarray:
+    kind = joint.shortname()
+    fixed_axes = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
+    if kind in fixed_axes:
+        axis = np.zeros(3)
+        axis[fixed_axes[kind]] = 1.0
+        return axis
+    if kind == "JointModelRevoluteUnaligned":
+        return np.asarray(joint.extract().axis, float)
+    raise ModelError(where, f"joint type {kind} is not a bounded revolute joint")
+
+
+def from_urdf(path: str | Path, tip_frame: str = "tool0") -> RobotModel:
+    """Return the chain from the URDF root to ``tip_frame``; it must hold 6 revolute joints."""
+    urdf = Path(path)
+    if not urdf.is_file():
+        raise ModelError(urdf, "URDF file not found")
+    try:
+        model = pin.buildModelFromUrdf(str(urdf))
+    except (RuntimeError, ValueError) as exc:
+        raise ModelError(urdf, f"cannot parse URDF: {exc}") from exc
+    if not model.existFrame(tip_frame):
+        names = ", ".join(f.name for f in model.frames)
+        raise ModelError(urdf, f"tip frame {tip_frame!r} not in the URDF (frames: {names})")
+    frame = model.frames[model.getFrameId(tip_frame)]
+    chain = []
+    joint_id = frame.parentJoint
+    while joint_id != 0:
+        chain.append(joint_id)
+        joint_id = model.parents[joint_id]
+    chain.reverse()
+    if len(chain) != N_JOINTS:
+        raise ModelError(
+            urdf, f"the chain to {tip_frame!r} has {len(chain)} moving joints, zerocal needs 6"
+        )
+    placements = np.empty((N_JOINTS, 4, 4))
+    axes = np.empty((N_JOINTS, 3))
+    lower = np.empty(N_JOINTS)
+    upper = np.empty(N_JOINTS)
+    for i, jid in enumerate(chain):
+        joint = model.joints[jid]
+        axes[i] = _joint_axis(joint, f"{urdf} joint {model.names[jid]}")
+        placements[i] = model.jointPlacements[jid].homogeneous
+        lower[i] = model.lowerPositionLimit[joint.idx_q]
+        upper[i] = model.upperPositionLimit[joint.idx_q]
+    if not (np.all(np.isfinite(lower)) and np.all(np.isfinite(upper)) and np.all(lower < upper)):
+        raise ModelError(urdf, "every joint of the chain needs finite limits with lower < upper")
+    return RobotModel(
+        name=model.name,
+        joint_in_parent=placements,
+        joint_axes=axes,
+        flange_in_last=frame.placement.homogeneous,
+        lower=lower,
+        upper=upper,
+        joint_names=tuple(model.names[j] for j in chain),
+        urdf_path=urdf.resolve(),
+        tip_frame=tip_frame,
+    )
