@@ -1,0 +1,169 @@
+"""Which offsets a set of contacts can identify, why not, and how well.
+
+Identifiability is decided on the column-scaled Jacobian: a direction whose
+relative singular value is below ``rank_tolerance`` is structural (it stays
+zero whatever the noise), and the offset with the largest share of it is held
+at its prior. The observability indices (Hollerbach and Wampler 1996) are
+computed on the offset block with the estimated plane parameters projected
+out, unweighted, in m/rad: O3, the minimum singular value, is Lind's measure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.errors import PoorObservability
+from calibration.problem import N_OFFSETS, PLANE_PARAMS
+from calibration.setup import CellSetup
+
+RANK_TOLERANCE = 1e-7
+PARALLEL_TOLERANCE = 1e-6  # [rad] or [m]: below this a geometric relation is exact
+
+
+@dataclass(frozen=True, eq=False)
+class Observability:
+    """Singular-value measures of the identifiable offsets.
+
+    ``singular_values`` [m/rad], descending; ``o1`` = (prod s)^(1/m) / sqrt(n);
+    ``o3`` = s_min (Lind's measure); ``o4`` = s_min^2 / s_max (noise
+    amplification index); ``condition_number`` of the column-scaled, weighted
+    Jacobian of all identifiable unknowns.
+    """
+
+    singular_values: np.ndarray
+    o1: float
+    o3: float
+    o4: float
+    condition_number: float
+
+
+def scale_columns(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the Jacobian with unit-norm columns and the norms (zero columns kept at 1)."""
+    norms = np.linalg.norm(jac, axis=0)
+    norms = np.where(norms > 0.0, norms, 1.0)
+    return jac / norms, norms
+
+
+def free_offsets(
+    jac: np.ndarray, estimated_planes: tuple[int, ...], setup: CellSetup
+) -> np.ndarray:
+    """Return a bool per offset: identifiable from contacts with this Jacobian.
+
+    Parameters
+    ----------
+    jac : ndarray, shape (n_contacts, 6 + 3 * n_estimated)
+        Weighted Jacobian of the problem.
+
+    Raises
+    ------
+    PoorObservability
+        When a plane's own parameters are not determined (too few or
+        degenerate contacts on it), which no offset choice can fix.
+    """
+    scaled, _ = scale_columns(jac)
+    active = list(range(jac.shape[1]))
+    free = np.ones(N_OFFSETS, dtype=bool)
+    while True:
+        _, s, vt = np.linalg.svd(scaled[:, active], full_matrices=False)
+        if s[-1] > RANK_TOLERANCE * s[0]:
+            return free
+        null = np.abs(vt[-1])
+        offset_share = [(null[i], col) for i, col in enumerate(active) if col < N_OFFSETS]
+        share, col = max(offset_share, default=(0.0, -1))
+        if share < 0.1:
+            plane_slot = (active[int(np.argmax(null))] - N_OFFSETS) // PLANE_PARAMS
+            name = setup.plates[estimated_planes[plane_slot]].name
+            raise PoorObservability(
+                float(s[-1]),
+                RANK_TOLERANCE * float(s[0]),
+                f"the pose of {name} is not determined by its contacts: "
+                "give it at least 3 contacts spread over its surface, or its pose",
+            )
+        free[col] = False
+        active.remove(col)
+
+
+def indices(
+    jac: np.ndarray, free: np.ndarray, weights: np.ndarray, n_offsets: int = N_OFFSETS
+) -> Observability:
+    """Return the observability measures for the identifiable columns of ``jac``.
+
+    Parameters
+    ----------
+    jac : ndarray, shape (n_contacts, 6 + 3 * n_estimated)
+        Unweighted Jacobian [m/rad, m/m].
+    free : ndarray, shape (6,), bool
+        Identifiable offsets.
+    weights : ndarray, shape (n_contacts,)
+        Least-squares weights (1 / variance) of the rows.
+    """
+    off = jac[:, :n_offsets][:, free]
+    planes = jac[:, n_offsets:]
+    if planes.shape[1]:
+        basis, _ = np.linalg.qr(planes)
+        off = off - basis @ (basis.T @ off)
+    s = np.linalg.svd(off, compute_uv=False)
+    n = jac.shape[0]
+    cols = np.concatenate([np.flatnonzero(free), np.arange(n_offsets, jac.shape[1])])
+    scaled, _ = scale_columns(jac[:, cols] * np.sqrt(weights)[:, None])
+    sw = np.linalg.svd(scaled, compute_uv=False)
+    with np.errstate(divide="ignore"):
+        cond = float(sw[0] / sw[-1]) if sw[-1] > 0 else float("inf")
+    return Observability(
+        singular_values=s,
+        o1=float(np.exp(np.mean(np.log(np.maximum(s, 1e-300)))) / np.sqrt(n)),
+        o3=float(s[-1]),
+        o4=float(s[-1] ** 2 / s[0]),
+        condition_number=cond,
+    )
+
+
+def explain(
+    joint: int,
+    setup: CellSetup,
+    plate_index: np.ndarray,
+    axes: np.ndarray,
+    origins: np.ndarray,
+    tcp: np.ndarray,
+    estimated_planes: tuple[int, ...],
+) -> str:
+    """Return why offset ``joint`` (0-based) cannot be identified, in words.
+
+    Parameters
+    ----------
+    axes, origins : ndarray, shape (n_contacts, 6, 3)
+        Joint axes and a point on each axis at the contacts, base frame.
+    tcp : ndarray, shape (n_contacts, 3)
+        Probe centre at the contacts, base frame [m].
+    """
+    label = f"joint {joint + 1}"
+    axis = axes[:, joint]
+    lever = np.linalg.norm(np.cross(axis, tcp - origins[:, joint]), axis=1)
+    if np.all(lever < PARALLEL_TOLERANCE):
+        return (
+            f"{label}: the probe centre lies on its axis, so turning it does not move the probe "
+            "— mount the probe off the flange axis"
+        )
+    used = sorted(set(plate_index.tolist()))
+    normals = np.array([setup.plates[k].normal for k in plate_index])
+    parallel = np.linalg.norm(np.cross(axis, normals), axis=1) < PARALLEL_TOLERANCE
+    names = ", ".join(setup.plates[k].name for k in used)
+    if np.all(parallel):
+        vertical = np.all(np.abs(axis[:, 2]) > 1.0 - PARALLEL_TOLERANCE)
+        about = "a vertical axis" if vertical else "its axis, which stays along the plate normal,"
+        return (
+            f"{label}: rotating about {about} does not change the height above {names} "
+            "— add a non-parallel plate"
+        )
+    if estimated_planes and all(k in estimated_planes for k in used):
+        return (
+            f"{label}: every plate touched ({names}) has an estimated pose, and turning "
+            f"the plates with {label} explains the contacts as well — give one plate's pose "
+            "(estimate = false) or add a known plate"
+        )
+    return (
+        f"{label}: with these poses its effect on the contact heights is a combination of "
+        "the other unknowns' effects — add contacts in more varied poses or another plate"
+    )

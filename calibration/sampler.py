@@ -1,0 +1,255 @@
+"""Random contact poses on the plates (Lind 2012, section 2.3) and synthetic samples.
+
+A contact pose: the probe centre on a plate's calibration plane at a random
+point of its usable extent, the flange z axis (the probe's axis) within a cone
+about the inward normal, a random spin about it, solved by batched damped
+least-squares inverse kinematics from random seeds, so that different arm
+branches (shoulder, elbow, wrist) all occur. Poses outside the joint limits,
+near a singularity, or where the arm would reach into the plate are rejected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from calibration.errors import IKFailed
+from calibration.kinematics import chain_state, tcp_pose_jacobian
+from calibration.samples import ContactSamples
+from calibration.setup import CellSetup
+
+IK_TOLERANCE = 1e-12  # [m] and [rad]
+ARM_CLEARANCE = 0.05  # [m] joint origins and link midpoints above a plate
+FLANGE_CLEARANCE = 0.02  # [m]
+
+
+@dataclass(frozen=True, eq=False)
+class ContactPoses:
+    """Planned contacts.
+
+    Attributes
+    ----------
+    plate_index : ndarray, shape (n_poses,), int
+    q : ndarray, shape (n_poses, 6)
+        Model joint angles with the probe centre on the calibration plane [rad].
+    tcp : ndarray, shape (n_poses, 3)
+        Probe centre at contact, base frame [m].
+    approach : ndarray, shape (n_poses, 3)
+        Unit approach direction (the inward plate normal), base frame.
+    """
+
+    plate_index: np.ndarray
+    q: np.ndarray
+    tcp: np.ndarray
+    approach: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.plate_index)
+
+
+def _orientation_error(rot: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Return the small-angle rotation (n, 3) that takes ``rot`` to ``target``."""
+    return 0.5 * np.sum(np.cross(rot, target, axisa=1, axisb=1, axisc=1), axis=2)
+
+
+def solve_ik(
+    setup: CellSetup,
+    tcp_target: np.ndarray,
+    flange_rot_target: np.ndarray,
+    q_seed: np.ndarray,
+    iterations: int = 100,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return joint angles (n, 6) reaching each TCP target and a bool ``converged`` (n,).
+
+    Parameters
+    ----------
+    tcp_target : ndarray, shape (n, 3)
+        Probe-centre targets, base frame [m].
+    flange_rot_target : ndarray, shape (n, 3, 3)
+        Flange orientations in the base frame.
+    q_seed : ndarray, shape (n, 6)
+        Starting joint angles [rad].
+    """
+    robot, tcp = setup.robot, setup.probe.tcp_in_flange
+    q = q_seed.copy()
+    for _ in range(iterations):
+        pos, rot, jac = tcp_pose_jacobian(robot, q, tcp)
+        err = np.concatenate([tcp_target - pos, _orientation_error(rot, flange_rot_target)], 1)
+        norm = np.max(np.abs(err), axis=1)
+        if np.all(norm < IK_TOLERANCE):
+            break
+        damping = np.minimum(norm, 1e-2)[:, None, None] ** 2
+        jjt = jac @ jac.transpose(0, 2, 1) + damping * np.eye(6)
+        step = (jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, err[..., None]))[..., 0]
+        # Limit the step so that a far seed cannot spin a joint many turns.
+        q = q + np.clip(step, -0.5, 0.5)
+    pos, rot, _ = tcp_pose_jacobian(robot, q, tcp)
+    err = np.concatenate([tcp_target - pos, _orientation_error(rot, flange_rot_target)], 1)
+    q = (q + np.pi) % (2 * np.pi) - np.pi
+    return q, np.max(np.abs(err), axis=1) < 1e-10
+
+
+def _clear_of_plates(setup: CellSetup, q: np.ndarray) -> np.ndarray:
+    """Return a bool per row of ``q`` (n, 6): no arm point reaches into a plate."""
+    state = chain_state(setup.robot, q)
+    origins = state.origins
+    mids = 0.5 * (origins[:, 1:] + origins[:, :-1])
+    flange = state.flange2base[:, :3, 3]
+    ok = np.ones(len(q), dtype=bool)
+    for plate in setup.plates:
+        u, v = plate.axes()
+        for points, clearance in ((origins, ARM_CLEARANCE), (mids, ARM_CLEARANCE),
+                                  (flange[:, None], FLANGE_CLEARANCE)):
+            rel = points - plate.point
+            over = (np.abs(rel @ u) < plate.size[0] / 2 + clearance) & (
+                np.abs(rel @ v) < plate.size[1] / 2 + clearance
+            )
+            below = rel @ plate.normal < clearance
+            ok &= ~np.any(over & below, axis=1)
+    return ok
+
+
+def _random_flange_rotations(approach: np.ndarray, cone: float, rng: np.random.Generator):
+    """Return flange rotations (n, 3, 3) whose z axis is within ``cone`` of ``approach``."""
+    n = len(approach)
+    # Uniform on the spherical cap: cos(tilt) uniform in [cos(cone), 1].
+    cos_t = rng.uniform(np.cos(cone), 1.0, n)
+    sin_t = np.sqrt(1.0 - cos_t**2)
+    azimuth = rng.uniform(0, 2 * np.pi, n)
+    ref = np.where(np.abs(approach[:, :1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    e1 = np.cross(approach, ref)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(approach, e1)
+    z = cos_t[:, None] * approach + sin_t[:, None] * (
+        np.cos(azimuth)[:, None] * e1 + np.sin(azimuth)[:, None] * e2
+    )
+    spin = rng.uniform(0, 2 * np.pi, n)
+    ref2 = np.where(np.abs(z[:, :1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    a = np.cross(z, ref2)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.cross(z, a)
+    x = np.cos(spin)[:, None] * a + np.sin(spin)[:, None] * b
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=2)
+
+
+def sample_contact_poses(
+    setup: CellSetup,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    cone_deg: float = 25.0,
+    height_offsets: np.ndarray | None = None,
+    seeds_per_target: int = 8,
+    max_rounds: int = 20,
+) -> ContactPoses:
+    """Return ``n`` reachable, collision-free random contact poses, spread over the plates.
+
+    Parameters
+    ----------
+    height_offsets : ndarray, shape (n,), optional
+        Distance of each probe centre from its calibration plane along the
+        normal [m] (the output noise of synthetic data); zero by default.
+
+    Raises
+    ------
+    IKFailed
+        When too few poses are reachable (plates out of reach, cone too wide).
+    """
+    if n < 1:
+        raise ValueError(f"n must be at least 1, got {n}")
+    if not 0.0 <= cone_deg < 80.0:
+        raise ValueError(f"cone_deg must be in [0, 80), got {cone_deg}")
+    robot, radius = setup.robot, setup.probe.radius
+    offsets_along = np.zeros(n) if height_offsets is None else np.asarray(height_offsets, float)
+    plate_of = rng.permutation(np.arange(n) % len(setup.plates))
+    found: list[tuple[int, np.ndarray, np.ndarray]] = []
+    slots = list(range(n))
+    for _ in range(max_rounds):
+        if not slots:
+            break
+        idx = np.array(slots)
+        k = plate_of[idx]
+        normals = np.array([setup.plates[j].normal for j in k])
+        points = np.array([setup.plates[j].point for j in k])
+        uv = [setup.plates[j].axes() for j in k]
+        sizes = np.array([setup.plates[j].size for j in k]) - 2 * radius
+        su, sv = rng.uniform(-0.5, 0.5, (2, len(idx))) * sizes.T
+        surface = points + su[:, None] * np.array([a for a, _ in uv]) + sv[:, None] * np.array(
+            [b for _, b in uv]
+        )
+        target = surface + (radius + offsets_along[idx])[:, None] * normals
+        rot = _random_flange_rotations(-normals, np.radians(cone_deg), rng)
+        reps = seeds_per_target
+        seeds = rng.uniform(np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi),
+                            (len(idx) * reps, 6))
+        q, ok = solve_ik(setup, np.repeat(target, reps, 0), np.repeat(rot, reps, 0), seeds)
+        ok &= robot.within_limits(q) & _clear_of_plates(setup, q)
+        _, _, jac = tcp_pose_jacobian(robot, q, setup.probe.tcp_in_flange)
+        ok &= np.linalg.svd(jac, compute_uv=False)[:, -1] > 1e-2
+        ok = ok.reshape(len(idx), reps)
+        q = q.reshape(len(idx), reps, 6)
+        remaining = []
+        for row, slot in enumerate(idx):
+            choices = np.flatnonzero(ok[row])
+            if choices.size:
+                pick = choices[rng.integers(choices.size)]
+                found.append((int(slot), q[row, pick], target[row]))
+            else:
+                remaining.append(int(slot))
+        slots = remaining
+    if slots:
+        raise IKFailed(
+            f"only {n - len(slots)} of {n} contact poses reachable without collision; "
+            "check the plate poses, their size and the cone angle"
+        )
+    found.sort(key=lambda item: item[0])
+    plate_index = plate_of.copy()
+    normals = np.array([setup.plates[j].normal for j in plate_index])
+    return ContactPoses(
+        plate_index=plate_index,
+        q=np.array([f[1] for f in found]),
+        tcp=np.array([f[2] for f in found]),
+        approach=-normals,
+    )
+
+
+def synthesize(
+    setup: CellSetup,
+    n: int,
+    true_offsets: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    q_noise: float = 0.0,
+    p_noise: float = 0.0,
+    noise: Literal["uniform", "gauss"] = "uniform",
+    cone_deg: float = 25.0,
+) -> tuple[ContactSamples, ContactPoses]:
+    """Return noisy synthetic contacts with known truth, and the poses they came from.
+
+    The paper's noise model: output noise along the plate normal (the probe
+    centre stops ``e`` off the calibration plane), input noise on every joint
+    reading. ``q_noise`` [rad] and ``p_noise`` [m] are half-widths for
+    ``"uniform"`` and standard deviations for ``"gauss"``. Readings follow
+    ``q_read = q_true - true_offsets + noise``.
+    """
+    true_offsets = np.asarray(true_offsets, float)
+    if true_offsets.shape != (6,):
+        raise ValueError(f"true_offsets must have shape (6,), got {true_offsets.shape}")
+    if q_noise < 0 or p_noise < 0:
+        raise ValueError("noise levels must be non-negative")
+
+    def draw(level: float, shape: tuple[int, ...]) -> np.ndarray:
+        if noise == "uniform":
+            return rng.uniform(-level, level, shape)
+        if noise == "gauss":
+            return rng.normal(0.0, level, shape)
+        raise ValueError(f"noise must be 'uniform' or 'gauss', got {noise!r}")
+
+    heights = draw(p_noise, (n,))
+    poses = sample_contact_poses(setup, n, rng, cone_deg=cone_deg, height_offsets=heights)
+    q_read = poses.q - true_offsets + draw(q_noise, (n, 6))
+    samples = ContactSamples(plate_index=poses.plate_index, q_read=q_read)
+    return samples, poses
