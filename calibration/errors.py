@@ -64,3 +64,97 @@ class IKFailed(ZerocalError):
     """No joint configuration reaches a requested contact pose within the limits."""
 
     exit_code = 5
+
+
+class ProbingError(ZerocalError):
+    """One planned contact failed; the pose is skipped and no sample is recorded."""
+
+    exit_code = 6
+
+    def __init__(self, pose_index: int, detail: str) -> None:
+        self.pose_index = pose_index
+        self.detail = detail
+        super().__init__(f"pose {pose_index}: {detail}")
+
+
+class ContactNotDetected(ProbingError):
+    """The guarded approach travelled its full distance without crossing the threshold."""
+
+    def __init__(self, pose_index: int, max_force: float, travel: float) -> None:
+        self.max_force = max_force
+        self.travel = travel
+        super().__init__(
+            pose_index,
+            f"no contact within {travel * 1e3:.1f} mm of travel "
+            f"(largest force {max_force:.2f} N): plate missing or far from its expected place",
+        )
+
+
+class EarlyContact(ProbingError):
+    """A contact came too early, or its force pointed the wrong way: not the plate."""
+
+    def __init__(self, pose_index: int, early_by: float, force_angle: float, reason: str) -> None:
+        self.early_by = early_by
+        self.force_angle = force_angle
+        super().__init__(
+            pose_index,
+            f"{reason} (contact {early_by * 1e3:.2f} mm before the expected surface, "
+            f"force {force_angle * 180 / 3.141592653589793:.0f} deg off the plate normal)",
+        )
+
+
+class UnconfirmedContact(ProbingError):
+    """The force crossed the threshold but did not persist once the arm stopped (a spike)."""
+
+    def __init__(self, pose_index: int, peak_force: float, held_force: float) -> None:
+        self.peak_force = peak_force
+        self.held_force = held_force
+        super().__init__(
+            pose_index,
+            f"force peaked at {peak_force:.1f} N but only {held_force:.2f} N remained "
+            "after the stop: a spike, not a contact",
+        )
+
+
+class RobotError(ZerocalError):
+    """The robot (real or emulated) cannot go on; the probing run is aborted."""
+
+    exit_code = 7
+
+
+class ProtectiveStop(RobotError):
+    """The arm's safety system stopped it (force limit, collision, or on request)."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(f"protective stop: {reason}")
+
+
+class RobotConnectionLost(RobotError):
+    """The link to the robot controller dropped."""
+
+    def __init__(self, detail: str) -> None:
+        self.detail = detail
+        super().__init__(f"connection to the robot lost: {detail}")
+
+
+class SimulationUnstable(RobotError):
+    """The emulator's physics went invalid (NaN, huge acceleration, MuJoCo warning)."""
+
+    def __init__(self, time: float, detail: str) -> None:
+        self.time = time
+        self.detail = detail
+        super().__init__(f"simulation unstable at t = {time:.3f} s: {detail}")
+
+
+class DriverUnavailable(ZerocalError):
+    """An optional robot driver's dependency is not installed."""
+
+    exit_code = 8
+
+    def __init__(self, package: str, extra: str) -> None:
+        self.package = package
+        self.extra = extra
+        super().__init__(
+            f"the {package!r} package is needed for this driver: pip install 'zerocal[{extra}]'"
+        )
