@@ -1,0 +1,1 @@
+"""The zerocal daemon and its command line: config, store, scheduler, API, CLI."""
