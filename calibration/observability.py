@@ -15,7 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.errors import PoorObservability
-from calibration.problem import N_OFFSETS, PLANE_PARAMS
+from calibration.problem import N_OFFSETS, PLANE_PARAMS, Planes, Problem
+from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 
 RANK_TOLERANCE = 1e-7
@@ -40,10 +41,15 @@ class Observability:
 
 
 def scale_columns(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return the Jacobian with unit-norm columns and the norms (zero columns kept at 1)."""
+    """Return the Jacobian with unit-norm columns and the norms.
+
+    A column that is zero up to rounding (a joint that does not move the probe
+    at all) is set to exactly zero rather than blown up to unit length.
+    """
     norms = np.linalg.norm(jac, axis=0)
-    norms = np.where(norms > 0.0, norms, 1.0)
-    return jac / norms, norms
+    dead = norms <= RANK_TOLERANCE * max(float(norms.max(initial=0.0)), 1e-300)
+    safe = np.where(dead, 1.0, norms)
+    return np.where(dead, 0.0, jac / safe), safe
 
 
 def free_offsets(
@@ -157,13 +163,56 @@ def explain(
             f"{label}: rotating about {about} does not change the height above {names} "
             "— add a non-parallel plate"
         )
-    if estimated_planes and all(k in estimated_planes for k in used):
+    on_estimated = np.isin(plate_index, estimated_planes)
+    if np.all(parallel | on_estimated):
+        est = ", ".join(setup.plates[k].name for k in used if k in estimated_planes)
+        known = [setup.plates[k].name for k in used if k not in estimated_planes]
+        blind = (
+            f"; the known plates ({', '.join(known)}) have normals along its axis"
+            if known
+            else ""
+        )
         return (
-            f"{label}: every plate touched ({names}) has an estimated pose, and turning "
-            f"the plates with {label} explains the contacts as well — give one plate's pose "
-            "(estimate = false) or add a known plate"
+            f"{label}: the plates that could see it have estimated poses ({est}), and turning "
+            f"them with {label} explains the contacts as well{blind} — give a tilted plate's "
+            "pose (estimate = false) or add a known non-parallel plate"
         )
     return (
         f"{label}: with these poses its effect on the contact heights is a combination of "
         "the other unknowns' effects — add contacts in more varied poses or another plate"
     )
+
+
+def predicted_covariance(
+    setup: CellSetup,
+    q_model: np.ndarray,
+    plate_index: np.ndarray,
+    q_std: float,
+    p_std: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the linearised offset covariance (6, 6) [rad^2] of contacts at these poses.
+
+    The Cramer-Rao bound for unbiased estimates under Gaussian noise of these
+    standard deviations; plates with ``estimate = true`` are estimated too.
+    Also returns the identifiable mask (6,); rows and columns of the others
+    are zero.
+
+    Parameters
+    ----------
+    q_model : ndarray, shape (n_poses, 6)
+        Model joint angles at contact [rad].
+    plate_index : ndarray, shape (n_poses,)
+    """
+    samples = ContactSamples(plate_index=np.asarray(plate_index), q_read=np.asarray(q_model))
+    used = set(samples.plate_index.tolist())
+    estimated = tuple(k for k, p in enumerate(setup.plates) if p.estimate and k in used)
+    problem = Problem(setup, samples, estimated)
+    _, jac, _ = problem.evaluate(np.zeros(N_OFFSETS), Planes.from_setup(setup))
+    rows = jac[:, :N_OFFSETS]
+    variance = p_std**2 + q_std**2 * np.einsum("ij,ij->i", rows, rows)
+    weighted = jac / np.sqrt(variance)[:, None]
+    free = free_offsets(weighted, estimated, setup)
+    keep = np.concatenate([np.flatnonzero(free), np.arange(N_OFFSETS, jac.shape[1])])
+    cov = np.zeros((jac.shape[1], jac.shape[1]))
+    cov[np.ix_(keep, keep)] = np.linalg.inv(weighted[:, keep].T @ weighted[:, keep])
+    return cov[:N_OFFSETS, :N_OFFSETS], free

@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 
 from calibration.errors import IKFailed
-from calibration.kinematics import chain_state, tcp_pose_jacobian
+from calibration.kinematics import chain_state, tcp_along_normals, tcp_pose_jacobian
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 
@@ -216,6 +216,64 @@ def sample_contact_poses(
     )
 
 
+def _draw(rng: np.random.Generator, kind: str, level: float, shape: tuple[int, ...]):
+    if kind == "uniform":
+        return rng.uniform(-level, level, shape)
+    if kind == "gauss":
+        return rng.normal(0.0, level, shape)
+    raise ValueError(f"noise must be 'uniform' or 'gauss', got {kind!r}")
+
+
+def lift_off_planes(setup: CellSetup, poses: ContactPoses, heights: np.ndarray) -> np.ndarray:
+    """Return joint angles (n, 6) that put each probe centre ``heights`` (n,) [m] off its plane.
+
+    Newton on the scalar height constraint with the minimum-norm joint step,
+    starting from the poses (which lie on the planes); converges to 1e-13 m.
+    """
+    normals = np.array([setup.plates[k].normal for k in poses.plate_index])
+    target = np.array(
+        [setup.plates[k].plane_height(setup.probe.radius) for k in poses.plate_index]
+    ) + np.asarray(heights, float)
+    q = poses.q.copy()
+    for _ in range(8):
+        tcp, rows = tcp_along_normals(setup.robot, q, setup.probe.tcp_in_flange, normals)
+        err = np.einsum("ij,ij->i", normals, tcp) - target
+        if np.max(np.abs(err)) < 1e-13:
+            break
+        q -= rows * (err / np.einsum("ij,ij->i", rows, rows))[:, None]
+    return q
+
+
+def contacts_from_poses(
+    setup: CellSetup,
+    poses: ContactPoses,
+    true_offsets: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    q_noise: float = 0.0,
+    p_noise: float = 0.0,
+    noise: Literal["uniform", "gauss"] = "uniform",
+) -> ContactSamples:
+    """Return noisy contacts at ``poses`` with known truth (Lind's noise model).
+
+    Output noise along the plate normal (the probe centre stops ``e`` off the
+    calibration plane), input noise on every joint reading. ``q_noise`` [rad]
+    and ``p_noise`` [m] are half-widths for ``"uniform"`` and standard
+    deviations for ``"gauss"``. Readings follow
+    ``q_read = q_true - true_offsets + noise``.
+    """
+    true_offsets = np.asarray(true_offsets, float)
+    if true_offsets.shape != (6,):
+        raise ValueError(f"true_offsets must have shape (6,), got {true_offsets.shape}")
+    if q_noise < 0 or p_noise < 0:
+        raise ValueError("noise levels must be non-negative")
+    n = len(poses)
+    heights = _draw(rng, noise, p_noise, (n,))
+    q_true = lift_off_planes(setup, poses, heights) if p_noise > 0 else poses.q
+    q_read = q_true - true_offsets + _draw(rng, noise, q_noise, (n, 6))
+    return ContactSamples(plate_index=poses.plate_index.copy(), q_read=q_read)
+
+
 def synthesize(
     setup: CellSetup,
     n: int,
@@ -227,29 +285,12 @@ def synthesize(
     noise: Literal["uniform", "gauss"] = "uniform",
     cone_deg: float = 25.0,
 ) -> tuple[ContactSamples, ContactPoses]:
-    """Return noisy synthetic contacts with known truth, and the poses they came from.
+    """Return ``n`` noisy synthetic contacts at random poses, and the poses.
 
-    The paper's noise model: output noise along the plate normal (the probe
-    centre stops ``e`` off the calibration plane), input noise on every joint
-    reading. ``q_noise`` [rad] and ``p_noise`` [m] are half-widths for
-    ``"uniform"`` and standard deviations for ``"gauss"``. Readings follow
-    ``q_read = q_true - true_offsets + noise``.
+    See :func:`contacts_from_poses` for the noise model.
     """
-    true_offsets = np.asarray(true_offsets, float)
-    if true_offsets.shape != (6,):
-        raise ValueError(f"true_offsets must have shape (6,), got {true_offsets.shape}")
-    if q_noise < 0 or p_noise < 0:
-        raise ValueError("noise levels must be non-negative")
-
-    def draw(level: float, shape: tuple[int, ...]) -> np.ndarray:
-        if noise == "uniform":
-            return rng.uniform(-level, level, shape)
-        if noise == "gauss":
-            return rng.normal(0.0, level, shape)
-        raise ValueError(f"noise must be 'uniform' or 'gauss', got {noise!r}")
-
-    heights = draw(p_noise, (n,))
-    poses = sample_contact_poses(setup, n, rng, cone_deg=cone_deg, height_offsets=heights)
-    q_read = poses.q - true_offsets + draw(q_noise, (n, 6))
-    samples = ContactSamples(plate_index=poses.plate_index, q_read=q_read)
+    poses = sample_contact_poses(setup, n, rng, cone_deg=cone_deg)
+    samples = contacts_from_poses(
+        setup, poses, true_offsets, rng, q_noise=q_noise, p_noise=p_noise, noise=noise
+    )
     return samples, poses

@@ -58,7 +58,7 @@ class SolveOptions:
     """How to solve; the defaults suit force-probed contacts."""
 
     loss: Literal["cauchy", "huber", "linear"] = "cauchy"
-    outlier_threshold: float = 4.0  # robust standard deviations
+    outlier_threshold: float = 3.5  # robust standard deviations (Gaussian: 5e-4 false alarms)
     max_iterations: int = 50
     step_tolerance: float = 1e-11  # [rad] and [m]: converged below this step ...
     relative_step_tolerance: float = 1e-3  # ... or below this fraction of each std
