@@ -1,0 +1,621 @@
+"""Loading the cell setup (TOML) and the contact samples (CSV): every bad input is named."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta, timezone
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calibration.errors import InputError, SamplesError, SetupError
+from calibration.export import calibrated_urdf
+from calibration.kinematics import chain_state
+from calibration.robots import BUILTIN_MODELS, dh_model
+from calibration.samples import ContactSamples, load_samples, write_samples
+from calibration.setup import DEFAULT_PLATE_SIZE, load_setup
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+# Two plates, so that errors in the second [[planes]] entry can be told from
+# errors in the first. Every line is unique, so a test can find its number.
+SETUP = """\
+[robot]
+model = "ur5"
+
+[probe]
+tcp = [0.03, 0.0, 0.10]
+radius = 0.01
+
+[[planes]]
+name = "plate0"
+point = [0.0, -0.45, 0.10]
+normal = [0.0, -0.479, 0.878]
+size = [0.30, 0.30]
+estimate = false
+
+[[planes]]
+name = "plate1"
+point = [0.45, 0.0, 0.12]
+normal = [0.479, 0.0, 0.878]
+size = [0.25, 0.20]
+"""
+
+
+def line_of(text: str, line: str) -> int:
+    """Return the 1-based number of the one line of ``text`` equal to ``line``."""
+    hits = [i + 1 for i, each in enumerate(text.splitlines()) if each == line]
+    assert len(hits) == 1, f"{line!r} occurs {len(hits)} times"
+    return hits[0]
+
+
+def replace_line(text: str, old: str, new: str) -> str:
+    lines = text.splitlines()
+    assert lines.count(old) == 1, f"{old!r} is not a unique line"
+    return "\n".join(new if each == old else each for each in lines) + "\n"
+
+
+def write(tmp_path: Path, text: str, name: str = "cell.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def check_error(info: pytest.ExceptionInfo, path: Path, fragment: str, line: int | None) -> None:
+    """The error names the file, the line (when one is expected) and the problem."""
+    error = info.value
+    assert isinstance(error, InputError)
+    assert error.source == str(path)
+    assert fragment in error.problem
+    assert error.line == line
+    where = str(path) if line is None else f"{path}:{line}"
+    assert str(error).startswith(f"{where}: ")
+    assert fragment in str(error)
+
+
+# ---------------------------------------------------------------------------
+# Cell setup: bad input. Each case: the line to replace, its replacement
+# (which may span several lines), the problem fragment, and the line (by its
+# text) that the error must point at, or None when there is no single line.
+
+SETUP_CASES = {
+    "unknown key top-level": (
+        "[robot]",
+        "version = 2\n[robot]",
+        "unknown key 'version'",
+        "version = 2",
+    ),
+    "unknown key in robot": (
+        'model = "ur5"',
+        'model = "ur5"\nvendor = "UR"',
+        "unknown key 'vendor' in [robot]",
+        'vendor = "UR"',
+    ),
+    "unknown key in probe": (
+        "radius = 0.01",
+        "radius = 0.01\ndiameter = 0.02",
+        "unknown key 'diameter' in [probe]",
+        "diameter = 0.02",
+    ),
+    "unknown key in planes[0]": (
+        'name = "plate0"',
+        'name = "plate0"\ncolour = "red"',
+        "unknown key 'colour' in planes[0]",
+        'colour = "red"',
+    ),
+    "unknown key in planes[1]": (
+        'name = "plate1"',
+        'name = "plate1"\ncolour = "blue"',
+        "unknown key 'colour' in planes[1]",
+        'colour = "blue"',
+    ),
+    "both model and urdf": (
+        'model = "ur5"',
+        'model = "ur5"\nurdf = "arm.urdf"',
+        "exactly one of 'model' or 'urdf'",
+        "[robot]",
+    ),
+    "neither model nor urdf": (
+        'model = "ur5"',
+        'tip_frame = "tool0"',
+        "exactly one of 'model' or 'urdf'",
+        "[robot]",
+    ),
+    "unknown built-in model": (
+        'model = "ur5"',
+        'model = "ur7"',
+        "unknown built-in model 'ur7'",
+        'model = "ur7"',
+    ),
+    "missing URDF file": (
+        'model = "ur5"',
+        'urdf = "missing.urdf"',
+        "URDF file not found",
+        'urdf = "missing.urdf"',
+    ),
+    "zero normal in planes[0]": (
+        "normal = [0.0, -0.479, 0.878]",
+        "normal = [0.0, 0.0, 0.0]",
+        "planes[0].normal has zero length",
+        "normal = [0.0, 0.0, 0.0]",
+    ),
+    "zero normal in planes[1]": (
+        "normal = [0.479, 0.0, 0.878]",
+        "normal = [0, 0, 0]",
+        "planes[1].normal has zero length",
+        "normal = [0, 0, 0]",
+    ),
+    "nan in tcp": (
+        "tcp = [0.03, 0.0, 0.10]",
+        "tcp = [nan, 0.0, 0.10]",
+        "probe.tcp holds a NaN or infinite value",
+        "tcp = [nan, 0.0, 0.10]",
+    ),
+    "inf in point": (
+        "point = [0.0, -0.45, 0.10]",
+        "point = [0.0, inf, 0.10]",
+        "planes[0].point holds a NaN or infinite value",
+        "point = [0.0, inf, 0.10]",
+    ),
+    "-inf in planes[1] normal": (
+        "normal = [0.479, 0.0, 0.878]",
+        "normal = [0.479, -inf, 0.878]",
+        "planes[1].normal holds a NaN or infinite value",
+        "normal = [0.479, -inf, 0.878]",
+    ),
+    "nan radius": (
+        "radius = 0.01",
+        "radius = nan",
+        "probe.radius is NaN or infinite",
+        "radius = nan",
+    ),
+    "inf radius": (
+        "radius = 0.01",
+        "radius = +inf",
+        "probe.radius is NaN or infinite",
+        "radius = +inf",
+    ),
+    "nan size": (
+        "size = [0.30, 0.30]",
+        "size = [nan, 0.30]",
+        "planes[0].size holds a NaN or infinite value",
+        "size = [nan, 0.30]",
+    ),
+    "tcp of length 2": (
+        "tcp = [0.03, 0.0, 0.10]",
+        "tcp = [0.03, 0.10]",
+        "probe.tcp must be a list of 3 numbers",
+        "tcp = [0.03, 0.10]",
+    ),
+    "point of length 4": (
+        "point = [0.0, -0.45, 0.10]",
+        "point = [0.0, -0.45, 0.10, 1.0]",
+        "planes[0].point must be a list of 3 numbers",
+        "point = [0.0, -0.45, 0.10, 1.0]",
+    ),
+    "size of length 1": (
+        "size = [0.30, 0.30]",
+        "size = [0.30]",
+        "planes[0].size must be a list of 2 numbers",
+        "size = [0.30]",
+    ),
+    "tcp a scalar": (
+        "tcp = [0.03, 0.0, 0.10]",
+        "tcp = 0.1",
+        "probe.tcp must be a list of 3 numbers",
+        "tcp = 0.1",
+    ),
+    "string in tcp": (
+        "tcp = [0.03, 0.0, 0.10]",
+        'tcp = [0.03, "a", 0.10]',
+        "probe.tcp must hold numbers only",
+        'tcp = [0.03, "a", 0.10]',
+    ),
+    "bool in point": (
+        "point = [0.0, -0.45, 0.10]",
+        "point = [true, -0.45, 0.10]",
+        "planes[0].point must hold numbers only",
+        "point = [true, -0.45, 0.10]",
+    ),
+    "string radius": (
+        "radius = 0.01",
+        'radius = "small"',
+        "probe.radius must be a number",
+        'radius = "small"',
+    ),
+    "zero radius": (
+        "radius = 0.01",
+        "radius = 0.0",
+        "probe.radius must be in (0, 0.1) m",
+        "radius = 0.0",
+    ),
+    "negative radius": (
+        "radius = 0.01",
+        "radius = -0.01",
+        "probe.radius must be in (0, 0.1) m",
+        "radius = -0.01",
+    ),
+    "string estimate": (
+        "estimate = false",
+        'estimate = "yes"',
+        "planes[0].estimate must be true or false",
+        'estimate = "yes"',
+    ),
+    "integer estimate": (
+        "estimate = false",
+        "estimate = 1",
+        "planes[0].estimate must be true or false",
+        "estimate = 1",
+    ),
+    "non-bool estimate in planes[1]": (
+        "size = [0.25, 0.20]",
+        "size = [0.25, 0.20]\nestimate = 0",
+        "planes[1].estimate must be true or false",
+        "estimate = 0",
+    ),
+    "zero size": (
+        "size = [0.30, 0.30]",
+        "size = [0.30, 0.0]",
+        "planes[0].size must be positive",
+        "size = [0.30, 0.0]",
+    ),
+    "negative size": (
+        "size = [0.30, 0.30]",
+        "size = [-0.30, 0.30]",
+        "planes[0].size must be positive",
+        "size = [-0.30, 0.30]",
+    ),
+    "non-positive size in planes[1]": (
+        "size = [0.25, 0.20]",
+        "size = [0.25, -0.20]",
+        "planes[1].size must be positive",
+        "size = [0.25, -0.20]",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SETUP_CASES))
+def test_bad_setup_names_file_line_and_problem(tmp_path: Path, case: str) -> None:
+    old, new, fragment, target = SETUP_CASES[case]
+    text = replace_line(SETUP, old, new)
+    path = write(tmp_path, text)
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    check_error(info, path, fragment, line_of(text, target))
+
+
+@pytest.mark.parametrize(
+    ("name", "quote"), [("plate0", '"'), ("plate (A)", '"'), ("plate[1", '"'), ("plate0", "'")]
+)
+def test_duplicate_plate_names_point_at_the_second(tmp_path: Path, name: str, quote: str) -> None:
+    written = f"{quote}{name}{quote}"
+    text = SETUP.replace('"plate0"', written).replace('"plate1"', written)
+    path = write(tmp_path, text)
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    second = [i + 1 for i, each in enumerate(text.splitlines()) if each == f"name = {written}"]
+    assert len(second) == 2
+    check_error(info, path, f"plate name {name!r} is used twice", second[1])
+
+
+@pytest.mark.parametrize("section", ["robot", "probe", "planes"])
+def test_missing_section_is_named(tmp_path: Path, section: str) -> None:
+    blocks = SETUP.split("\n\n")
+    kept = [b for b in blocks if not b.lstrip("[").startswith(section)]
+    assert len(kept) < len(blocks)
+    path = write(tmp_path, "\n\n".join(kept))
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    check_error(info, path, f"missing [{section}] section", None)
+
+
+def test_unknown_top_level_table_names_its_line(tmp_path: Path) -> None:
+    text = SETUP + "\n[camera]\nexposure = 0.01\n"
+    path = write(tmp_path, text)
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    check_error(info, path, "unknown key 'camera'", line_of(text, "[camera]"))
+
+
+@pytest.mark.parametrize("value", ["0.01", "5", '"ur5"'])
+@pytest.mark.parametrize("section", ["robot", "probe"])
+def test_section_given_as_a_value_is_a_setup_error(
+    tmp_path: Path, section: str, value: str
+) -> None:
+    # A typo such as ``probe = 0.01`` instead of a [probe] table.
+    blocks = [b for b in SETUP.split("\n\n") if not b.startswith(f"[{section}]")]
+    text = f"{section} = {value}\n\n" + "\n\n".join(blocks)
+    path = write(tmp_path, text)
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    assert info.value.source == str(path)
+    assert section in info.value.problem
+
+
+def test_empty_planes_list(tmp_path: Path) -> None:
+    text = 'planes = []\n\n[robot]\nmodel = "ur5"\n\n[probe]\ntcp = [0, 0, 0.1]\nradius = 0.01\n'
+    path = write(tmp_path, text)
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    check_error(info, path, "must list at least one plate", line_of(text, "planes = []"))
+
+
+def test_invalid_toml_syntax_names_file_and_line(tmp_path: Path) -> None:
+    text = replace_line(SETUP, "radius = 0.01", "radius = = 0.01")
+    path = write(tmp_path, text)
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    assert info.value.source == str(path)
+    assert "not valid TOML" in info.value.problem
+    assert f"line {line_of(text, 'radius = = 0.01')}" in str(info.value)
+
+
+def test_missing_setup_file(tmp_path: Path) -> None:
+    path = tmp_path / "nowhere.toml"
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    check_error(info, path, "cannot read", None)
+
+
+def test_setup_not_utf8_is_a_setup_error(tmp_path: Path) -> None:
+    path = tmp_path / "cell.toml"
+    path.write_bytes(SETUP.encode("utf-8").replace(b"plate0", b"plat\xe90"))
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    assert info.value.source == str(path)
+
+
+# ---------------------------------------------------------------------------
+# Cell setup: valid input.
+
+
+def test_valid_setup_loads_with_normalised_normals(tmp_path: Path) -> None:
+    setup = load_setup(write(tmp_path, SETUP))
+    assert setup.robot.name == "ur5"
+    assert setup.plate_names == ("plate0", "plate1")
+    np.testing.assert_array_equal(setup.probe.tcp_in_flange, [0.03, 0.0, 0.10])
+    assert setup.probe.radius == 0.01
+    for plate, raw in zip(setup.plates, ([0.0, -0.479, 0.878], [0.479, 0.0, 0.878]), strict=True):
+        assert np.linalg.norm(plate.normal) == pytest.approx(1.0, abs=1e-15)
+        np.testing.assert_allclose(plate.normal, np.array(raw) / np.linalg.norm(raw), atol=1e-15)
+        assert plate.estimate is False
+    assert setup.plates[0].size == (0.30, 0.30)
+    assert setup.plates[1].size == (0.25, 0.20)
+    assert setup.plate_index("plate1") == 1
+
+
+def test_defaults_and_estimate_true(tmp_path: Path) -> None:
+    text = replace_line(SETUP, "size = [0.25, 0.20]", "estimate = true")
+    setup = load_setup(write(tmp_path, text))
+    assert setup.plates[1].size == DEFAULT_PLATE_SIZE
+    assert setup.plates[1].estimate is True
+    assert setup.plates[0].estimate is False
+
+
+def test_example_cell_loads() -> None:
+    setup = load_setup(EXAMPLES / "cell.toml")
+    assert setup.robot.name == "ur5"
+    assert setup.plate_names == ("plate0",)
+
+
+@pytest.mark.parametrize("model", ["ur3", "ur5", "ur10", "ur3e", "ur5e", "ur10e", "ur16e"])
+def test_every_builtin_model_loads(tmp_path: Path, model: str) -> None:
+    assert model in BUILTIN_MODELS
+    text = replace_line(SETUP, 'model = "ur5"', f'model = "{model}"')
+    setup = load_setup(write(tmp_path, text))
+    assert setup.robot.name == model
+    assert setup.robot.dh is not None
+    np.testing.assert_array_equal(setup.robot.joint_in_parent, dh_model(model).joint_in_parent)
+
+
+def test_urdf_setup_loads_relative_to_the_toml(tmp_path: Path) -> None:
+    nominal = dh_model("ur5")
+    cell_dir = tmp_path / "cell"
+    cell_dir.mkdir()
+    (cell_dir / "arm.urdf").write_text(calibrated_urdf(nominal, np.zeros(6)), encoding="utf-8")
+    text = replace_line(SETUP, 'model = "ur5"', 'urdf = "arm.urdf"\ntip_frame = "tool0"')
+    setup = load_setup(write(cell_dir, text))
+    robot = setup.robot
+    assert robot.urdf_path == (cell_dir / "arm.urdf").resolve()
+    assert robot.tip_frame == "tool0"
+    assert robot.joint_names == nominal.joint_names
+    rng = np.random.default_rng(11)
+    q = rng.uniform(-np.pi, np.pi, (25, 6))
+    np.testing.assert_allclose(
+        chain_state(robot, q).flange2base, chain_state(nominal, q).flange2base, atol=1e-9
+    )
+    np.testing.assert_allclose(robot.lower, nominal.lower, atol=1e-9)
+    np.testing.assert_allclose(robot.upper, nominal.upper, atol=1e-9)
+
+
+def test_urdf_setup_with_unknown_tip_frame(tmp_path: Path) -> None:
+    (tmp_path / "arm.urdf").write_text(calibrated_urdf(dh_model("ur5"), np.zeros(6)))
+    text = replace_line(SETUP, 'model = "ur5"', 'urdf = "arm.urdf"\ntip_frame = "tool9"')
+    path = write(tmp_path, text)
+    with pytest.raises(SetupError) as info:
+        load_setup(path)
+    check_error(info, path, "tip frame 'tool9' not in the URDF", line_of(text, 'urdf = "arm.urdf"'))
+
+
+# ---------------------------------------------------------------------------
+# Contact samples.
+
+HEADER = "plane,q1,q2,q3,q4,q5,q6"
+ROW0 = "plate0,0.1,-1.2,1.0,-1.4,1.5,0.2"
+ROW1 = "plate1,-0.3,-1.0,1.2,-1.6,-1.5,0.4"
+
+
+@pytest.fixture
+def setup(tmp_path: Path):
+    return load_setup(write(tmp_path, SETUP))
+
+
+def write_csv(tmp_path: Path, lines: list[str]) -> Path:
+    path = tmp_path / "samples.csv"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+W = "fx,fy,fz,tx,ty,tz"
+WV = "1.0,2.0,-15.0,0.1,0.2,0.0"
+
+# (lines, problem fragment, 1-based line of the error or None)
+SAMPLES_CASES = {
+    "unknown column": ([HEADER + ",colour", ROW0 + ",red"], "unknown column 'colour'", 1),
+    "missing q column": (
+        ["plane,q1,q2,q3,q5,q6", "plate0,0.1,-1.2,1.0,1.5,0.2"],
+        "missing column 'q4'",
+        1,
+    ),
+    "missing plane column": (["q1,q2,q3,q4,q5,q6", "0,0,0,0,0,0"], "missing column 'plane'", 1),
+    "duplicate column": ([HEADER + ",q1", ROW0 + ",0.1"], "a column appears twice", 1),
+    "too few fields": ([HEADER, ROW0, ROW1, "plate0,0.1,0.2"], "3 fields, the header has 7", 4),
+    "too many fields after a blank line": (
+        [HEADER, ROW0, "", ROW1 + ",9.0"],
+        "8 fields, the header has 7",
+        4,
+    ),
+    "non-number": (
+        [HEADER, ROW0, "plate1,-0.3,abc,1.2,-1.6,-1.5,0.4"],
+        "q2='abc' is not a number",
+        3,
+    ),
+    "nan": ([HEADER, "plate1,-0.3,-1.0,nan,-1.6,-1.5,0.4", ROW0], "q3 is nan (must be finite)", 2),
+    "inf": ([HEADER, ROW0, ROW1, "plate0,inf,0,0,0,0,0"], "q1 is inf (must be finite)", 4),
+    "overflow to inf": ([HEADER, "plate0,0,0,0,0,0,1e999"], "q6 is 1e999 (must be finite)", 2),
+    "unknown plane": ([HEADER, ROW0, "plate9,0,0,0,0,0,0"], "unknown plane 'plate9'", 3),
+    "elbow outside limits": (
+        [HEADER, ROW0, ROW1, "plate0,0.0,-1.0,4.0,0.0,0.0,0.0"],
+        "q3=4 rad is outside the joint limits",
+        4,
+    ),
+    "base outside limits": ([HEADER, "plate0,-6.5,-1.0,1.0,0.0,0.0,0.0"], "q1=-6.5 rad", 2),
+    "partial wrench": (
+        [HEADER + ",fx,fy,fz", ROW0 + ",1,2,3"],
+        "give all six of fx,fy,fz,tx,ty,tz or none",
+        1,
+    ),
+    "wrench non-number": (
+        [f"{HEADER},{W}", f"{ROW0},{WV}", f"{ROW1},1,2,x,0,0,0"],
+        "fz='x' is not a number",
+        3,
+    ),
+    "bad time": ([HEADER + ",t", ROW0 + ",yesterday"], "t='yesterday' is not an ISO 8601 time", 2),
+    "naive time": (
+        [HEADER + ",t", ROW0 + ",2026-12-14T06:00:00Z", ROW1 + ",2026-12-14T06:01:00"],
+        "t='2026-12-14T06:01:00' has no time zone",
+        3,
+    ),
+    "empty file": ([], "empty file", 1),
+    "header only": ([HEADER], "no contact rows after the header", None),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SAMPLES_CASES))
+def test_bad_samples_name_file_line_and_problem(tmp_path: Path, setup, case: str) -> None:
+    lines, fragment, line = SAMPLES_CASES[case]
+    path = tmp_path / "samples.csv"
+    path.write_text("".join(each + "\n" for each in lines), encoding="utf-8")
+    with pytest.raises(SamplesError) as info:
+        load_samples(path, setup)
+    check_error(info, path, fragment, line)
+
+
+def test_elbow_limit_names_the_joint_and_model(tmp_path: Path, setup) -> None:
+    path = write_csv(tmp_path, [HEADER, "plate0,0.0,-1.0,4.0,0.0,0.0,0.0"])
+    with pytest.raises(SamplesError) as info:
+        load_samples(path, setup)
+    assert "q3=4" in info.value.problem
+    assert "ur5" in info.value.problem
+    # The same reading inside the limits of the other joints is accepted.
+    path = write_csv(tmp_path, [HEADER, "plate0,4.0,-1.0,3.0,4.0,-4.0,6.0"])
+    assert len(load_samples(path, setup)) == 1
+
+
+def test_missing_samples_file(tmp_path: Path, setup) -> None:
+    path = tmp_path / "none.csv"
+    with pytest.raises(SamplesError) as info:
+        load_samples(path, setup)
+    check_error(info, path, "cannot read", None)
+
+
+def test_samples_not_utf8_is_a_samples_error(tmp_path: Path, setup) -> None:
+    path = tmp_path / "samples.csv"
+    path.write_bytes((HEADER + "\n").encode() + b"plat\xe90,0,0,0,0,0,0\n")
+    with pytest.raises(SamplesError) as info:
+        load_samples(path, setup)
+    assert info.value.source == str(path)
+
+
+def test_header_with_spaces_and_column_order(tmp_path: Path, setup) -> None:
+    path = write_csv(
+        tmp_path, ["q6, q5, q4, q3, q2, q1, plane", "0.6,0.5,0.4,0.3,0.2,0.1,plate1", ""]
+    )
+    samples = load_samples(path, setup)
+    np.testing.assert_array_equal(samples.q_read, [[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]])
+    np.testing.assert_array_equal(samples.plate_index, [1])
+    assert samples.wrench is None
+    assert samples.times is None
+
+
+def random_samples(rng: np.random.Generator, n: int, *, wrench: bool, times: bool):
+    start = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
+    return ContactSamples(
+        plate_index=rng.integers(0, 2, n),
+        q_read=rng.uniform(-np.pi, np.pi, (n, 6)),
+        wrench=rng.normal(0.0, 10.0, (n, 6)) if wrench else None,
+        times=tuple(
+            start + timedelta(seconds=float(s))
+            for s in np.round(np.sort(rng.uniform(0, 3600, n)), 6)
+        )
+        if times
+        else None,
+    )
+
+
+@pytest.mark.parametrize(("wrench", "times"), [(True, True), (False, False), (True, False)])
+def test_write_then_load_round_trip(tmp_path: Path, setup, wrench: bool, times: bool) -> None:
+    original = random_samples(np.random.default_rng(5), 17, wrench=wrench, times=times)
+    path = tmp_path / "out.csv"
+    write_samples(path, original, setup)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.toml", "out.csv"]
+    loaded = load_samples(path, setup)
+    np.testing.assert_array_equal(loaded.plate_index, original.plate_index)
+    np.testing.assert_array_equal(loaded.q_read, original.q_read)
+    if wrench:
+        np.testing.assert_array_equal(loaded.wrench, original.wrench)
+    else:
+        assert loaded.wrench is None
+    if times:
+        assert loaded.times == original.times
+        assert all(t.utcoffset() == timedelta(0) for t in loaded.times)
+    else:
+        assert loaded.times is None
+
+
+def test_round_trip_of_times_in_another_zone(tmp_path: Path, setup) -> None:
+    cet = timezone(timedelta(hours=1))
+    stamp = datetime(2026, 12, 14, 7, 30, 15, 250000, tzinfo=cet)
+    original = ContactSamples(plate_index=np.array([0]), q_read=np.zeros((1, 6)), times=(stamp,))
+    path = tmp_path / "out.csv"
+    write_samples(path, original, setup)
+    (loaded,) = load_samples(path, setup).times
+    assert loaded == stamp
+    assert loaded.tzinfo == UTC
+    assert loaded.hour == 6
+
+
+def test_load_accepts_z_and_offsets(tmp_path: Path, setup) -> None:
+    path = write_csv(
+        tmp_path,
+        [HEADER + ",t", ROW0 + ",2026-12-14T06:00:00Z", ROW1 + ",2026-12-14T08:00:00+02:00"],
+    )
+    times = load_samples(path, setup).times
+    assert times == (datetime(2026, 12, 14, 6, tzinfo=UTC),) * 2
+
+
+def test_example_samples_load() -> None:
+    setup = load_setup(EXAMPLES / "cell.toml")
+    samples = load_samples(EXAMPLES / "samples.csv", setup)
+    assert len(samples) == 100
+    assert np.all(setup.robot.within_limits(samples.q_read))
