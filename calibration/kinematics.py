@@ -18,15 +18,44 @@ from calibration.robots import N_JOINTS, RobotModel
 
 @dataclass(frozen=True, eq=False)
 class ChainState:
-    """Frames along the chain for a batch of configurations (base frame, m)."""
+    """Frames along the chain for a batch of configurations (base frame, m).
 
-    flange2base: np.ndarray  # (n, 4, 4) flange pose in the base frame
-    axes: np.ndarray  # (n, 6, 3) joint axes in the base frame
-    origins: np.ndarray  # (n, 6, 3) a point on each joint axis, base frame [m]
+    Stored with the batch axis last (contiguous per component), which keeps
+    numpy's inner loops long; the properties give the usual batch-first views.
+    """
+
+    frames_last: np.ndarray  # (4, 4, n) flange pose in the base frame
+    axes_last: np.ndarray  # (6, 3, n) joint axes in the base frame
+    origins_last: np.ndarray  # (6, 3, n) a point on each joint axis [m]
+
+    @property
+    def flange2base(self) -> np.ndarray:
+        """Flange poses in the base frame, shape (n, 4, 4) [m]."""
+        return self.frames_last.transpose(2, 0, 1)
+
+    @property
+    def axes(self) -> np.ndarray:
+        """Joint axes in the base frame, shape (n, 6, 3)."""
+        return self.axes_last.transpose(2, 0, 1)
+
+    @property
+    def origins(self) -> np.ndarray:
+        """A point on each joint axis in the base frame, shape (n, 6, 3) [m]."""
+        return self.origins_last.transpose(2, 0, 1)
+
+    def point_last(self, point_in_flange: np.ndarray) -> np.ndarray:
+        """Return a flange-fixed point in the base frame, shape (3, n) [m]."""
+        frames = self.frames_last
+        return (
+            frames[:3, 3]
+            + frames[:3, 0] * point_in_flange[0]
+            + frames[:3, 1] * point_in_flange[1]
+            + frames[:3, 2] * point_in_flange[2]
+        )
 
     def point(self, point_in_flange: np.ndarray) -> np.ndarray:
         """Return a flange-fixed point in the base frame, shape (n, 3) [m]."""
-        return self.flange2base[:, :3, 3] + self.flange2base[:, :3, :3] @ point_in_flange
+        return self.point_last(np.asarray(point_in_flange, float)).T
 
 
 def check_joints(q: np.ndarray, name: str = "q") -> np.ndarray:
@@ -49,21 +78,21 @@ def chain_state(model: RobotModel, q: np.ndarray) -> ChainState:
     q = check_joints(q)
     n = q.shape[0]
     chain = model._z_chain
-    following = chain[1:]  # (6, 4, 4): placement after each joint
-    sin, cos = np.sin(q)[:, :, None], np.cos(q)[:, :, None]
-    # step[:, i] = Rz(q_i) @ following[i], built for all joints at once.
-    step = np.empty((n, N_JOINTS, 4, 4))
-    step[:, :, 0] = cos * following[:, 0] - sin * following[:, 1]
-    step[:, :, 1] = sin * following[:, 0] + cos * following[:, 1]
-    step[:, :, 2:] = following[:, 2:]
-    axes = np.empty((n, N_JOINTS, 3))
-    origins = np.empty((n, N_JOINTS, 3))
-    frame2base = np.broadcast_to(chain[0], (n, 4, 4))
+    sin, cos = np.sin(q.T), np.cos(q.T)
+    frames = np.ascontiguousarray(np.broadcast_to(chain[0][:, :, None], (4, 4, n)))
+    axes = np.empty((N_JOINTS, 3, n))
+    origins = np.empty((N_JOINTS, 3, n))
     for i in range(N_JOINTS):
-        axes[:, i] = frame2base[:, :3, 2]
-        origins[:, i] = frame2base[:, :3, 3]
-        frame2base = frame2base @ step[:, i]
-    return ChainState(flange2base=frame2base, axes=axes, origins=origins)
+        axes[i] = frames[:3, 2]
+        origins[i] = frames[:3, 3]
+        # frames @ Rz(q_i): only the first two columns mix.
+        turned = np.empty((4, 4, n))
+        turned[:, 0] = frames[:, 0] * cos[i] + frames[:, 1] * sin[i]
+        turned[:, 1] = frames[:, 1] * cos[i] - frames[:, 0] * sin[i]
+        turned[:, 2:] = frames[:, 2:]
+        # ... @ placement: for every row r, new[r] = placement.T @ turned[r] (BLAS, n long).
+        frames = np.matmul(chain[i + 1].T, turned)
+    return ChainState(frames_last=frames, axes_last=axes, origins_last=origins)
 
 
 def point_jacobian(state: ChainState, point_in_base: np.ndarray) -> np.ndarray:
@@ -110,18 +139,14 @@ def tcp_along_normals(
         Unit plane normal of each row's plate, base frame.
     """
     state = chain_state(model, q)
-    tcp = state.point(np.asarray(tcp_in_flange, float))
-    lever = tcp[:, None, :] - state.origins
+    tcp = state.point_last(np.asarray(tcp_in_flange, float))  # (3, n)
+    lever = tcp - state.origins_last  # (6, 3, n)
     # normal . (axis x lever) = axis . (lever x normal)
-    nx, ny, nz = normals[:, None, 0], normals[:, None, 1], normals[:, None, 2]
-    lx, ly, lz = lever[..., 0], lever[..., 1], lever[..., 2]
-    axes = state.axes
-    rows = (
-        axes[..., 0] * (ly * nz - lz * ny)
-        + axes[..., 1] * (lz * nx - lx * nz)
-        + axes[..., 2] * (lx * ny - ly * nx)
-    )
-    return tcp, rows
+    nx, ny, nz = normals.T
+    lx, ly, lz = lever[:, 0], lever[:, 1], lever[:, 2]
+    ax, ay, az = state.axes_last[:, 0], state.axes_last[:, 1], state.axes_last[:, 2]
+    rows = ax * (ly * nz - lz * ny) + ay * (lz * nx - lx * nz) + az * (lx * ny - ly * nx)
+    return tcp.T, rows.T
 
 
 def tcp_pose_jacobian(

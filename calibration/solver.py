@@ -152,15 +152,21 @@ def _scale(z: np.ndarray, known: bool) -> float:
     return max(MAD_TO_STD * float(np.median(np.abs(z))), MIN_SCALE)
 
 
-def _irls_step(jac, res, variance, known: bool, loss: str, iterations: int = 30):
-    """Return the robust (IRLS) step of the linearised problem ``res + jac dx``."""
+def _irls_step(jac, res, variance, known: bool, loss: str, iterations: int = 50):
+    """Return the robust (IRLS) step of the linearised problem ``res + jac dx``.
+
+    Stops when the step changes by less than ``1e-3`` of the least-squares
+    standard deviation of each parameter.
+    """
     sd = np.sqrt(variance)
-    delta = _weighted_step(jac, res, 1.0 / variance, 0.0)[0]
+    delta, std = _weighted_step(jac, res, 1.0 / variance, 0.0)
+    tolerance = np.maximum(1e-3 * std, 1e-12)
     for _ in range(iterations):
         z = (res + jac @ delta) / sd
         weights = _robust_weights(z / _scale(z, known), loss) / variance
-        new = _weighted_step(jac, res, weights, 0.0)[0]
-        if np.max(np.abs(new - delta)) < 1e-10:
+        jw = jac * weights[:, None]
+        new = np.linalg.solve(jac.T @ jw, -(jw.T @ res))
+        if np.all(np.abs(new - delta) < tolerance):
             return new
         delta = new
     return delta
@@ -242,6 +248,11 @@ def solve(
         delta = np.zeros(n_params)
         delta[keep] = _irls_step(jac[:, keep], res, variance, noise is not None, options.loss)
         inliers = _classify(res + jac @ delta, variance, noise is not None, options)
+        # Finish the linearised problem with plain weights on the inliers, so the
+        # Gauss-Newton loop below only has the curvature left to correct.
+        delta[keep] = _weighted_step(
+            jac[:, keep], res, np.where(inliers, 1.0 / variance, 0.0), 0.0
+        )[0]
         offsets, planes = problem.step(offsets, planes, delta)
         res, jac, tcp = problem.evaluate(offsets, planes)
         if noise is not None:
