@@ -446,7 +446,7 @@ ROW1 = "plate1,-0.3,-1.0,1.2,-1.6,-1.5,0.4"
 
 
 @pytest.fixture
-def setup(tmp_path: Path):
+def cell_setup(tmp_path: Path):
     return load_setup(write(tmp_path, SETUP))
 
 
@@ -512,46 +512,46 @@ SAMPLES_CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(SAMPLES_CASES))
-def test_bad_samples_name_file_line_and_problem(tmp_path: Path, setup, case: str) -> None:
+def test_bad_samples_name_file_line_and_problem(tmp_path: Path, cell_setup, case: str) -> None:
     lines, fragment, line = SAMPLES_CASES[case]
     path = tmp_path / "samples.csv"
     path.write_text("".join(each + "\n" for each in lines), encoding="utf-8")
     with pytest.raises(SamplesError) as info:
-        load_samples(path, setup)
+        load_samples(path, cell_setup)
     check_error(info, path, fragment, line)
 
 
-def test_elbow_limit_names_the_joint_and_model(tmp_path: Path, setup) -> None:
+def test_elbow_limit_names_the_joint_and_model(tmp_path: Path, cell_setup) -> None:
     path = write_csv(tmp_path, [HEADER, "plate0,0.0,-1.0,4.0,0.0,0.0,0.0"])
     with pytest.raises(SamplesError) as info:
-        load_samples(path, setup)
+        load_samples(path, cell_setup)
     assert "q3=4" in info.value.problem
     assert "ur5" in info.value.problem
     # The same reading inside the limits of the other joints is accepted.
     path = write_csv(tmp_path, [HEADER, "plate0,4.0,-1.0,3.0,4.0,-4.0,6.0"])
-    assert len(load_samples(path, setup)) == 1
+    assert len(load_samples(path, cell_setup)) == 1
 
 
-def test_missing_samples_file(tmp_path: Path, setup) -> None:
+def test_missing_samples_file(tmp_path: Path, cell_setup) -> None:
     path = tmp_path / "none.csv"
     with pytest.raises(SamplesError) as info:
-        load_samples(path, setup)
+        load_samples(path, cell_setup)
     check_error(info, path, "cannot read", None)
 
 
-def test_samples_not_utf8_is_a_samples_error(tmp_path: Path, setup) -> None:
+def test_samples_not_utf8_is_a_samples_error(tmp_path: Path, cell_setup) -> None:
     path = tmp_path / "samples.csv"
     path.write_bytes((HEADER + "\n").encode() + b"plat\xe90,0,0,0,0,0,0\n")
     with pytest.raises(SamplesError) as info:
-        load_samples(path, setup)
+        load_samples(path, cell_setup)
     assert info.value.source == str(path)
 
 
-def test_header_with_spaces_and_column_order(tmp_path: Path, setup) -> None:
+def test_header_with_spaces_and_column_order(tmp_path: Path, cell_setup) -> None:
     path = write_csv(
         tmp_path, ["q6, q5, q4, q3, q2, q1, plane", "0.6,0.5,0.4,0.3,0.2,0.1,plate1", ""]
     )
-    samples = load_samples(path, setup)
+    samples = load_samples(path, cell_setup)
     np.testing.assert_array_equal(samples.q_read, [[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]])
     np.testing.assert_array_equal(samples.plate_index, [1])
     assert samples.wrench is None
@@ -574,12 +574,12 @@ def random_samples(rng: np.random.Generator, n: int, *, wrench: bool, times: boo
 
 
 @pytest.mark.parametrize(("wrench", "times"), [(True, True), (False, False), (True, False)])
-def test_write_then_load_round_trip(tmp_path: Path, setup, wrench: bool, times: bool) -> None:
+def test_write_then_load_round_trip(tmp_path: Path, cell_setup, wrench: bool, times: bool) -> None:
     original = random_samples(np.random.default_rng(5), 17, wrench=wrench, times=times)
     path = tmp_path / "out.csv"
-    write_samples(path, original, setup)
+    write_samples(path, original, cell_setup)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.toml", "out.csv"]
-    loaded = load_samples(path, setup)
+    loaded = load_samples(path, cell_setup)
     np.testing.assert_array_equal(loaded.plate_index, original.plate_index)
     np.testing.assert_array_equal(loaded.q_read, original.q_read)
     if wrench:
@@ -593,24 +593,24 @@ def test_write_then_load_round_trip(tmp_path: Path, setup, wrench: bool, times: 
         assert loaded.times is None
 
 
-def test_round_trip_of_times_in_another_zone(tmp_path: Path, setup) -> None:
+def test_round_trip_of_times_in_another_zone(tmp_path: Path, cell_setup) -> None:
     cet = timezone(timedelta(hours=1))
     stamp = datetime(2026, 12, 14, 7, 30, 15, 250000, tzinfo=cet)
     original = ContactSamples(plate_index=np.array([0]), q_read=np.zeros((1, 6)), times=(stamp,))
     path = tmp_path / "out.csv"
-    write_samples(path, original, setup)
-    (loaded,) = load_samples(path, setup).times
+    write_samples(path, original, cell_setup)
+    (loaded,) = load_samples(path, cell_setup).times
     assert loaded == stamp
     assert loaded.tzinfo == UTC
     assert loaded.hour == 6
 
 
-def test_load_accepts_z_and_offsets(tmp_path: Path, setup) -> None:
+def test_load_accepts_z_and_offsets(tmp_path: Path, cell_setup) -> None:
     path = write_csv(
         tmp_path,
         [HEADER + ",t", ROW0 + ",2026-12-14T06:00:00Z", ROW1 + ",2026-12-14T08:00:00+02:00"],
     )
-    times = load_samples(path, setup).times
+    times = load_samples(path, cell_setup).times
     assert times == (datetime(2026, 12, 14, 6, tzinfo=UTC),) * 2
 
 
