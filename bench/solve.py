@@ -67,12 +67,19 @@ def median_ms(func, repeats):
 def main():
     setup = load_setup(SETUP)
     noise = NoiseModel.uniform(5e-4, 1e-3)
-    print(f"{'contacts':>8} {'zerocal ms':>11} {'baseline ms':>12} {'speed-up':>9} "
-          f"{'max |diff| rad':>15}")
+    print(
+        f"{'contacts':>8} {'zerocal ms':>11} {'baseline ms':>12} {'speed-up':>9} "
+        f"{'max |diff| rad':>15}"
+    )
     for n in (100, 300, 1000):
-        samples, _ = synthesize(setup, n, TRUE, np.random.default_rng(n), q_noise=5e-4,
-                                p_noise=1e-3)
-        ours = solve(setup, samples, noise=noise, )
+        samples, _ = synthesize(
+            setup, n, TRUE, np.random.default_rng(n), q_noise=5e-4, p_noise=1e-3
+        )
+        ours = solve(
+            setup,
+            samples,
+            noise=noise,
+        )
         ref = baseline(setup, samples)
         # Same estimator up to the weights: the unweighted robust solve should agree closely.
         diff = np.max(np.abs(solve(setup, samples).offsets - ref))

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from calibration.errors import InputError
 from calibration.robots import N_JOINTS, RobotModel
 
 
@@ -85,8 +86,10 @@ def _patched_urdf(urdf_path: Path, robot: RobotModel, offsets: np.ndarray) -> st
         element = joints[name]
         axis_el = element.find("axis")
         axis = np.array(
-            [float(v) for v in (axis_el.get("xyz", "1 0 0") if axis_el is not None
-                                else "1 0 0").split()]
+            [
+                float(v)
+                for v in (axis_el.get("xyz", "1 0 0") if axis_el is not None else "1 0 0").split()
+            ]
         )
         placement = _read_origin(element)
         placement[:3, :3] = placement[:3, :3] @ _rotation(axis / np.linalg.norm(axis), offsets[i])
@@ -115,5 +118,9 @@ def write_atomic(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file, so no half file is left."""
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(path, f"cannot write: {exc.strerror}") from exc

@@ -168,9 +168,7 @@ def explain(
         est = ", ".join(setup.plates[k].name for k in used if k in estimated_planes)
         known = [setup.plates[k].name for k in used if k not in estimated_planes]
         blind = (
-            f"; the known plates ({', '.join(known)}) have normals along its axis"
-            if known
-            else ""
+            f"; the known plates ({', '.join(known)}) have normals along its axis" if known else ""
         )
         return (
             f"{label}: the plates that could see it have estimated poses ({est}), and turning "

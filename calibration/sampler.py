@@ -100,8 +100,11 @@ def _clear_of_plates(setup: CellSetup, q: np.ndarray) -> np.ndarray:
     ok = np.ones(len(q), dtype=bool)
     for plate in setup.plates:
         u, v = plate.axes()
-        for points, clearance in ((origins, ARM_CLEARANCE), (mids, ARM_CLEARANCE),
-                                  (flange[:, None], FLANGE_CLEARANCE)):
+        for points, clearance in (
+            (origins, ARM_CLEARANCE),
+            (mids, ARM_CLEARANCE),
+            (flange[:, None], FLANGE_CLEARANCE),
+        ):
             rel = points - plate.point
             over = (np.abs(rel @ u) < plate.size[0] / 2 + clearance) & (
                 np.abs(rel @ v) < plate.size[1] / 2 + clearance
@@ -177,14 +180,17 @@ def sample_contact_poses(
         uv = [setup.plates[j].axes() for j in k]
         sizes = np.array([setup.plates[j].size for j in k]) - 2 * radius
         su, sv = rng.uniform(-0.5, 0.5, (2, len(idx))) * sizes.T
-        surface = points + su[:, None] * np.array([a for a, _ in uv]) + sv[:, None] * np.array(
-            [b for _, b in uv]
+        surface = (
+            points
+            + su[:, None] * np.array([a for a, _ in uv])
+            + sv[:, None] * np.array([b for _, b in uv])
         )
         target = surface + (radius + offsets_along[idx])[:, None] * normals
         rot = _random_flange_rotations(-normals, np.radians(cone_deg), rng)
         reps = seeds_per_target
-        seeds = rng.uniform(np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi),
-                            (len(idx) * reps, 6))
+        seeds = rng.uniform(
+            np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi), (len(idx) * reps, 6)
+        )
         q, ok = solve_ik(setup, np.repeat(target, reps, 0), np.repeat(rot, reps, 0), seeds)
         ok &= robot.within_limits(q) & _clear_of_plates(setup, q)
         _, _, jac = tcp_pose_jacobian(robot, q, setup.probe.tcp_in_flange)

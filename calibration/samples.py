@@ -94,7 +94,12 @@ def load_samples(path: str | Path, setup: CellSetup) -> ContactSamples:
     except OSError as exc:
         raise SamplesError(path, f"cannot read: {exc.strerror}") from exc
     with handle:
-        rows = list(csv.reader(handle))
+        try:
+            rows = list(csv.reader(handle))
+        except UnicodeDecodeError as exc:
+            raise SamplesError(path, f"not UTF-8 text (byte {exc.start})") from exc
+        except csv.Error as exc:
+            raise SamplesError(path, f"not a valid CSV file: {exc}") from exc
     if not rows:
         raise SamplesError(path, "empty file: a header line is needed", 1)
     header = [h.strip() for h in rows[0]]
@@ -120,7 +125,9 @@ def load_samples(path: str | Path, setup: CellSetup) -> ContactSamples:
             raise SamplesError(path, f"{len(row)} fields, the header has {len(header)}", line)
         plane = row[col["plane"]].strip()
         if plane not in names:
-            raise SamplesError(path, f"unknown plane {plane!r} (setup has {', '.join(names)})", line)
+            raise SamplesError(
+                path, f"unknown plane {plane!r} (setup has {', '.join(names)})", line
+            )
         plate_index.append(names.index(plane))
         q = np.array([_number(row[col[c]], c, path, line) for c in JOINT_COLUMNS])
         outside = np.flatnonzero((q < robot.lower) | (q > robot.upper))
@@ -166,7 +173,11 @@ def write_samples(path: str | Path, samples: ContactSamples, setup: CellSetup) -
     if samples.times is not None:
         header.append("t")
     tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as handle:
+    try:
+        handle = tmp.open("w", newline="", encoding="utf-8")
+    except OSError as exc:
+        raise SamplesError(path, f"cannot write: {exc.strerror}") from exc
+    with handle:
         writer = csv.writer(handle)
         writer.writerow(header)
         for i in range(len(samples)):

@@ -90,52 +90,94 @@ class CellSetup:
         return tuple(p.name for p in self.plates)
 
 
-def _line_of(text: str, pattern: str, occurrence: int = 0) -> int | None:
-    hits = [i + 1 for i, line in enumerate(text.splitlines()) if re.search(pattern, line)]
-    return hits[occurrence] if occurrence < len(hits) else None
+_HEADER = re.compile(r"^\s*\[(\[)?\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]")
 
 
 class _Reader:
-    """Validates one table of the TOML with errors that name the file and line."""
+    """Validates the parsed TOML with errors that name the file and line.
+
+    ``table`` names where a key lives: ``""`` for the top level, ``"robot"``,
+    ``"probe"``, or ``("planes", i)`` for the i-th plate; a key is looked up
+    only inside that table's lines.
+    """
 
     def __init__(self, path: str, text: str) -> None:
         self.path = path
-        self.text = text
+        self.lines = text.splitlines()
+        self.ranges: dict[object, tuple[int, int]] = {}
+        headers: list[tuple[int, object]] = []
+        counts: dict[str, int] = {}
+        for number, line in enumerate(self.lines, start=1):
+            match = _HEADER.match(line)
+            if match:
+                name = match.group(2).strip()
+                if match.group(1):  # an array of tables: [[planes]]
+                    index = counts.get(name, 0)
+                    counts[name] = index + 1
+                    headers.append((number, (name, index)))
+                else:
+                    headers.append((number, name))
+        first = headers[0][0] if headers else len(self.lines) + 1
+        self.ranges[""] = (1, first)
+        for i, (number, key) in enumerate(headers):
+            stop = headers[i + 1][0] if i + 1 < len(headers) else len(self.lines) + 1
+            self.ranges[key] = (number, stop)
 
-    def fail(self, problem: str, pattern: str | None = None, occurrence: int = 0) -> SetupError:
-        line = _line_of(self.text, pattern, occurrence) if pattern else None
-        return SetupError(self.path, problem, line)
+    def line(self, table: object, key: str | None = None) -> int | None:
+        """Return the line of ``key`` in ``table`` (of the table header without a key)."""
+        if table not in self.ranges:
+            # A section given as a plain value (robot = 5): find its assignment.
+            name = table[0] if isinstance(table, tuple) else str(table)
+            key, table = name, ""
+        start, stop = self.ranges[table]
+        if key is None:
+            return start if table != "" else None
+        pattern = re.compile(rf"^\s*[\"']?{re.escape(key)}[\"']?\s*=")
+        for number in range(start, stop):
+            if pattern.match(self.lines[number - 1]):
+                return number
+        header = re.compile(rf"^\s*\[+\s*{re.escape(key)}\s*\]")
+        for number, text in enumerate(self.lines, start=1):
+            if table == "" and header.match(text):
+                return number
+        return start if table != "" else None
 
-    def keys(self, table: dict[str, Any], allowed: set[str], where: str, occ: int = 0) -> None:
+    def fail(self, problem: str, table: object = "", key: str | None = None) -> SetupError:
+        return SetupError(self.path, problem, self.line(table, key))
+
+    def table(self, value: Any, table: object, where: str) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.fail(f"{where} must be a table, got {type(value).__name__}", table)
+        return value
+
+    def keys(self, table: dict[str, Any], allowed: set[str], where: str, at: object) -> None:
         unknown = sorted(set(table) - allowed)
         if unknown:
             raise self.fail(
                 f"unknown key {unknown[0]!r} in {where} (allowed: {', '.join(sorted(allowed))})",
-                rf"^\s*{re.escape(unknown[0])}\s*=",
-                occ,
+                at,
+                unknown[0],
             )
 
-    def vector(self, table: dict[str, Any], key: str, size: int, where: str, occ: int = 0):
+    def vector(self, table: dict[str, Any], key: str, size: int, where: str, at: object):
         value = table.get(key)
-        pattern = rf"^\s*{re.escape(key)}\s*="
         if value is None:
-            raise self.fail(f"{where} needs {key!r}", None)
+            raise self.fail(f"{where} needs {key!r}", at)
         if not isinstance(value, list) or len(value) != size:
-            raise self.fail(f"{where}.{key} must be a list of {size} numbers", pattern, occ)
+            raise self.fail(f"{where}.{key} must be a list of {size} numbers", at, key)
         if not all(isinstance(x, int | float) and not isinstance(x, bool) for x in value):
-            raise self.fail(f"{where}.{key} must hold numbers only", pattern, occ)
+            raise self.fail(f"{where}.{key} must hold numbers only", at, key)
         array = np.array(value, dtype=float)
         if not np.all(np.isfinite(array)):
-            raise self.fail(f"{where}.{key} holds a NaN or infinite value", pattern, occ)
+            raise self.fail(f"{where}.{key} holds a NaN or infinite value", at, key)
         return array
 
-    def number(self, table: dict[str, Any], key: str, where: str) -> float:
+    def number(self, table: dict[str, Any], key: str, where: str, at: object) -> float:
         value = table.get(key)
-        pattern = rf"^\s*{re.escape(key)}\s*="
         if not isinstance(value, int | float) or isinstance(value, bool):
-            raise self.fail(f"{where}.{key} must be a number", pattern)
+            raise self.fail(f"{where}.{key} must be a number", at, key)
         if not math.isfinite(value):
-            raise self.fail(f"{where}.{key} is NaN or infinite", pattern)
+            raise self.fail(f"{where}.{key} is NaN or infinite", at, key)
         return float(value)
 
 
@@ -152,6 +194,8 @@ def load_setup(path: str | Path) -> CellSetup:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SetupError(path, f"cannot read: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise SetupError(path, f"not UTF-8 text (byte {exc.start})") from exc
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -164,64 +208,64 @@ def parse_setup(
 ) -> CellSetup:
     """Return the cell setup from an already parsed TOML document."""
     reader = _Reader(source, text)
-    reader.keys(doc, {"robot", "probe", "planes"}, "the setup")
+    reader.keys(doc, {"robot", "probe", "planes"}, "the setup", "")
     for section in ("robot", "probe", "planes"):
         if section not in doc:
             raise reader.fail(f"missing [{section}] section")
-    robot = _parse_robot(reader, doc["robot"], base_dir or Path("."))
-    probe_doc = doc["probe"]
-    reader.keys(probe_doc, {"tcp", "radius"}, "[probe]")
-    tcp = reader.vector(probe_doc, "tcp", 3, "probe")
-    radius = reader.number(probe_doc, "radius", "probe")
+    robot = _parse_robot(reader, reader.table(doc["robot"], "robot", "[robot]"), base_dir)
+    probe_doc = reader.table(doc["probe"], "probe", "[probe]")
+    reader.keys(probe_doc, {"tcp", "radius"}, "[probe]", "probe")
+    tcp = reader.vector(probe_doc, "tcp", 3, "probe", "probe")
+    radius = reader.number(probe_doc, "radius", "probe", "probe")
     if not 0.0 < radius < 0.1:
-        raise reader.fail(f"probe.radius must be in (0, 0.1) m, got {radius}", r"^\s*radius\s*=")
+        raise reader.fail(f"probe.radius must be in (0, 0.1) m, got {radius}", "probe", "radius")
     planes = doc["planes"]
     if not isinstance(planes, list) or not planes:
-        raise reader.fail("[[planes]] must list at least one plate", r"planes")
+        raise reader.fail("[[planes]] must list at least one plate", ("planes", 0))
     plates = tuple(_parse_plate(reader, p, i) for i, p in enumerate(planes))
     names = [p.name for p in plates]
     for i, name in enumerate(names):
         if name in names[:i]:
-            raise reader.fail(f"plate name {name!r} is used twice", rf"name\s*=\s*\"{name}\"", 1)
+            raise reader.fail(f"plate name {name!r} is used twice", ("planes", i), "name")
     return CellSetup(robot=robot, probe=Probe(tcp, radius), plates=plates, source=source)
 
 
-def _parse_robot(reader: _Reader, table: dict[str, Any], base_dir: Path) -> RobotModel:
-    reader.keys(table, {"model", "urdf", "tip_frame"}, "[robot]")
+def _parse_robot(reader: _Reader, table: dict[str, Any], base_dir: Path | None) -> RobotModel:
+    reader.keys(table, {"model", "urdf", "tip_frame"}, "[robot]", "robot")
     if ("model" in table) == ("urdf" in table):
-        raise reader.fail("[robot] needs exactly one of 'model' or 'urdf'", r"^\s*\[robot\]")
+        raise reader.fail("[robot] needs exactly one of 'model' or 'urdf'", "robot")
     try:
         if "model" in table:
             return dh_model(str(table["model"]))
         urdf = Path(str(table["urdf"]))
         if not urdf.is_absolute():
-            urdf = base_dir / urdf
+            urdf = (base_dir or Path(".")) / urdf
         return from_urdf(urdf, str(table.get("tip_frame", "tool0")))
     except ModelError as exc:
         key = "model" if "model" in table else "urdf"
-        raise reader.fail(exc.problem, rf"^\s*{key}\s*=") from exc
+        raise reader.fail(f"{exc.source}: {exc.problem}", "robot", key) from exc
 
 
 def _parse_plate(reader: _Reader, table: Any, index: int) -> Plate:
     where = f"planes[{index}]"
-    if not isinstance(table, dict):
-        raise reader.fail(f"{where} must be a table")
-    reader.keys(table, {"name", "point", "normal", "size", "estimate"}, where, index)
+    at = ("planes", index)
+    table = reader.table(table, at, where)
+    reader.keys(table, {"name", "point", "normal", "size", "estimate"}, where, at)
     name = table.get("name")
     if not isinstance(name, str) or not name.strip() or "," in name:
-        raise reader.fail(f"{where}.name must be a non-empty string without commas", r"\[\[planes")
-    point = reader.vector(table, "point", 3, where, index)
-    normal = reader.vector(table, "normal", 3, where, index)
+        raise reader.fail(f"{where}.name must be a non-empty string without commas", at, "name")
+    point = reader.vector(table, "point", 3, where, at)
+    normal = reader.vector(table, "normal", 3, where, at)
     length = float(np.linalg.norm(normal))
     if length < 1e-9:
-        raise reader.fail(f"{where}.normal has zero length", r"^\s*normal\s*=", index)
+        raise reader.fail(f"{where}.normal has zero length", at, "normal")
     size = DEFAULT_PLATE_SIZE
     if "size" in table:
-        extent = reader.vector(table, "size", 2, where)
+        extent = reader.vector(table, "size", 2, where, at)
         if np.any(extent <= 0):
-            raise reader.fail(f"{where}.size must be positive", r"^\s*size\s*=")
+            raise reader.fail(f"{where}.size must be positive", at, "size")
         size = (float(extent[0]), float(extent[1]))
     estimate = table.get("estimate", False)
     if not isinstance(estimate, bool):
-        raise reader.fail(f"{where}.estimate must be true or false", r"^\s*estimate\s*=")
+        raise reader.fail(f"{where}.estimate must be true or false", at, "estimate")
     return Plate(name=name, point=point, normal=normal / length, size=size, estimate=estimate)

@@ -87,8 +87,11 @@ class PlaneEstimate:
             "residual_rms_m": self.residual_rms_m,
         }
         if self.std is not None:
-            out["std"] = {"tilt_u_rad": self.std[0], "tilt_v_rad": self.std[1],
-                          "height_m": self.std[2]}
+            out["std"] = {
+                "tilt_u_rad": self.std[0],
+                "tilt_v_rad": self.std[1],
+                "height_m": self.std[2],
+            }
         return out
 
 
@@ -120,8 +123,10 @@ class CalibrationResult:
         """Return the ARCHITECTURE.md solve object."""
         return {
             "offsets": self.offsets.tolist(),
-            "std": [None if not ok else float(s) for ok, s in zip(self.identifiable, self.std,
-                                                                  strict=True)],
+            "std": [
+                None if not ok else float(s)
+                for ok, s in zip(self.identifiable, self.std, strict=True)
+            ],
             "identifiable": self.identifiable.tolist(),
             "min_singular_value": self.observability.o3,
             "condition_number": self.observability.condition_number,
@@ -311,7 +316,7 @@ def solve(
     if not np.all(free):
         state = chain_state(setup.robot, samples.q_read + offsets)
         reasons = tuple(
-            explain(j, setup, samples.plate_index, state.axes, state.origins, tcp, estimated)
+            explain(int(j), setup, samples.plate_index, state.axes, state.origins, tcp, estimated)
             for j in np.flatnonzero(~free)
         )
     return CalibrationResult(

@@ -39,10 +39,18 @@ def _parser() -> argparse.ArgumentParser:
     solve.add_argument("--json", action="store_true", help="print one JSON object")
     solve.add_argument("--q-noise", type=float, help="joint-reading noise [rad]")
     solve.add_argument("--p-noise", type=float, help="contact-height noise [m]")
-    solve.add_argument("--noise", choices=("uniform", "gauss"), default="uniform",
-                       help="noise levels are half-widths (uniform) or std (gauss)")
-    solve.add_argument("--prior-offsets", type=_six_floats, metavar="O1,...,O6",
-                       help="start value and value kept for unidentifiable offsets [rad]")
+    solve.add_argument(
+        "--noise",
+        choices=("uniform", "gauss"),
+        default="uniform",
+        help="noise levels are half-widths (uniform) or std (gauss)",
+    )
+    solve.add_argument(
+        "--prior-offsets",
+        type=_six_floats,
+        metavar="O1,...,O6",
+        help="start value and value kept for unidentifiable offsets [rad]",
+    )
     solve.add_argument("--loss", choices=("cauchy", "huber", "linear"), default="cauchy")
     solve.add_argument("--export-urdf", type=Path, help="write the calibrated URDF here")
     solve.add_argument("--export-json", type=Path, help="write the offsets JSON here")
@@ -50,8 +58,13 @@ def _parser() -> argparse.ArgumentParser:
     synth = sub.add_parser("synth", help="write synthetic contacts with known offsets")
     synth.add_argument("setup", type=Path)
     synth.add_argument("--n", type=int, default=100, help="number of contacts")
-    synth.add_argument("--offsets", type=_six_floats, default=np.zeros(6),
-                       metavar="O1,...,O6", help="true offsets [rad]")
+    synth.add_argument(
+        "--offsets",
+        type=_six_floats,
+        default=np.zeros(6),
+        metavar="O1,...,O6",
+        help="true offsets [rad]",
+    )
     synth.add_argument("--q-noise", type=float, default=0.0, help="joint-reading noise [rad]")
     synth.add_argument("--p-noise", type=float, default=0.0, help="contact-height noise [m]")
     synth.add_argument("--noise", choices=("uniform", "gauss"), default="uniform")

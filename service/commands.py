@@ -12,8 +12,8 @@ from typing import Literal
 import numpy as np
 
 from calibration.export import calibrated_urdf, offsets_json, write_atomic
-from calibration.samples import ContactSamples, load_samples, write_samples
 from calibration.sampler import synthesize
+from calibration.samples import ContactSamples, load_samples, write_samples
 from calibration.setup import CellSetup, load_setup
 from calibration.solver import CalibrationResult, NoiseModel, SolveOptions, solve
 

@@ -63,12 +63,17 @@ def test_kernel_matches_pinocchio_on_a_urdf_with_mixed_axes(tmp_path):
     # The oracle is Pinocchio's own URDF model; a TCP frame is added on tool0.
     tool = pm.frames[pm.getFrameId("tool0")]
     pm.addFrame(
-        pin.Frame("tcp", tool.parentJoint, tool.placement * pin.SE3(np.eye(3), TCP),
-                  pin.FrameType.OP_FRAME)
+        pin.Frame(
+            "tcp",
+            tool.parentJoint,
+            tool.placement * pin.SE3(np.eye(3), TCP),
+            pin.FrameType.OP_FRAME,
+        )
     )
     q = np.random.default_rng(3).uniform(-2.5, 2.5, (20, 6))
     p, rot, jac6 = tcp_pose_jacobian(model, q, TCP)
-    p_ref, _, jac_ref = _oracle(model, q, TCP, pin_model=pm)
+    p_ref, rot_ref, jac_ref = _oracle(model, q, TCP, pin_model=pm)
+    np.testing.assert_allclose(rot, rot_ref, atol=1e-10)
     np.testing.assert_allclose(p, p_ref, atol=1e-10)
     np.testing.assert_allclose(jac6, jac_ref, atol=1e-10)
 
@@ -129,6 +134,8 @@ def _mixed_axis_urdf() -> str:
         f'<limit lower="-3.14" upper="3.14" effort="10" velocity="1"/></joint>'
         for i, (n, xyz, rpy, axis) in enumerate(joints)
     )
-    tool = ('<joint name="flange" type="fixed"><parent link="l6"/><child link="tool0"/>'
-            '<origin xyz="0.02 0 0.05" rpy="0 -1.5707963 0"/></joint>')
+    tool = (
+        '<joint name="flange" type="fixed"><parent link="l6"/><child link="tool0"/>'
+        '<origin xyz="0.02 0 0.05" rpy="0 -1.5707963 0"/></joint>'
+    )
     return f'<?xml version="1.0"?><robot name="mixed">{links}{body}{tool}</robot>'

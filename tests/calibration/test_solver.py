@@ -8,13 +8,13 @@ from cells import HORIZONTAL_AXIAL, THREE_PLATES, TILTED_OFF_AXIS, cell
 
 from calibration.errors import InsufficientSamples, PoorObservability
 from calibration.problem import Planes, Problem
-from calibration.samples import ContactSamples
 from calibration.sampler import (
     contacts_from_poses,
     lift_off_planes,
     sample_contact_poses,
     synthesize,
 )
+from calibration.samples import ContactSamples
 from calibration.solver import NoiseModel, SolveOptions, solve
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
@@ -32,7 +32,9 @@ def test_residual_jacobian_matches_finite_differences_including_plane_parameters
     for col in range(problem.n_params):
         step = np.zeros(problem.n_params)
         step[col] = h
-        plus = problem.evaluate(*problem.step(offsets, planes, step), )[0]
+        plus = problem.evaluate(
+            *problem.step(offsets, planes, step),
+        )[0]
         minus = problem.evaluate(*problem.step(offsets, planes, -step))[0]
         np.testing.assert_allclose(jac[:, col], (plus - minus) / (2 * h), atol=1e-7, err_msg=col)
 
@@ -48,8 +50,14 @@ def test_residual_jacobian_matches_finite_differences_including_plane_parameters
         (TILTED_OFF_AXIS, {"plate0": {"estimate": True}}, [False, *ALL[1:]]),
         (HORIZONTAL_AXIAL, {"table": {"estimate": True}}, [False, True, True, True, True, False]),
     ],
-    ids=["tilted-offaxis", "horizontal-axial", "three-plates", "three-one-estimated",
-         "tilted-estimated", "horizontal-estimated"],
+    ids=[
+        "tilted-offaxis",
+        "horizontal-axial",
+        "three-plates",
+        "three-one-estimated",
+        "tilted-estimated",
+        "horizontal-estimated",
+    ],
 )
 def test_exact_data_recovers_every_identifiable_offset(text, overrides, expected):
     setup = cell(text, **overrides)
@@ -66,8 +74,9 @@ def test_exact_data_recovers_every_identifiable_offset(text, overrides, expected
     # Holding joint 1 at 0 instead of its true offset turns the estimated plates
     # about the base z axis by minus that offset (the gauge); otherwise they are exact.
     turn = 0.0 if free[0] else -TRUE[0]
-    about_z = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0],
-                        [0, 0, 1]])
+    about_z = np.array(
+        [[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]]
+    )
     for plane in result.planes:
         if plane.estimated:
             truth = setup.plates[setup.plate_index(plane.name)]
@@ -148,8 +157,9 @@ def test_shuffling_the_rows_changes_nothing():
 
 def test_weights_from_the_noise_model_give_unit_variance_scale():
     setup = cell(TILTED_OFF_AXIS)
-    samples, _ = synthesize(setup, 200, TRUE, np.random.default_rng(8), q_noise=5e-4,
-                            p_noise=1e-3, noise="gauss")
+    samples, _ = synthesize(
+        setup, 200, TRUE, np.random.default_rng(8), q_noise=5e-4, p_noise=1e-3, noise="gauss"
+    )
     result = solve(setup, samples, noise=NoiseModel(5e-4, 1e-3))
     # sigma_scale^2 is chi^2 / dof with ~194 dof: within 4 of its std (sqrt(2/194)).
     assert abs(result.sigma_scale**2 - 1.0) < 4 * np.sqrt(2 / 194)

@@ -36,8 +36,7 @@ def trials():
         assert result.identifiable.all() and result.converged
         estimates.append(result.offsets)
         stds.append(result.std)
-    predicted, _ = predicted_covariance(setup, poses.q, poses.plate_index, noise.q_std,
-                                        noise.p_std)
+    predicted, _ = predicted_covariance(setup, poses.q, poses.plate_index, noise.q_std, noise.p_std)
     return np.array(estimates), np.array(stds), predicted
 
 
