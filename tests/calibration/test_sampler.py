@@ -1,0 +1,88 @@
+"""The contact-pose sampler: on the plane, in the cone, in the limits, clear, diverse."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from cells import THREE_PLATES, TILTED_OFF_AXIS, cell
+
+from calibration.errors import IKFailed
+from calibration.kinematics import chain_state
+from calibration.sampler import contacts_from_poses, sample_contact_poses
+
+CONE_DEG = 25.0
+
+
+@pytest.fixture(scope="module")
+def three_plate_poses():
+    setup = cell(THREE_PLATES)
+    return setup, sample_contact_poses(setup, 90, np.random.default_rng(21), cone_deg=CONE_DEG)
+
+
+def test_probe_centres_lie_on_the_calibration_planes(three_plate_poses):
+    setup, poses = three_plate_poses
+    state = chain_state(setup.robot, poses.q)
+    tcp = state.point(setup.probe.tcp_in_flange)
+    for i, k in enumerate(poses.plate_index):
+        plate = setup.plates[k]
+        height = plate.normal @ tcp[i] - plate.plane_height(setup.probe.radius)
+        assert abs(height) < 1e-10
+        u, v = plate.axes()
+        rel = tcp[i] - plate.point
+        assert abs(rel @ u) <= plate.size[0] / 2 and abs(rel @ v) <= plate.size[1] / 2
+    np.testing.assert_allclose(tcp, poses.tcp, atol=1e-10)
+
+
+def test_tool_axis_stays_in_the_cone_and_joints_in_their_limits(three_plate_poses):
+    setup, poses = three_plate_poses
+    tool_axis = chain_state(setup.robot, poses.q).flange2base[:, :3, 2]
+    angle = np.degrees(np.arccos(np.clip(np.sum(tool_axis * poses.approach, axis=1), -1, 1)))
+    assert np.all(angle <= CONE_DEG + 1e-6)
+    assert np.all(setup.robot.within_limits(poses.q))
+
+
+def test_plates_are_used_evenly(three_plate_poses):
+    _, poses = three_plate_poses
+    assert np.bincount(poses.plate_index).tolist() == [30, 30, 30]
+
+
+def test_several_arm_branches_occur(three_plate_poses):
+    _, poses = three_plate_poses
+    elbow = np.sign(np.sin(poses.q[:, 2]))
+    wrist = np.sign(np.sin(poses.q[:, 4]))
+    branches = {(int(e), int(w)) for e, w in zip(elbow, wrist, strict=True)}
+    assert len(branches) >= 3
+
+
+def test_no_arm_point_reaches_into_a_plate(three_plate_poses):
+    setup, poses = three_plate_poses
+    origins = chain_state(setup.robot, poses.q).origins
+    for plate in setup.plates:
+        u, v = plate.axes()
+        rel = origins - plate.point
+        over = (np.abs(rel @ u) < plate.size[0] / 2) & (np.abs(rel @ v) < plate.size[1] / 2)
+        assert not np.any(over & (rel @ plate.normal < 0.05))
+
+
+def test_same_seed_same_poses_other_seed_other_poses():
+    setup = cell(TILTED_OFF_AXIS)
+    a = sample_contact_poses(setup, 10, np.random.default_rng(5))
+    b = sample_contact_poses(setup, 10, np.random.default_rng(5))
+    c = sample_contact_poses(setup, 10, np.random.default_rng(6))
+    np.testing.assert_array_equal(a.q, b.q)
+    assert not np.allclose(a.q, c.q)
+
+
+def test_noise_follows_the_papers_model():
+    setup = cell(TILTED_OFF_AXIS)
+    poses = sample_contact_poses(setup, 200, np.random.default_rng(1))
+    true = np.array([0.01, -0.01, 0.0, 0.0, 0.0, 0.0])
+    samples = contacts_from_poses(setup, poses, true, np.random.default_rng(2), q_noise=1e-3)
+    deviation = samples.q_read - (poses.q - true)
+    assert np.all(np.abs(deviation) <= 1e-3) and np.std(deviation) > 0.5e-3
+
+
+def test_an_unreachable_plate_is_a_clear_error():
+    setup = cell(TILTED_OFF_AXIS, plate0={"point": [3.0, 0.0, 0.1]})
+    with pytest.raises(IKFailed, match="contact poses reachable"):
+        sample_contact_poses(setup, 5, np.random.default_rng(0), max_rounds=2)
