@@ -74,21 +74,27 @@ def solve_ik(
     """
     robot, tcp = setup.robot, setup.probe.tcp_in_flange
     q = q_seed.copy()
-    for _ in range(iterations):
-        pos, rot, jac = tcp_pose_jacobian(robot, q, tcp)
-        err = np.concatenate([tcp_target - pos, _orientation_error(rot, flange_rot_target)], 1)
+    error = np.full(len(q), np.inf)
+    active = np.arange(len(q))  # rows still iterating: neither converged nor given up
+    for iteration in range(iterations):
+        pos, rot, jac = tcp_pose_jacobian(robot, q[active], tcp)
+        err = np.concatenate(
+            [tcp_target[active] - pos, _orientation_error(rot, flange_rot_target[active])], 1
+        )
         norm = np.max(np.abs(err), axis=1)
-        if np.all(norm < IK_TOLERANCE):
+        error[active] = norm
+        # Converged rows stop; after 30 iterations so do rows still far off (a bad seed).
+        going = (norm >= IK_TOLERANCE) & ((iteration < 30) | (norm < 1e-3))
+        if not np.any(going):
             break
+        active, err, jac, norm = active[going], err[going], jac[going], norm[going]
         damping = np.minimum(norm, 1e-2)[:, None, None] ** 2
         jjt = jac @ jac.transpose(0, 2, 1) + damping * np.eye(6)
         step = (jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, err[..., None]))[..., 0]
         # Limit the step so that a far seed cannot spin a joint many turns.
-        q = q + np.clip(step, -0.5, 0.5)
-    pos, rot, _ = tcp_pose_jacobian(robot, q, tcp)
-    err = np.concatenate([tcp_target - pos, _orientation_error(rot, flange_rot_target)], 1)
+        q[active] += np.clip(step, -0.5, 0.5)
     q = (q + np.pi) % (2 * np.pi) - np.pi
-    return q, np.max(np.abs(err), axis=1) < 1e-10
+    return q, error < 1e-10
 
 
 def _clear_of_plates(setup: CellSetup, q: np.ndarray) -> np.ndarray:

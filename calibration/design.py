@@ -1,0 +1,252 @@
+"""Choose the contact poses: optimal experiment design over a candidate pool.
+
+Lind (2012) probes random poses and notes that the error falls as the minimum
+singular value rises. Here the poses are chosen to make the identification as
+good as possible for a given number of contacts: greedy selection, then
+exchange refinement (Fedorov/DETMAX style: swap a chosen pose for a candidate
+while the criterion improves), on the Fisher information of the
+identifiable offsets (estimated plate parameters are nuisance parameters).
+
+Criteria (on the information matrix ``M = sum_i w_i r_i r_i^T`` with
+``w_i = 1 / variance_i`` from the noise model):
+
+- ``A``: minimise the trace of the offset covariance (the mean squared error);
+- ``D``: maximise ``log det M`` (Hollerbach and Wampler's O1);
+- ``E``: maximise the smallest eigenvalue of the offset information (O3, the
+  paper's measure).
+
+Candidates are put in a canonical order first, so that the selection does not
+depend on the order they arrive in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from calibration.observability import free_offsets
+from calibration.problem import N_OFFSETS, Planes, Problem
+from calibration.sampler import ContactPoses
+from calibration.samples import ContactSamples
+from calibration.setup import CellSetup
+
+Criterion = Literal["A", "D", "E"]
+RIDGE = 1e-9  # relative regulariser so that the greedy start is defined
+SCREEN = 64  # E-criterion: candidates ranked exactly after a first-order screen
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """Chosen poses and what they are predicted to achieve.
+
+    Attributes
+    ----------
+    poses : ContactPoses
+        The chosen poses, in visiting order.
+    chosen : ndarray, shape (n_chosen,), int
+        Their indices into the candidate pool, in visiting order.
+    covariance : ndarray, shape (6, 6)
+        Predicted offset covariance [rad^2] (zero for unidentifiable offsets).
+    identifiable : ndarray, shape (6,), bool
+    criterion : str
+    transit_rad : float
+        Sum over the tour of the largest joint move between consecutive poses [rad].
+    """
+
+    poses: ContactPoses
+    chosen: np.ndarray
+    covariance: np.ndarray
+    identifiable: np.ndarray
+    criterion: str
+    transit_rad: float
+
+    @property
+    def std(self) -> np.ndarray:
+        """Predicted std per offset [rad]; NaN where not identifiable."""
+        return np.where(self.identifiable, np.sqrt(np.diag(self.covariance)), np.nan)
+
+    @property
+    def rms_error(self) -> float:
+        """Predicted RMS error of the identifiable offsets [rad]."""
+        return float(np.sqrt(np.trace(self.covariance) / max(int(self.identifiable.sum()), 1)))
+
+
+def information_rows(
+    setup: CellSetup, poses: ContactPoses, q_std: float, p_std: float
+) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """Return each pose's Jacobian row (n, n_params), weight (n,) and the estimated plates.
+
+    The rows are evaluated at the nominal model (offsets 0), where the design
+    has to be made before any contact is known.
+    """
+    samples = ContactSamples(plate_index=poses.plate_index, q_read=poses.q)
+    used = set(poses.plate_index.tolist())
+    estimated = tuple(k for k, p in enumerate(setup.plates) if p.estimate and k in used)
+    problem = Problem(setup, samples, estimated)
+    _, jac, _ = problem.evaluate(np.zeros(N_OFFSETS), Planes.from_setup(setup))
+    rows = jac[:, :N_OFFSETS]
+    weights = 1.0 / (p_std**2 + q_std**2 * np.einsum("ij,ij->i", rows, rows))
+    return jac, weights, estimated
+
+
+def _score(info: np.ndarray, n_off: int, criterion: str) -> float:
+    """Return the criterion of an information matrix; larger is better."""
+    if criterion == "D":
+        sign, logdet = np.linalg.slogdet(info)
+        return float(logdet) if sign > 0 else -np.inf
+    cov = np.linalg.inv(info)[:n_off, :n_off]
+    if criterion == "A":
+        return -float(np.trace(cov))
+    return float(1.0 / np.linalg.eigvalsh(cov)[-1])  # smallest eigenvalue of the information
+
+
+def _gains(
+    info_inv: np.ndarray, x: np.ndarray, w: np.ndarray, n_off: int, criterion: str
+) -> np.ndarray:
+    """Return the criterion gain of adding each candidate row of ``x`` (m, p)."""
+    y = x @ info_inv  # (m, p)
+    leverage = np.einsum("ij,ij->i", y, x)
+    if criterion == "D":
+        return np.log1p(w * leverage)
+    if criterion == "A":
+        return w * np.einsum("ij,ij->i", y[:, :n_off], y[:, :n_off]) / (1.0 + w * leverage)
+    # E: the largest covariance eigenvalue falls, to first order, by the update's
+    # share along its eigenvector u; screen with that, then rank the best
+    # SCREEN exactly (smallest information eigenvalue after the rank-one update).
+    shrink = w / (1.0 + w * leverage)
+    _, vectors = np.linalg.eigh(info_inv[:n_off, :n_off])
+    first_order = shrink * (y[:, :n_off] @ vectors[:, -1]) ** 2
+    top = np.argsort(-first_order, kind="stable")[:SCREEN]
+    y_off = y[top, :n_off]
+    cov = info_inv[None, :n_off, :n_off] - shrink[top, None, None] * (
+        y_off[:, :, None] * y_off[:, None]
+    )
+    gains = np.full(len(x), -np.inf)
+    gains[top] = 1.0 / np.linalg.eigvalsh(cov)[:, -1]
+    return gains
+
+
+def _canonical_order(x: np.ndarray) -> np.ndarray:
+    """Return an order of the rows that depends only on their values."""
+    return np.lexsort(np.round(x, 12).T[::-1])
+
+
+def select(
+    setup: CellSetup,
+    candidates: ContactPoses,
+    n: int,
+    *,
+    criterion: Criterion = "A",
+    q_std: float = 0.0005 / np.sqrt(3),
+    p_std: float = 0.001 / np.sqrt(3),
+    exchange_passes: int = 3,
+) -> Design:
+    """Return ``n`` poses chosen from ``candidates`` by optimal design, in visiting order.
+
+    Parameters
+    ----------
+    candidates : ContactPoses
+        The pool (reachable, collision-free), e.g. from ``sample_contact_poses``.
+    n : int
+        Number of contacts to choose.
+    q_std, p_std : float
+        Noise model for the weights [rad], [m]; the default is the paper's
+        realistic uniform noise (+-0.0005 rad, +-0.001 m).
+    """
+    if criterion not in ("A", "D", "E"):
+        raise ValueError(f"criterion must be 'A', 'D' or 'E', got {criterion!r}")
+    jac, weights, estimated = information_rows(setup, candidates, q_std, p_std)
+    if not 1 <= n <= len(candidates):
+        raise ValueError(f"n must be in [1, {len(candidates)}] (the pool size), got {n}")
+    free = free_offsets(jac * np.sqrt(weights)[:, None], estimated, setup)
+    keep = np.concatenate([np.flatnonzero(free), np.arange(N_OFFSETS, jac.shape[1])])
+    n_off = int(free.sum())
+    order = _canonical_order(candidates.q)
+    x, w = jac[order][:, keep], weights[order]
+    p = x.shape[1]
+    if n < p:
+        raise ValueError(f"n must be at least {p} (the number of unknowns), got {n}")
+    ridge = RIDGE * float(np.max(np.einsum("ij,ij->i", x, x) * w)) * np.eye(p)
+
+    chosen: list[int] = []
+    info = ridge.copy()
+    for _ in range(n):
+        gains = _gains(np.linalg.inv(info), x, w, n_off, criterion)
+        gains[chosen] = -np.inf
+        best = int(np.argmax(gains))
+        chosen.append(best)
+        info += w[best] * np.outer(x[best], x[best])
+
+    for _ in range(exchange_passes):
+        improved = False
+        for slot in range(n):
+            out = chosen[slot]
+            reduced = info - w[out] * np.outer(x[out], x[out])
+            gains = _gains(np.linalg.inv(reduced), x, w, n_off, criterion)
+            gains[chosen] = -np.inf
+            best = int(np.argmax(gains))
+            trial = reduced + w[best] * np.outer(x[best], x[best])
+            before, after = _score(info, n_off, criterion), _score(trial, n_off, criterion)
+            if after > before + 1e-9 * abs(before):
+                chosen[slot] = best
+                info = trial
+                improved = True
+        if not improved:
+            break
+
+    sel = np.array(chosen)
+    exact = (x[sel] * w[sel][:, None]).T @ x[sel]  # the chosen information, no ridge
+    cov = np.zeros((N_OFFSETS, N_OFFSETS))
+    free_idx = np.flatnonzero(free)
+    cov[np.ix_(free_idx, free_idx)] = np.linalg.inv(exact)[:n_off, :n_off]
+    picked = order[sel]
+    tour, transit = visiting_order(candidates.q[picked])
+    picked = picked[tour]
+    poses = ContactPoses(
+        plate_index=candidates.plate_index[picked],
+        q=candidates.q[picked],
+        tcp=candidates.tcp[picked],
+        approach=candidates.approach[picked],
+    )
+    return Design(poses, picked, cov, free, criterion, transit)
+
+
+def visiting_order(q: np.ndarray) -> tuple[np.ndarray, float]:
+    """Return a short tour through the poses (n, 6) and its length.
+
+    The cost of a move is its largest joint change [rad] (joints move together,
+    so the slowest sets the time). Nearest neighbour from the first pose in
+    canonical order, then 2-opt until no reversal shortens the tour.
+    """
+    n = len(q)
+    if n <= 2:
+        return np.arange(n), float(np.max(np.abs(q[-1] - q[0]))) if n == 2 else 0.0
+    dist = np.max(np.abs(q[:, None] - q[None]), axis=2)
+    start = int(_canonical_order(q)[0])
+    tour = [start]
+    left = set(range(n)) - {start}
+    while left:
+        here = tour[-1]
+        nxt = min(left, key=lambda j: (dist[here, j], j))
+        tour.append(nxt)
+        left.remove(nxt)
+    path = np.array(tour)
+    for _ in range(100 * n):
+        best_gain, best_ij = 1e-12, None
+        for i in range(1, n - 1):
+            a, b = path[i - 1], path[i]
+            c = path[i + 1 :]  # candidates for the end j of the reversed run
+            d = np.append(path[i + 2 :], -1)
+            after = np.where(d >= 0, dist[b, np.maximum(d, 0)], 0.0)
+            before = np.where(d >= 0, dist[c, np.maximum(d, 0)], 0.0)
+            gain = dist[a, b] + before - dist[a, c] - after
+            k = int(np.argmax(gain))
+            if gain[k] > best_gain:
+                best_gain, best_ij = float(gain[k]), (i, i + 1 + k)
+        if best_ij is None:
+            break
+        i, j = best_ij
+        path[i : j + 1] = path[i : j + 1][::-1]
+    return path, float(np.sum(dist[path[:-1], path[1:]]))
