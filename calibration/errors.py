@@ -104,15 +104,15 @@ class EarlyContact(ProbingError):
 
 
 class UnconfirmedContact(ProbingError):
-    """The force crossed the threshold but did not persist once the arm stopped (a spike)."""
+    """A second touch did not find the surface where the first one did (a force spike)."""
 
-    def __init__(self, pose_index: int, peak_force: float, held_force: float) -> None:
+    def __init__(self, pose_index: int, peak_force: float, moved: float | None) -> None:
         self.peak_force = peak_force
-        self.held_force = held_force
+        self.moved = moved
+        again = "found nothing" if moved is None else f"was {moved * 1e3:.3f} mm away"
         super().__init__(
             pose_index,
-            f"force peaked at {peak_force:.1f} N but only {held_force:.2f} N remained "
-            "after the stop: a spike, not a contact",
+            f"force reached {peak_force:.1f} N but a second touch {again}: a spike, not a contact",
         )
 
 

@@ -1,0 +1,490 @@
+"""Touching the plates: the ``Robot`` protocol and the contact-probing procedure.
+
+A robot is reached only through :class:`Robot`, implemented by the MuJoCo
+emulator (:mod:`sim.emulator`) and by the UR driver (:mod:`service.drivers.ur`).
+:func:`probe_contacts` drives any of them through planned contact poses and
+returns the recorded contacts; it never turns a doubtful touch into a sample.
+
+Per pose (all heights are the probe centre's signed distance from the
+*expected* calibration plane in the nominal model at ``q_read + offsets``):
+
+1. transit: retract along the current plate's normal to ``clearance``, move
+   in joint space to the next pose's clearance configuration, then to its
+   stand-off (``standoff`` above the expected plane, same orientation as the
+   planned contact);
+2. tare the force sensor, approach fast in free space to a little above where
+   the surface is predicted, tare again, then approach slowly until the force
+   crosses the threshold, travelling at most ``tolerance`` past the expected
+   plane (the nominal model is off by the unknown offsets: millimetres);
+3. confirm the touch: back off ``confirm_backoff`` and touch again slowly; a
+   surface is met again where it was, a spike of the force signal is not;
+4. check it: not more than ``tolerance`` before the expected surface, force
+   within ``max_force_angle`` of the plate normal; record the second touch
+   (the joint readings of the sensor sample that crossed the threshold);
+   retract.
+
+The surface is predicted from the contacts already made
+(:class:`calibration.probing_plan.SurfacePredictor`), which narrows the slow
+window from ``tolerance`` to about a millimetre after a few contacts and keeps
+a run short. Poses are visited in a greedy short-transit order unless
+``reorder`` is off.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from calibration.errors import (
+    ContactNotDetected,
+    EarlyContact,
+    ProbingError,
+    RobotConnectionLost,
+    RobotError,
+    UnconfirmedContact,
+    ZerocalError,
+)
+from calibration.kinematics import check_joints, tcp_pose_jacobian
+from calibration.probing_plan import SurfacePredictor, joint_tour, standoff_joints
+from calibration.samples import ContactSamples
+from calibration.setup import CellSetup
+
+
+class RobotState(enum.Enum):
+    """What the robot's controller says about itself."""
+
+    READY = "ready"
+    PROTECTIVE_STOP = "protective_stop"
+    EMERGENCY_STOP = "emergency_stop"
+    DISCONNECTED = "disconnected"
+    FAULT = "fault"
+
+
+@dataclass(frozen=True, eq=False)
+class ContactReading:
+    """How a guarded approach ended.
+
+    Attributes
+    ----------
+    contacted : bool
+        True when the force crossed the threshold before the travel ran out.
+    q_read : ndarray, shape (6,)
+        Joint readings [rad] of the sensor sample that crossed the threshold
+        (the last sample when there was no contact).
+    wrench : ndarray, shape (6,)
+        Force on the tool from its surroundings [N] and torque about the TCP
+        [N m] of that sample, base frame, after the last tare.
+    t : float
+        Robot clock of that sample [s].
+    travel : float
+        Commanded travel along the direction when the move stopped [m].
+    max_force : float
+        Largest force magnitude seen during the move [N].
+    """
+
+    contacted: bool
+    q_read: np.ndarray
+    wrench: np.ndarray
+    t: float
+    travel: float
+    max_force: float
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """A 6-joint arm with a wrist force-torque sensor, as the probing procedure needs it.
+
+    Every motion is blocking. Arrays are in SI units, base frame; joint values
+    are readings (``q_read``), never model angles. Motions raise
+    :class:`~calibration.errors.ProtectiveStop` when the safety system stops
+    the arm and :class:`~calibration.errors.RobotConnectionLost` when the link
+    drops.
+    """
+
+    def state(self) -> RobotState:
+        """Return the controller's state (ready, protective stop, disconnected ...)."""
+        ...
+
+    def time(self) -> float:
+        """Return the robot clock [s]."""
+        ...
+
+    def read_joints(self) -> np.ndarray:
+        """Return the joint readings, shape (6,) [rad]."""
+        ...
+
+    def read_wrench(self) -> np.ndarray:
+        """Return force on the tool [N] and torque about the TCP [N m], shape (6,), base frame."""
+        ...
+
+    def tare(self) -> None:
+        """Zero the force-torque sensor at the current load (the probe's weight)."""
+        ...
+
+    def move_joints(self, q_read: np.ndarray, *, speed: float, acceleration: float) -> None:
+        """Move in joint space to the readings ``q_read`` (6,) [rad], [rad/s], [rad/s^2]."""
+        ...
+
+    def approach(
+        self, direction: np.ndarray, *, speed: float, force_threshold: float, max_travel: float
+    ) -> ContactReading:
+        """Move the TCP straight along ``direction`` (3,) until the force crosses the threshold.
+
+        Keeps the orientation; ``speed`` [m/s], ``force_threshold`` [N],
+        ``max_travel`` [m]. Stops at the contact and stays there.
+        """
+        ...
+
+    def retract(self, offset_in_base: np.ndarray, *, speed: float) -> None:
+        """Move the TCP straight by ``offset_in_base`` (3,) [m], keeping the orientation."""
+        ...
+
+    def stop(self) -> None:
+        """Stop any motion and hold the current position."""
+        ...
+
+    def unlock_protective_stop(self) -> None:
+        """Clear a protective stop so that the arm can move again."""
+        ...
+
+    def reconnect(self) -> None:
+        """Re-establish the link to the controller; raise ``RobotConnectionLost`` if it fails."""
+        ...
+
+
+class ContactPlan(Protocol):
+    """Planned contacts, e.g. :class:`calibration.sampler.ContactPoses`."""
+
+    plate_index: np.ndarray  # (n_poses,) int
+    q: np.ndarray  # (n_poses, 6) model angles with the TCP on the calibration plane [rad]
+    approach: np.ndarray  # (n_poses, 3) unit approach direction (-normal), base frame
+
+
+@dataclass(frozen=True)
+class ProbingConfig:
+    """Distances [m], speeds [m/s, rad/s], forces [N] and angles [rad] of the procedure."""
+
+    standoff: float = 0.015
+    clearance: float = 0.05
+    tolerance: float = 0.006
+    slow_window: float = 0.0015
+    fast_speed: float = 0.025
+    slow_speed: float = 0.002
+    force_threshold: float = 5.0
+    max_force_angle: float = np.radians(30.0)
+    confirm_backoff: float = 0.0003
+    confirm_tolerance: float = 0.0001
+    transit_speed: float = 1.5
+    transit_acceleration: float = 2.5
+    linear_speed: float = 0.25
+    window_sigmas: float = 4.0
+    prior_offset_std: float = 0.005
+    prior_plate_std: float = 0.005
+    height_noise_std: float = 1e-4
+    reorder: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0 < self.slow_window < self.tolerance < self.standoff < self.clearance:
+            raise ValueError(
+                "need 0 < slow_window < tolerance < standoff < clearance, got "
+                f"{self.slow_window}, {self.tolerance}, {self.standoff}, {self.clearance}"
+            )
+        if min(self.fast_speed, self.slow_speed, self.force_threshold, self.linear_speed) <= 0:
+            raise ValueError("speeds and the force threshold must be positive")
+
+
+@dataclass(frozen=True)
+class ProbingProgress:
+    """One finished pose, for a progress callback."""
+
+    pose_index: int
+    n_poses: int
+    recorded: int
+    failed: int
+    cell_time: float  # [s] robot time spent on this pose
+
+
+@dataclass(frozen=True)
+class PoseFailure:
+    """A planned pose that produced no sample, and why."""
+
+    pose_index: int
+    error: ZerocalError
+
+
+@dataclass(frozen=True, eq=False)
+class ProbingResult:
+    """Contacts recorded by :func:`probe_contacts`.
+
+    Attributes
+    ----------
+    pose_index : ndarray, shape (n_contacts,), int
+        The planned pose each contact came from.
+    plate_index : ndarray, shape (n_contacts,), int
+    q_read : ndarray, shape (n_contacts, 6)
+        Joint readings of the sensor sample that crossed the threshold [rad].
+    wrench : ndarray, shape (n_contacts, 6)
+        Force on the tool [N] and torque about the TCP [N m] at that sample,
+        flange frame (rotated with the nominal model at ``q_read + offsets``).
+    t : ndarray, shape (n_contacts,)
+        Robot clock of each contact [s].
+    height : ndarray, shape (n_contacts,)
+        Contact height above the expected calibration plane in the nominal
+        model [m]: the model error the calibration will remove.
+    cell_time : ndarray, shape (n_attempted,)
+        Robot time per attempted pose: transit, approach and retract [s].
+    failures : tuple of PoseFailure
+    aborted : ZerocalError or None
+        The robot error that ended the run early, if any.
+    """
+
+    pose_index: np.ndarray
+    plate_index: np.ndarray
+    q_read: np.ndarray
+    wrench: np.ndarray
+    t: np.ndarray
+    height: np.ndarray
+    cell_time: np.ndarray
+    failures: tuple[PoseFailure, ...] = field(default=())
+    aborted: ZerocalError | None = None
+
+    def __len__(self) -> int:
+        return len(self.pose_index)
+
+    def to_samples(self, time_origin: datetime | None = None) -> ContactSamples:
+        """Return the contacts as :class:`ContactSamples`; times from ``time_origin`` (UTC)."""
+        times = None
+        if time_origin is not None:
+            times = tuple(time_origin + timedelta(seconds=float(s)) for s in self.t)
+        return ContactSamples(
+            plate_index=self.plate_index.copy(),
+            q_read=self.q_read.copy(),
+            wrench=self.wrench.copy(),
+            times=times,
+        )
+
+
+class _Run:
+    """One probing run: the robot, the plan, and what has been recorded so far."""
+
+    def __init__(
+        self,
+        robot: Robot,
+        setup: CellSetup,
+        plan: ContactPlan,
+        offsets: np.ndarray,
+        config: ProbingConfig,
+    ) -> None:
+        self.robot, self.setup, self.plan, self.config = robot, setup, plan, config
+        self.offsets = offsets
+        self.plate: int | None = None  # the plate the probe was last near
+        self.predictor = SurfacePredictor(
+            setup, config.prior_offset_std, config.prior_plate_std, config.height_noise_std
+        )
+
+    def height(self, q_read: np.ndarray, plate: int) -> float:
+        """Return the TCP's height above the expected plane of ``plate`` [m]."""
+        p = self.setup.plates[plate]
+        tcp, _, _ = tcp_pose_jacobian(
+            self.setup.robot, (q_read + self.offsets)[None], self.setup.probe.tcp_in_flange
+        )
+        return float(p.normal @ tcp[0] - p.plane_height(self.setup.probe.radius))
+
+    def retract_to_clearance(self) -> None:
+        """Back away along the last plate's normal until the TCP is at ``clearance``."""
+        if self.plate is None:
+            return
+        height = self.height(self.robot.read_joints(), self.plate)
+        if height < self.config.clearance:
+            normal = self.setup.plates[self.plate].normal
+            self.robot.retract(
+                normal * (self.config.clearance - height), speed=self.config.linear_speed
+            )
+
+    def probe(
+        self, k: int, q_clear: np.ndarray, q_stand: np.ndarray
+    ) -> tuple[ContactReading, float]:
+        """Touch planned pose ``k``; return the contact reading and its height [m]."""
+        robot, cfg = self.robot, self.config
+        plate = int(self.plan.plate_index[k])
+        direction = np.asarray(self.plan.approach[k], dtype=float)
+        normal = self.setup.plates[plate].normal
+        self.retract_to_clearance()
+        move = {"speed": cfg.transit_speed, "acceleration": cfg.transit_acceleration}
+        robot.move_joints(q_clear - self.offsets, **move)
+        self.plate = plate
+        robot.move_joints(q_stand - self.offsets, **move)
+        start = self.height(robot.read_joints(), plate)
+        centre, spread = self.predictor.predict(self.plan.q[k], plate)
+        window = min(cfg.window_sigmas * spread, cfg.tolerance) + cfg.slow_window
+        slow_from = min(centre + window, start)
+        touch = None
+        if start - slow_from > 1e-4:
+            touch = self.touch(direction, cfg.fast_speed, start - slow_from)
+            touch = touch if touch.contacted else None
+        if touch is None:
+            here = self.height(robot.read_joints(), plate)
+            touch = self.touch(direction, cfg.slow_speed, here + cfg.tolerance)
+            if not touch.contacted:
+                raise ContactNotDetected(k, touch.max_force, start + cfg.tolerance)
+        # Touch again slowly from just above: a surface is met where it was, a
+        # spike of the force signal is not. The second touch is the sample.
+        first = self.height(touch.q_read, plate)
+        robot.retract(normal * cfg.confirm_backoff, speed=cfg.slow_speed * 5)
+        again = self.touch(direction, cfg.slow_speed, 2 * cfg.confirm_backoff)
+        second = self.height(again.q_read, plate) if again.contacted else None
+        if second is None or abs(second - first) > cfg.confirm_tolerance:
+            moved = None if second is None else abs(second - first)
+            raise UnconfirmedContact(k, touch.max_force, moved)
+        self.check(k, again, normal, second)
+        return again, second
+
+    def touch(self, direction: np.ndarray, speed: float, travel: float) -> ContactReading:
+        """Tare, then approach along ``direction`` at ``speed`` for at most ``travel``."""
+        self.robot.tare()
+        return self.robot.approach(
+            direction,
+            speed=speed,
+            force_threshold=self.config.force_threshold,
+            max_travel=travel,
+        )
+
+    def check(self, k: int, reading: ContactReading, normal: np.ndarray, height: float) -> None:
+        """Raise ``EarlyContact`` when a confirmed touch is not the plate."""
+        cfg = self.config
+        force = reading.wrench[:3]
+        magnitude = float(np.linalg.norm(force))
+        angle = float(np.arccos(np.clip(force @ normal / max(magnitude, 1e-12), -1.0, 1.0)))
+        if height > cfg.tolerance:
+            raise EarlyContact(k, height, angle, "contact far before the expected surface")
+        if angle > cfg.max_force_angle:
+            raise EarlyContact(k, height, angle, "contact force not along the plate normal")
+
+    def recover(self) -> None:
+        """After a robot error: clear it if possible and retract; never raise."""
+        try:
+            state = self.robot.state()
+            if state is RobotState.DISCONNECTED:
+                self.robot.reconnect()
+            elif state is RobotState.PROTECTIVE_STOP:
+                self.robot.unlock_protective_stop()
+            if self.robot.state() is RobotState.READY:
+                self.retract_to_clearance()
+        except ZerocalError:
+            # The run is already aborted with the first error; a second one
+            # (e.g. the reconnect failing) leaves the arm where it is.
+            self.plate = None
+
+
+def probe_contacts(
+    robot: Robot,
+    setup: CellSetup,
+    plan: ContactPlan,
+    *,
+    offsets: np.ndarray | None = None,
+    config: ProbingConfig | None = None,
+    progress: Callable[[ProbingProgress], None] | None = None,
+) -> ProbingResult:
+    """Return the contacts made by driving ``robot`` through the planned poses.
+
+    Parameters
+    ----------
+    plan : ContactPlan
+        ``plate_index`` (n_poses,), ``q`` (n_poses, 6) model angles at contact
+        [rad], ``approach`` (n_poses, 3): e.g. from
+        :func:`calibration.sampler.sample_contact_poses`.
+    offsets : ndarray, shape (6,), optional
+        Current offset estimate [rad]; the plan's model angles are commanded
+        as readings ``q - offsets``. Zero by default.
+    progress : callable, optional
+        Called with a :class:`ProbingProgress` after every pose.
+
+    A pose whose touch is missing, early, off the normal or unconfirmed is
+    skipped (a :class:`PoseFailure`); a robot error (protective stop,
+    connection loss, unstable emulation) ends the run after clearing it and
+    retracting where possible, reported in ``aborted``. Neither yields a sample.
+    """
+    cfg = config or ProbingConfig()
+    offsets = np.zeros(6) if offsets is None else np.asarray(offsets, dtype=float)
+    if offsets.shape != (6,):
+        raise ValueError(f"offsets must have shape (6,), got {offsets.shape}")
+    q_plan = check_joints(plan.q, "plan.q")
+    n = len(q_plan)
+    plate_index = np.asarray(plan.plate_index)
+    approach = np.asarray(plan.approach, dtype=float)
+    if plate_index.shape != (n,) or approach.shape != (n, 3):
+        raise ValueError(f"plan needs plate_index ({n},) and approach ({n}, 3)")
+    if n and not (0 <= plate_index.min() and plate_index.max() < len(setup.plates)):
+        raise ValueError("plan.plate_index refers to a plate the setup does not have")
+    q_clear = standoff_joints(setup, q_plan, approach, cfg.clearance) if n else q_plan
+    q_stand = standoff_joints(setup, q_plan, approach, cfg.standoff) if n else q_plan
+    run = _Run(robot, setup, plan, offsets, cfg)
+    rows: list[tuple[int, int, ContactReading, float]] = []
+    failures: list[PoseFailure] = []
+    cell_time: list[float] = []
+    aborted: ZerocalError | None = None
+    order = np.arange(n)
+    if cfg.reorder and n:
+        order = joint_tour(robot.read_joints() + offsets, q_clear)
+    for k in (int(i) for i in order):
+        begin = robot.time()
+        try:
+            reading, height = run.probe(k, q_clear[k], q_stand[k])
+            rows.append((k, int(plate_index[k]), reading, height))
+            run.predictor.add(reading.q_read + offsets, int(plate_index[k]), height)
+            run.retract_to_clearance()
+        except ProbingError as exc:
+            failures.append(PoseFailure(k, exc))
+            try:
+                run.retract_to_clearance()
+            except RobotError as robot_exc:
+                aborted = robot_exc
+        except RobotError as exc:
+            aborted = exc
+        if aborted is not None:
+            failures.append(PoseFailure(k, aborted))
+            run.recover()
+        try:
+            cell_time.append(robot.time() - begin)
+        except RobotConnectionLost:
+            cell_time.append(float("nan"))
+        if progress is not None:
+            progress(ProbingProgress(k, n, len(rows), len(failures), cell_time[-1]))
+        if aborted is not None:
+            break
+    return _result(setup, rows, offsets, cell_time, failures, aborted)
+
+
+def _result(
+    setup: CellSetup,
+    rows: list[tuple[int, int, ContactReading, float]],
+    offsets: np.ndarray,
+    cell_time: list[float],
+    failures: list[PoseFailure],
+    aborted: ZerocalError | None,
+) -> ProbingResult:
+    """Return the frozen result; wrenches rotated into the flange frame."""
+    q_read = np.array([r.q_read for _, _, r, _ in rows]).reshape(-1, 6)
+    wrench_base = np.array([r.wrench for _, _, r, _ in rows]).reshape(-1, 6)
+    wrench = np.empty_like(wrench_base)
+    if len(rows):
+        _, rot, _ = tcp_pose_jacobian(setup.robot, q_read + offsets, setup.probe.tcp_in_flange)
+        # base -> flange: R^T v, row-wise
+        wrench[:, :3] = np.einsum("nji,nj->ni", rot, wrench_base[:, :3])
+        wrench[:, 3:] = np.einsum("nji,nj->ni", rot, wrench_base[:, 3:])
+    return ProbingResult(
+        pose_index=np.array([k for k, _, _, _ in rows], dtype=int),
+        plate_index=np.array([plate for _, plate, _, _ in rows], dtype=int),
+        q_read=q_read,
+        wrench=wrench,
+        t=np.array([r.t for _, _, r, _ in rows], dtype=float),
+        height=np.array([h for _, _, _, h in rows], dtype=float),
+        cell_time=np.array(cell_time, dtype=float),
+        failures=tuple(failures),
+        aborted=aborted,
+    )
