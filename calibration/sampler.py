@@ -306,3 +306,16 @@ def synthesize(
         setup, poses, true_offsets, rng, q_noise=q_noise, p_noise=p_noise, noise=noise
     )
     return samples, poses
+
+
+def poses_from_joints(setup: CellSetup, plate_index: np.ndarray, q: np.ndarray) -> ContactPoses:
+    """Return contact poses for given nominal joint configurations (n, 6) [rad].
+
+    The form of a poses CSV (``plane,q1..q6``: the model configuration at
+    contact) read back for probing.
+    """
+    tcp = chain_state(setup.robot, q).point(setup.probe.tcp_in_flange)
+    normals = np.array([setup.plates[k].normal for k in plate_index])
+    return ContactPoses(
+        plate_index=np.asarray(plate_index), q=np.asarray(q), tcp=tcp, approach=-normals
+    )

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calibration.advise import Advice
 from calibration.errors import ZerocalError
 from calibration.solver import CalibrationResult
 from service import commands
@@ -71,7 +72,79 @@ def _parser() -> argparse.ArgumentParser:
     synth.add_argument("--cone", type=float, default=25.0, help="tool-axis cone [deg]")
     synth.add_argument("--seed", type=int, default=0)
     synth.add_argument("-o", "--output", type=Path, required=True, help="samples CSV to write")
+
+    plan = sub.add_parser("plan", help="choose contact poses by optimal experiment design")
+    plan.add_argument("setup", type=Path)
+    plan.add_argument("--n", type=int, default=30, help="number of contacts")
+    plan.add_argument(
+        "--criterion",
+        choices=("A", "D", "E"),
+        default="A",
+        help="A: mean squared error, D: determinant, E: min singular value",
+    )
+    plan.add_argument("--pool", type=int, default=5000, help="random candidates to choose from")
+    _noise_arguments(plan)
+    plan.add_argument("--seed", type=int, default=0)
+    plan.add_argument("-o", "--output", type=Path, required=True, help="poses CSV to write")
+
+    advise = sub.add_parser("advise", help="what a setup can identify, how well, what helps")
+    advise.add_argument("setup", type=Path)
+    advise.add_argument("--json", action="store_true", help="print one JSON object")
+    _noise_arguments(advise)
+    advise.add_argument("--seed", type=int, default=0)
     return parser
+
+
+def _noise_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--q-noise", type=float, default=0.0005, help="joint noise [rad]")
+    parser.add_argument("--p-noise", type=float, default=0.001, help="contact noise [m]")
+    parser.add_argument("--noise", choices=("uniform", "gauss"), default="uniform")
+
+
+def format_plan(outcome: commands.PlanOutcome, output: Path) -> str:
+    """Return the human-readable summary of a plan."""
+    design = outcome.design
+    lines = [f"wrote {len(design.poses)} poses ({design.criterion}-optimal) to {output}"]
+    lines.append(f"{'joint':>5} {'predicted std [rad]':>20}")
+    for j in range(6):
+        std = design.std[j]
+        lines.append(
+            f"{j + 1:>5} {std:20.2e}"
+            if design.identifiable[j]
+            else f"{j + 1:>5} {'not identifiable':>20}"
+        )
+    lines.append(f"predicted RMS offset error: {design.rms_error:.5f} rad")
+    lines.append(f"predicted TCP error over the workspace: {outcome.tcp_error_m * 1e3:.3f} mm RMS")
+    lines.append(f"tour: {design.transit_rad:.1f} rad of largest-joint travel")
+    return "\n".join(lines)
+
+
+def format_advice(advice: Advice) -> str:
+    """Return the human-readable advice."""
+    ok = [str(j + 1) for j in range(6) if advice.identifiable[j]]
+    lines = [f"identifiable offsets: joints {', '.join(ok) or 'none'}"]
+    lines += [f"  {reason}" for reason in advice.reasons]
+    lines.append("")
+    lines.append(
+        f"{'contacts':>8} {'random rad':>11} {'chosen rad':>11} {'random TCP mm':>14} "
+        f"{'chosen TCP mm':>14}"
+    )
+    for p in advice.predictions:
+        lines.append(
+            f"{p.contacts:>8} {p.random_rms_rad:>11.5f} {p.chosen_rms_rad:>11.5f} "
+            f"{p.random_tcp_m * 1e3:>14.3f} {p.chosen_tcp_m * 1e3:>14.3f}"
+        )
+    lines.append("")
+    lines.append("what would help (30 chosen contacts):")
+    for sug in advice.suggestions:
+        joints = ", ".join(str(j + 1) for j in range(6) if sug.identifiable[j])
+        lines.append(
+            f"  {sug.change}: joints {joints} identifiable, "
+            f"{sug.chosen_rms_rad:.5f} rad, TCP {sug.chosen_tcp_m * 1e3:.3f} mm"
+        )
+    lines.append("")
+    lines.append(f"note: {advice.to_json()['note']}")
+    return "\n".join(lines)
 
 
 def format_result(result: CalibrationResult, n_samples: int) -> str:
@@ -139,6 +212,28 @@ def run(argv: Sequence[str] | None = None) -> int:
                 cone_deg=args.cone,
             )
             print(f"wrote {len(samples)} contacts to {args.output}")
+        elif args.command == "plan":
+            planned = commands.plan_file(
+                args.setup,
+                args.output,
+                n=args.n,
+                criterion=args.criterion,
+                seed=args.seed,
+                pool=args.pool,
+                q_noise=args.q_noise,
+                p_noise=args.p_noise,
+                noise=args.noise,
+            )
+            print(format_plan(planned, args.output))
+        elif args.command == "advise":
+            advice = commands.advise_file(
+                args.setup,
+                seed=args.seed,
+                q_noise=args.q_noise,
+                p_noise=args.p_noise,
+                noise=args.noise,
+            )
+            print(json.dumps(advice.to_json()) if args.json else format_advice(advice))
     except ZerocalError as exc:
         print(f"zerocal {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code

@@ -11,8 +11,10 @@ from typing import Literal
 
 import numpy as np
 
+from calibration.advise import Advice, advise, tcp_error_rms, workspace_configurations
+from calibration.design import Criterion, Design, select
 from calibration.export import calibrated_urdf, offsets_json, write_atomic
-from calibration.sampler import synthesize
+from calibration.sampler import sample_contact_poses, synthesize
 from calibration.samples import ContactSamples, load_samples, write_samples
 from calibration.setup import CellSetup, load_setup
 from calibration.solver import CalibrationResult, NoiseModel, SolveOptions, solve
@@ -105,3 +107,58 @@ def synth_file(
     )
     write_samples(output, samples, setup)
     return samples
+
+
+@dataclass(frozen=True, eq=False)
+class PlanOutcome:
+    """What ``zerocal plan`` produced."""
+
+    setup: CellSetup
+    design: Design
+    tcp_error_m: float  # predicted RMS TCP error over the workspace
+
+
+def plan_file(
+    setup_path: Path,
+    output: Path,
+    *,
+    n: int,
+    criterion: Criterion = "A",
+    seed: int = 0,
+    pool: int = 5000,
+    q_noise: float = 0.0005,
+    p_noise: float = 0.001,
+    noise: NoiseKind = "uniform",
+) -> PlanOutcome:
+    """Choose ``n`` contact poses by optimal design and write them to ``output`` (CSV)."""
+    if pool < n:
+        raise ValueError(f"--pool ({pool}) must be at least --n ({n})")
+    setup = load_setup(setup_path)
+    model = noise_model(q_noise, p_noise, noise)
+    if model is None:
+        raise ValueError("give a positive --q-noise or --p-noise")
+    rng = np.random.default_rng(seed)
+    candidates = sample_contact_poses(setup, pool, rng)
+    design = select(setup, candidates, n, criterion=criterion, q_std=model.q_std, p_std=model.p_std)
+    write_samples(
+        output, ContactSamples(plate_index=design.poses.plate_index, q_read=design.poses.q), setup
+    )
+    workspace = workspace_configurations(setup.robot, 500, rng)
+    tcp = tcp_error_rms(setup.robot, setup.probe.tcp_in_flange, design.covariance, workspace)
+    return PlanOutcome(setup, design, tcp)
+
+
+def advise_file(
+    setup_path: Path,
+    *,
+    seed: int = 0,
+    q_noise: float = 0.0005,
+    p_noise: float = 0.001,
+    noise: NoiseKind = "uniform",
+) -> Advice:
+    """Return what the setup in ``setup_path`` can identify, how well, and what would help."""
+    setup = load_setup(setup_path)
+    model = noise_model(q_noise, p_noise, noise)
+    if model is None:
+        raise ValueError("give a positive --q-noise or --p-noise")
+    return advise(setup, np.random.default_rng(seed), q_std=model.q_std, p_std=model.p_std)
