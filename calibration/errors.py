@@ -116,6 +116,13 @@ class UnconfirmedContact(ProbingError):
         )
 
 
+class NoSafeTransit(ProbingError):
+    """No joint-space path to the pose's clearance configuration stays clear of the plates."""
+
+    def __init__(self, pose_index: int) -> None:
+        super().__init__(pose_index, "no collision-free transit to this pose (direct or via)")
+
+
 class RobotError(ZerocalError):
     """The robot (real or emulated) cannot go on; the probing run is aborted."""
 

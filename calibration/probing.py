@@ -9,9 +9,10 @@ Per pose (all heights are the probe centre's signed distance from the
 *expected* calibration plane in the nominal model at ``q_read + offsets``):
 
 1. transit: retract along the current plate's normal to ``clearance``, move
-   in joint space to the next pose's clearance configuration, then to its
-   stand-off (``standoff`` above the expected plane, same orientation as the
-   planned contact);
+   in joint space to the next pose's clearance configuration (through a
+   raised via configuration when the direct joint line would pass through a
+   plate, :func:`calibration.probing_plan.transit`), then to its stand-off
+   (``standoff`` above the expected plane, the planned contact's orientation);
 2. tare the force sensor, approach fast in free space to a little above where
    the surface is predicted, tare again, then approach slowly until the force
    crosses the threshold, travelling at most ``tolerance`` past the expected
@@ -43,6 +44,7 @@ import numpy as np
 from calibration.errors import (
     ContactNotDetected,
     EarlyContact,
+    NoSafeTransit,
     ProbingError,
     RobotConnectionLost,
     RobotError,
@@ -50,7 +52,7 @@ from calibration.errors import (
     ZerocalError,
 )
 from calibration.kinematics import check_joints, tcp_pose_jacobian
-from calibration.probing_plan import SurfacePredictor, joint_tour, standoff_joints
+from calibration.probing_plan import SurfacePredictor, joint_tour, standoff_joints, transit
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 
@@ -316,7 +318,12 @@ class _Run:
         normal = self.setup.plates[plate].normal
         self.retract_to_clearance()
         move = {"speed": cfg.transit_speed, "acceleration": cfg.transit_acceleration}
-        robot.move_joints(q_clear - self.offsets, **move)
+        waypoints = transit(self.setup, robot.read_joints() + self.offsets, q_clear)
+        if waypoints is None:
+            raise NoSafeTransit(k)
+        for q_model in waypoints:
+            robot.move_joints(q_model - self.offsets, **move)
+        q_stand = q_stand + (waypoints[-1] - q_clear)  # whole turns the transit chose
         self.plate = plate
         robot.move_joints(q_stand - self.offsets, **move)
         start = self.height(robot.read_joints(), plate)

@@ -8,7 +8,12 @@ from __future__ import annotations
 import numpy as np
 
 from calibration.errors import IKFailed
-from calibration.kinematics import check_joints, tcp_along_normals, tcp_pose_jacobian
+from calibration.kinematics import (
+    chain_state,
+    check_joints,
+    tcp_along_normals,
+    tcp_pose_jacobian,
+)
 from calibration.sampler import solve_ik
 from calibration.setup import CellSetup
 
@@ -98,3 +103,118 @@ def joint_tour(q_start: np.ndarray, q_targets: np.ndarray) -> np.ndarray:
         order.append(pick)
         here = q_targets[pick]
     return np.array(order, dtype=int)
+
+
+# Margins of the transit check [m]: arm points (joint origins, link midpoints)
+# as the sampler keeps them at contact; the flange; the probe tip beyond its radius.
+ARM_MARGIN = 0.05
+FLANGE_MARGIN = 0.02
+TIP_MARGIN = 0.005
+FLOOR_HEIGHT = 0.0  # [m] the mounting surface, base z = 0
+PATH_RESOLUTION = 0.02  # [rad] joint-space spacing of the checked path samples
+
+
+def path_is_clear(setup: CellSetup, q_from: np.ndarray, q_to: np.ndarray) -> bool:
+    """Return True when the joint-space line between two model configurations (6,) is clear.
+
+    Samples the line every :data:`PATH_RESOLUTION` and checks joint origins,
+    link midpoints, flange and probe tip against every plate's slab (its
+    extent plus margin, from its surface down) and the probe against the floor.
+    """
+    span = float(np.max(np.abs(q_to - q_from)))
+    count = max(2, int(np.ceil(span / PATH_RESOLUTION)) + 1)
+    q = q_from + np.linspace(0.0, 1.0, count)[:, None] * (q_to - q_from)
+    state = chain_state(setup.robot, q)
+    origins = state.origins
+    mids = 0.5 * (origins[:, 1:] + origins[:, :-1])
+    flange = state.flange2base[:, None, :3, 3]
+    tip = state.point(setup.probe.tcp_in_flange)[:, None]
+    radius = setup.probe.radius
+    checks = (
+        (origins, ARM_MARGIN),
+        (mids, ARM_MARGIN),
+        (flange, FLANGE_MARGIN),
+        (tip, radius + TIP_MARGIN),
+    )
+    for plate in setup.plates:
+        u, v = plate.axes()
+        for points, margin in checks:
+            rel = points - plate.point
+            over = (np.abs(rel @ u) < plate.size[0] / 2 + margin) & (
+                np.abs(rel @ v) < plate.size[1] / 2 + margin
+            )
+            if np.any(over & (rel @ plate.normal < margin)):
+                return False
+    low = np.concatenate([flange[..., 2], tip[..., 2] - radius], axis=1)
+    return bool(np.all(low > FLOOR_HEIGHT + TIP_MARGIN))
+
+
+def equivalents(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> list[np.ndarray]:
+    """Return, per joint, the values ``q_j + 2 pi k`` (same pose) inside the limits."""
+    turns = 2 * np.pi * np.arange(-2, 3)
+    return [
+        (q[j] + turns)[(q[j] + turns >= lower[j]) & (q[j] + turns <= upper[j])] for j in range(6)
+    ]
+
+
+def nearest_equivalent(q: np.ndarray, ref: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+    """Return the configuration equal to ``q`` (6,) as a pose whose joints are nearest ``ref``."""
+    options = equivalents(q, lower, upper)
+    return np.array(
+        [
+            o[np.argmin(np.abs(o - r))] if o.size else qj
+            for o, r, qj in zip(options, ref, q, strict=True)
+        ]
+    )
+
+
+def _goals(q_from: np.ndarray, q_to: np.ndarray, lower, upper) -> list[np.ndarray]:
+    """Return ``q_to``'s equivalent configurations, nearest ``q_from`` first (at most 12)."""
+    nearest = nearest_equivalent(q_to, q_from, lower, upper)
+    options = equivalents(q_to, lower, upper)
+    goals = [nearest]
+    for j in (1, 0, 3):  # shoulder lift, base, wrist 1: the joints whose turn sweeps widest
+        for value in options[j]:
+            for goal in list(goals):
+                if value != goal[j]:
+                    variant = goal.copy()
+                    variant[j] = value
+                    goals.append(variant)
+    goals.sort(key=lambda g: float(np.max(np.abs(g - q_from))))
+    return goals[:12]
+
+
+def _raised(q_from: np.ndarray, goal: np.ndarray, lower, upper) -> list[np.ndarray]:
+    """Return via configurations with the upper arm up, base and wrist from either end."""
+    vias = []
+    middle = 0.5 * (q_from + goal)
+    for base in (q_from[0], goal[0]):
+        for elbow in (0.0, np.pi / 2, -np.pi / 2):
+            for wrist in (q_from[3:], goal[3:]):
+                arm = nearest_equivalent(
+                    np.array([base, -np.pi / 2, elbow]), middle[:3], lower[:3], upper[:3]
+                )
+                vias.append(np.concatenate([arm, wrist]))
+    vias.sort(key=lambda v: float(np.max(np.abs(v - q_from)) + np.max(np.abs(goal - v))))
+    return vias
+
+
+def transit(setup: CellSetup, q_from: np.ndarray, q_to: np.ndarray) -> list[np.ndarray] | None:
+    """Return joint waypoints (model angles, each (6,)) from ``q_from`` to ``q_to``, clear.
+
+    Direct when a joint-space line is clear, else through one raised via
+    configuration (upper arm up, base and wrist of either end). The last
+    waypoint is ``q_to`` or a configuration of the same pose with some joints
+    turned by whole turns (joints with a range over 2 pi): the caller must
+    carry that shift on to the poses that follow. None when nothing is clear.
+    """
+    lower, upper = setup.robot.lower, setup.robot.upper
+    goals = _goals(q_from, q_to, lower, upper)
+    for goal in goals:
+        if path_is_clear(setup, q_from, goal):
+            return [goal]
+    for goal in goals[:4]:
+        for via in _raised(q_from, goal, lower, upper):
+            if path_is_clear(setup, q_from, via) and path_is_clear(setup, via, goal):
+                return [via, goal]
+    return None

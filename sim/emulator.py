@@ -326,6 +326,28 @@ class Emulator:
             raise RobotConnectionLost("emulated controller does not answer (permanent loss)")
         self._state = RobotState.READY
 
+    def advance(self, duration: float) -> None:
+        """Let ``duration`` [s] of emulated time pass with the arm holding still.
+
+        Not part of the Robot protocol: the emulator's stand-in for the hours
+        between calibrations. Short spans are simulated; from a second on the
+        clock jumps and the arm is re-settled on its set-point at the new true
+        offsets (at rest, the servo would get it there).
+        """
+        self._require_ready()
+        if duration < 0:
+            raise ValueError(f"duration must be non-negative, got {duration}")
+        if duration < 1.0:
+            self._hold(duration)
+            return
+        d = self.data
+        d.time += duration
+        d.qvel[:] = 0.0
+        d.qpos[self._qadr] = self._q_cmd + self.true_offsets()
+        mujoco.mj_forward(self.model, d)
+        self._q_prev = self._q_cmd
+        self._hold(2 * self._period)
+
     # -- faults -------------------------------------------------------------
     def inject(self, fault: Fault) -> None:
         """Arm a fault (see :mod:`sim.faults` for what each one leads to)."""
@@ -335,9 +357,12 @@ class Emulator:
             m.geom_contype[geom] = m.geom_conaffinity[geom] = 0
             m.geom_rgba[geom, 3] = 0.1
         elif isinstance(fault, ObstacleFault):
-            self.data.mocap_pos[m.body(mjcf.FAULT_OBSTACLE).mocapid[0]] = fault.center
+            body = m.body(mjcf.FAULT_OBSTACLE)
+            self.data.mocap_pos[body.mocapid[0]] = fault.center
             geom = m.geom(mjcf.FAULT_OBSTACLE).id
+            # MuJoCo filters by body first (the OR of its geoms' bits): set both.
             m.geom_contype[geom] = m.geom_conaffinity[geom] = 1
+            m.body_contype[body.id] = m.body_conaffinity[body.id] = 1
         elif isinstance(fault, NumericalFault):
             self.data.qvel[self._dofadr[0]] = np.nan
         else:

@@ -49,7 +49,7 @@ class ConnectionLossFault:
 
 @dataclass(frozen=True)
 class ForceSpikeFault:
-    """One force-sensor sample jumps by ``force`` [N] (base frame): electrical noise, a cable tug."""
+    """One force-sensor sample jumps by ``force`` [N], base frame (electrical noise, a tug)."""
 
     approach: int = 0
     after_travel: float = 0.001
@@ -101,14 +101,12 @@ def obstacle_before_contact(
     early_by : float
         How far before the planned contact the tip meets the cube's surface [m].
 
-    The cube is axis-aligned; its nearest face is met first only roughly
-    (the approach need not be along a base axis), so ``early_by`` is accurate
-    to the cube's tilt against the approach: enough to provoke an early touch.
+    The cube is axis-aligned, centred under the probe tip along the base
+    axis nearest the approach, so the tip meets the middle of a face.
     """
     approach = np.asarray(approach, dtype=float)
-    approach = approach / np.linalg.norm(approach)
-    # Distance from the cube centre to its surface along the approach direction.
-    reach = OBSTACLE_HALF_SIZE / np.max(np.abs(approach))
-    touch = np.asarray(tcp_at_contact, dtype=float) - approach * early_by
-    center = touch + approach * (radius + reach)
+    touch = np.asarray(tcp_at_contact, dtype=float) - approach / np.linalg.norm(approach) * early_by
+    axis = int(np.argmax(np.abs(approach)))
+    center = touch.copy()
+    center[axis] += np.sign(approach[axis]) * (radius + OBSTACLE_HALF_SIZE)
     return ObstacleFault(center=(float(center[0]), float(center[1]), float(center[2])))

@@ -1,0 +1,35 @@
+"""Fixtures of the emulator tests: the example cell, a three-plate cell, planned poses."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+# The shared cells and truth helpers live beside the tests (no packages in tests/).
+sys.path.insert(0, str(Path(__file__).parent))
+
+from sim_cells import EXAMPLE, THREE_PLATES, setup_from_text
+
+from calibration.sampler import ContactPoses, sample_contact_poses
+from calibration.setup import CellSetup, load_setup
+
+
+@pytest.fixture(scope="session")
+def cell() -> CellSetup:
+    """The example cell of the repository (UR5, one tilted plate, off-axis probe)."""
+    return load_setup(EXAMPLE)
+
+
+@pytest.fixture(scope="session")
+def three_plates() -> CellSetup:
+    """A UR5e touching a floor, a wall and a ramp."""
+    return setup_from_text(THREE_PLATES)
+
+
+@pytest.fixture(scope="session")
+def poses(cell: CellSetup) -> ContactPoses:
+    """Six planned contacts on the example plate (seeded)."""
+    return sample_contact_poses(cell, 6, np.random.default_rng(11))
