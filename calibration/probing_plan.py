@@ -153,7 +153,8 @@ def equivalents(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> list[np.
     """Return, per joint, the values ``q_j + 2 pi k`` (same pose) inside the limits."""
     turns = 2 * np.pi * np.arange(-2, 3)
     return [
-        (q[j] + turns)[(q[j] + turns >= lower[j]) & (q[j] + turns <= upper[j])] for j in range(6)
+        (q[j] + turns)[(q[j] + turns >= lower[j]) & (q[j] + turns <= upper[j])]
+        for j in range(len(q))
     ]
 
 

@@ -16,8 +16,10 @@ import numpy as np
 
 from calibration.advise import Advice
 from calibration.errors import ZerocalError
+from calibration.probing import ProbingProgress
 from calibration.solver import CalibrationResult
-from service import commands
+from service import commands, study
+from service.emulated import DEFAULT_TRUE_OFFSETS, CalibrateOutcome, calibrate_sim, probe_sim
 
 
 def _six_floats(text: str) -> np.ndarray:
@@ -87,12 +89,65 @@ def _parser() -> argparse.ArgumentParser:
     plan.add_argument("--seed", type=int, default=0)
     plan.add_argument("-o", "--output", type=Path, required=True, help="poses CSV to write")
 
+    probe = sub.add_parser("probe", help="probe the emulated cell and write the contacts")
+    _cell_arguments(probe, default_n=30)
+    probe.add_argument("-o", "--output", type=Path, required=True, help="samples CSV to write")
+
+    calibrate = sub.add_parser("calibrate", help="plan, probe and solve end to end")
+    _cell_arguments(calibrate, default_n=40)
+    calibrate.add_argument("--json", action="store_true", help="print one JSON object")
+
+    study_cmd = sub.add_parser("study", help="reproduce the paper's Table 1 and Figure 2")
+    study_cmd.add_argument("--setup", type=Path, help="cell TOML (default: the paper's cell)")
+    study_cmd.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=Path("out/study"),
+        help="folder for the runs CSV and the figures",
+    )
+    study_cmd.add_argument("--quick", action="store_true", help="small grid (for tests)")
+    study_cmd.add_argument("--seed", type=int, default=2012)
+
     advise = sub.add_parser("advise", help="what a setup can identify, how well, what helps")
     advise.add_argument("setup", type=Path)
     advise.add_argument("--json", action="store_true", help="print one JSON object")
     _noise_arguments(advise)
     advise.add_argument("--seed", type=int, default=0)
     return parser
+
+
+def _cell_arguments(parser: argparse.ArgumentParser, default_n: int) -> None:
+    parser.add_argument("setup", type=Path)
+    parser.add_argument(
+        "--sim",
+        action="store_true",
+        required=True,
+        help="use the MuJoCo emulated cell (the only cell this command drives)",
+    )
+    parser.add_argument("--n", type=int, default=default_n, help="number of contacts")
+    parser.add_argument("--poses", type=Path, help="poses CSV from zerocal plan (default: design)")
+    parser.add_argument("--random", action="store_true", help="random poses instead of design")
+    parser.add_argument(
+        "--true-offsets",
+        type=_six_floats,
+        default=DEFAULT_TRUE_OFFSETS,
+        metavar="O1,...,O6",
+        help="the emulated arm's hidden offsets [rad]",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+
+
+def _progress(update: ProbingProgress) -> None:
+    done = update.recorded + update.failed
+    bar = "#" * (30 * done // update.n_poses)
+    end = "" if done < update.n_poses else "\n"
+    print(
+        f"\rprobing [{bar:<30}] {done}/{update.n_poses}, {update.failed} failed",
+        end=end,
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def _noise_arguments(parser: argparse.ArgumentParser) -> None:
@@ -144,6 +199,33 @@ def format_advice(advice: Advice) -> str:
         )
     lines.append("")
     lines.append(f"note: {advice.to_json()['note']}")
+    return "\n".join(lines)
+
+
+def format_calibration(outcome: CalibrateOutcome) -> str:
+    """Return the end-to-end report: estimate beside the hidden truth, TCP error."""
+    result, truth = outcome.calibration, outcome.true_offsets
+    lines = [
+        f"{'joint':>5} {'identified [rad]':>17} {'true [rad]':>11} {'error [rad]':>12} "
+        f"{'std [rad]':>10}"
+    ]
+    for j in range(6):
+        ok = bool(result.identifiable[j])
+        err = f"{result.offsets[j] - truth[j]:12.2e}" if ok else f"{'held':>12}"
+        std = f"{result.std[j]:10.2e}" if ok else f"{'-':>10}"
+        lines.append(f"{j + 1:>5} {result.offsets[j]:17.6f} {truth[j]:11.6f} {err} {std}")
+    probe = outcome.probe.result
+    lines += [
+        "",
+        f"contacts: {len(probe)} ({len(probe.failures)} poses failed), "
+        f"cell time {np.nansum(probe.cell_time):.1f} s, "
+        f"emulation {outcome.probe.wall_s:.1f} s wall",
+        f"residual RMS: {result.residual_rms_m * 1e6:.2f} um, outliers: "
+        f"{result.outliers.tolist() or 'none'}",
+        f"TCP error over the workspace: {outcome.tcp_error_before_m * 1e3:.3f} mm RMS before, "
+        f"{outcome.tcp_error_after_m * 1e3:.4f} mm after",
+    ]
+    lines += [f"note: {reason}" for reason in result.reasons]
     return "\n".join(lines)
 
 
@@ -225,6 +307,43 @@ def run(argv: Sequence[str] | None = None) -> int:
                 noise=args.noise,
             )
             print(format_plan(planned, args.output))
+        elif args.command == "probe":
+            probed = probe_sim(
+                args.setup,
+                n=args.n,
+                seed=args.seed,
+                poses_path=args.poses,
+                design=not args.random,
+                true_offsets=args.true_offsets,
+                output=args.output,
+                progress=_progress,
+            )
+            result = probed.result
+            print(
+                f"wrote {len(result)} contacts to {args.output}; "
+                f"{len(result.failures)} poses failed; "
+                f"cell time {np.nansum(result.cell_time):.1f} s "
+                f"({np.nanmean(result.cell_time):.2f} s per contact)"
+            )
+            for failure in result.failures:
+                print(f"  pose {failure.pose_index}: {failure.error}")
+        elif args.command == "calibrate":
+            calibrated = calibrate_sim(
+                args.setup,
+                n=args.n,
+                seed=args.seed,
+                poses_path=args.poses,
+                design=not args.random,
+                true_offsets=args.true_offsets,
+                progress=None if args.json else _progress,
+            )
+            if args.json:
+                print(json.dumps(calibrated.to_json()))
+            else:
+                print(format_calibration(calibrated))
+        elif args.command == "study":
+            studied = study.run(args.setup, args.output, seed=args.seed, quick=args.quick)
+            print(study.format_table(studied))
         elif args.command == "advise":
             advice = commands.advise_file(
                 args.setup,

@@ -1,0 +1,168 @@
+"""Probe and calibrate the MuJoCo emulated cell: ``zerocal probe`` and ``zerocal calibrate``.
+
+The emulator carries hidden true offsets; the calibration never reads them.
+They are used here only afterwards, to print the truth beside the estimate and
+the TCP error over the workspace before and after (what a real cell cannot
+tell you).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calibration.advise import workspace_configurations
+from calibration.design import Criterion, select
+from calibration.errors import InputError, ZerocalError
+from calibration.probing import ProbingProgress, ProbingResult, probe_contacts
+from calibration.sampler import ContactPoses, poses_from_joints, sample_contact_poses
+from calibration.samples import load_samples, write_samples
+from calibration.setup import CellSetup, load_setup
+from calibration.solver import CalibrationResult, NoiseModel, solve
+from sim.emulator import Emulator, EmulatorConfig
+
+# What the emulated cell hides unless told otherwise [rad]: a few mrad, as after
+# a gearbox change or a knock; the example cell starts several mm off with it.
+DEFAULT_TRUE_OFFSETS = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
+# An e-Series controller: 500 Hz, encoder noise ~1e-5 rad and 20-bit quantisation.
+REALISTIC = EmulatorConfig(
+    sensing_rate=500.0, encoder_noise=1e-5, encoder_quantum=2 * np.pi / 2**20, force_noise=0.05
+)
+# Noise model of the emulated contacts for the solver's weights: encoder noise
+# and the contact position error of a slow stiff approach (ECOSYSTEM.md).
+EMULATED_NOISE = NoiseModel(q_std=1.2e-5, p_std=5e-6)
+
+
+@dataclass(frozen=True, eq=False)
+class ProbeOutcome:
+    """What ``zerocal probe --sim`` produced."""
+
+    setup: CellSetup
+    poses: ContactPoses
+    result: ProbingResult
+    emulator: Emulator
+    wall_s: float
+    cpu_s: float
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrateOutcome:
+    """What ``zerocal calibrate --sim`` produced."""
+
+    probe: ProbeOutcome
+    calibration: CalibrationResult
+    true_offsets: np.ndarray
+    tcp_error_before_m: float
+    tcp_error_after_m: float
+
+    def to_json(self) -> dict[str, object]:
+        """Return the solve object plus the emulator's verification figures."""
+        out = self.calibration.to_json()
+        out.update(
+            true_offsets=self.true_offsets.tolist(),
+            tcp_error_before_mm=self.tcp_error_before_m * 1e3,
+            tcp_error_after_mm=self.tcp_error_after_m * 1e3,
+            contacts=len(self.probe.result),
+            failed_poses=[f.pose_index for f in self.probe.result.failures],
+            cell_time_s=float(np.nansum(self.probe.result.cell_time)),
+        )
+        return out
+
+
+def plan_poses(
+    setup: CellSetup,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    poses_path: Path | None = None,
+    design: bool = True,
+    criterion: Criterion = "A",
+    pool: int = 2000,
+) -> ContactPoses:
+    """Return the poses to probe: from a poses CSV, chosen by design, or random."""
+    if poses_path is not None:
+        planned = load_samples(poses_path, setup)
+        return poses_from_joints(setup, planned.plate_index, planned.q_read)
+    if not design:
+        return sample_contact_poses(setup, n, rng)
+    candidates = sample_contact_poses(setup, max(pool, n), rng)
+    return select(
+        setup,
+        candidates,
+        n,
+        criterion=criterion,
+        q_std=EMULATED_NOISE.q_std,
+        p_std=EMULATED_NOISE.p_std,
+    ).poses
+
+
+def probe_sim(
+    setup_path: Path,
+    *,
+    n: int = 30,
+    seed: int = 0,
+    poses_path: Path | None = None,
+    design: bool = True,
+    true_offsets: np.ndarray = DEFAULT_TRUE_OFFSETS,
+    config: EmulatorConfig = REALISTIC,
+    output: Path | None = None,
+    progress: Callable[[ProbingProgress], None] | None = None,
+) -> ProbeOutcome:
+    """Probe the emulated cell at planned poses; write the contacts CSV if asked.
+
+    Raises
+    ------
+    ZerocalError
+        When no contact at all could be recorded (every pose failed).
+    """
+    if n < 1:
+        raise ValueError(f"--n must be at least 1, got {n}")
+    setup = load_setup(setup_path)
+    rng = np.random.default_rng(seed)
+    poses = plan_poses(setup, n, rng, poses_path=poses_path, design=design)
+    emulator = Emulator(setup, np.asarray(true_offsets, float), rng, config)
+    wall, cpu = time.perf_counter(), time.process_time()
+    result = probe_contacts(emulator, setup, poses, progress=progress)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    if len(result) == 0:
+        reason = result.aborted or (result.failures[0].error if result.failures else None)
+        raise ZerocalError(f"no contact recorded: {reason}")
+    if output is not None:
+        write_samples(output, result.to_samples(), setup)
+    return ProbeOutcome(setup, poses, result, emulator, wall, cpu)
+
+
+def calibrate_sim(
+    setup_path: Path,
+    *,
+    n: int = 40,
+    seed: int = 0,
+    poses_path: Path | None = None,
+    design: bool = True,
+    true_offsets: np.ndarray = DEFAULT_TRUE_OFFSETS,
+    config: EmulatorConfig = REALISTIC,
+    progress: Callable[[ProbingProgress], None] | None = None,
+) -> CalibrateOutcome:
+    """Plan, probe and solve on the emulated cell; compare with the hidden truth."""
+    probed = probe_sim(
+        setup_path,
+        n=n,
+        seed=seed,
+        poses_path=poses_path,
+        design=design,
+        true_offsets=true_offsets,
+        config=config,
+        progress=progress,
+    )
+    if len(probed.result) <= 6:
+        raise InputError("emulated cell", f"only {len(probed.result)} contacts recorded")
+    calibration = solve(probed.setup, probed.result.to_samples(), noise=EMULATED_NOISE)
+    emulator = probed.emulator
+    workspace = workspace_configurations(probed.setup.robot, 300, np.random.default_rng(seed + 1))
+    before = emulator.true_tcp_error(np.zeros(6), workspace)
+    after = emulator.true_tcp_error(calibration.offsets, workspace)
+    return CalibrateOutcome(probed, calibration, emulator.true_offsets().copy(), before, after)
