@@ -88,8 +88,8 @@ def run(
     except OSError as exc:
         raise InputError(output_dir, f"cannot create the output folder: {exc.strerror}") from exc
     rng = np.random.default_rng(seed)
-    pool_size = 60 if quick else 300
-    sizes = (10, 20, 30, 40, 60) if quick else tuple(range(10, 301, 10))
+    pool_size = 80 if quick else 300
+    sizes = (20, 40, 70, 80) if quick else tuple(range(10, 301, 10))
     q_noises = PAPER_Q_NOISE[:1] if quick else PAPER_Q_NOISE
     p_noises = PAPER_P_NOISE[1:2] if quick else PAPER_P_NOISE
     runs_per = 3 if quick else 10

@@ -1,0 +1,90 @@
+"""``zerocal probe``, ``calibrate`` and ``study`` on the real MuJoCo emulated cell."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from calibration.samples import load_samples
+from calibration.setup import load_setup
+from service.cli import run
+
+ROOT = Path(__file__).resolve().parents[2]
+CELL = ROOT / "examples" / "cell.toml"
+TRUE = [0.004, -0.003, 0.005, -0.002, 0.003, -0.004]
+
+
+def test_probe_writes_contacts_with_wrenches(tmp_path, capsys):
+    out = tmp_path / "contacts.csv"
+    assert run(["probe", str(CELL), "--sim", "--n", "12", "--random", "-o", str(out)]) == 0
+    assert "wrote 12 contacts" in capsys.readouterr().out
+    samples = load_samples(out, load_setup(CELL))
+    assert len(samples) == 12 and samples.wrench is not None
+    # Each contact pressed the plate with about the 5 N threshold, along the normal.
+    assert np.all(np.linalg.norm(samples.wrench[:, :3], axis=1) > 4.0)
+
+
+def test_calibrate_json_recovers_the_hidden_offsets(capsys):
+    assert run(["calibrate", str(CELL), "--sim", "--n", "24", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in (
+        "offsets",
+        "std",
+        "identifiable",
+        "min_singular_value",
+        "condition_number",
+        "residual_rms_m",
+        "iterations",
+        "inliers",
+        "outliers",
+        "planes",
+        "true_offsets",
+        "tcp_error_before_mm",
+        "tcp_error_after_mm",
+        "contacts",
+        "cell_time_s",
+    ):
+        assert key in out, key
+    assert out["true_offsets"] == TRUE and out["contacts"] == 24
+    assert out["identifiable"] == [True] * 6
+    np.testing.assert_allclose(out["offsets"], TRUE, atol=5e-4)
+    assert out["tcp_error_before_mm"] > 1.0 and out["tcp_error_after_mm"] < 0.2
+    assert out["cell_time_s"] > 24  # seconds of emulated robot time, not zero
+
+
+def test_calibrate_uses_a_poses_file_from_plan(tmp_path, capsys):
+    poses = tmp_path / "poses.csv"
+    assert run(["plan", str(CELL), "--n", "15", "--pool", "400", "-o", str(poses)]) == 0
+    capsys.readouterr()
+    code = run(
+        [
+            "calibrate",
+            str(CELL),
+            "--sim",
+            "--poses",
+            str(poses),
+            "--json",
+            "--true-offsets",
+            "0.002,0.001,-0.002,0.003,-0.001,0.002",
+        ]
+    )
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["contacts"] == 15
+    np.testing.assert_allclose(
+        out["offsets"], [0.002, 0.001, -0.002, 0.003, -0.001, 0.002], atol=5e-4
+    )
+
+
+def test_study_quick_writes_its_table_runs_and_figures(tmp_path, capsys):
+    assert run(["study", "--quick", "-o", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "Table 1" in printed and "0.00983" in printed  # the paper's value beside ours
+    with (tmp_path / "study_runs.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 4 * 3 and {r["identifiable"] for r in rows} == {"6"}
+    for name in ("figure2a_observability.png", "figure2b_error.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
