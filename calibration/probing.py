@@ -160,11 +160,22 @@ class Robot(Protocol):
 
 
 class ContactPlan(Protocol):
-    """Planned contacts, e.g. :class:`calibration.sampler.ContactPoses`."""
+    """Planned contacts, e.g. :class:`calibration.sampler.ContactPoses` (read-only)."""
 
-    plate_index: np.ndarray  # (n_poses,) int
-    q: np.ndarray  # (n_poses, 6) model angles with the TCP on the calibration plane [rad]
-    approach: np.ndarray  # (n_poses, 3) unit approach direction (-normal), base frame
+    @property
+    def plate_index(self) -> np.ndarray:
+        """Plate of each pose, shape (n_poses,), int."""
+        ...
+
+    @property
+    def q(self) -> np.ndarray:
+        """Model angles with the TCP on the calibration plane, shape (n_poses, 6) [rad]."""
+        ...
+
+    @property
+    def approach(self) -> np.ndarray:
+        """Unit approach direction (the inward normal), shape (n_poses, 3), base frame."""
+        ...
 
 
 @dataclass(frozen=True)

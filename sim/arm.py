@@ -44,7 +44,10 @@ class EmulatorConfig:
     linear_acceleration : float
         Ramp of straight-line moves [m/s^2].
     settle_time : float
-        Hold after a move before it returns [s].
+        Longest hold after a move before it returns [s]; it returns earlier
+        once every joint is within ``settle_tolerance`` of its set-point.
+    settle_tolerance : float
+        [rad]
     scene : SceneOptions
         Contact stiffness, joint compliance, link-length errors, obstacles.
     """
@@ -55,7 +58,8 @@ class EmulatorConfig:
     force_noise: float = 0.0
     force_limit: float = 150.0
     linear_acceleration: float = 1.0
-    settle_time: float = 0.02
+    settle_time: float = 0.1
+    settle_tolerance: float = 2e-6
     scene: mjcf.SceneOptions = field(default_factory=mjcf.SceneOptions)
 
     def __post_init__(self) -> None:
@@ -199,6 +203,11 @@ class Arm:
         rot = self.data.site_xmat[self.ft_site].reshape(3, 3)
         self.spike = -(rot.T @ np.asarray(force_on_tool, dtype=float))
         self.spike_tick = self.ticks + 1
+
+    def settled(self) -> bool:
+        """Return True when every joint of the latest sample is at its set-point."""
+        error = self.sample_q - self.true_offsets() - self.q_cmd
+        return bool(np.max(np.abs(error)) < self.config.settle_tolerance)
 
     def hold_here(self) -> None:
         """Put the set-point where the arm is now, without a velocity lead."""

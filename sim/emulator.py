@@ -217,7 +217,8 @@ class Emulator:
         self._motion = None
         self.arm.hold_here()
         if self._state is RobotState.READY:
-            self._hold(self.config.settle_time)
+            for _ in self._settle():
+                self._guarded_tick()
 
     def unlock_protective_stop(self) -> None:
         """Clear a protective stop (the real arm needs the dashboard and a 5 s wait)."""
@@ -351,7 +352,7 @@ class Emulator:
         self._state = state
         self._motion = None
         self.arm.hold_here()
-        for _ in range(max(1, round(self.config.settle_time / self.arm.period))):
+        for _ in self._settle():
             self._tick()
 
     # -- the controller -----------------------------------------------------
@@ -378,8 +379,7 @@ class Emulator:
             arm.q_cmd = start + profile.covered(i * arm.period) / span * delta
             yield
         arm.q_cmd = target.copy()
-        for _ in range(max(1, round(self.config.settle_time / arm.period))):
-            yield
+        yield from self._settle()
 
     def _line_setpoints(
         self, path: LinePath, distance: float, speed: float, faults: list[Fault]
@@ -393,8 +393,14 @@ class Emulator:
             arm.q_cmd = path.at(self._travel)
             self._fire(faults, self._travel)
             yield
-        for _ in range(max(1, round(self.config.settle_time / arm.period))):
+        yield from self._settle()
+
+    def _settle(self) -> Iterator[None]:
+        """Hold until the arm is on its set-point, at most ``settle_time``."""
+        for _ in range(max(1, round(self.config.settle_time / self.arm.period))):
             yield
+            if self.arm.settled():
+                return
 
     def _advance(self) -> float:
         """Move the current motion on by one tick; return the squared force [N^2]."""

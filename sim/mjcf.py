@@ -51,7 +51,7 @@ TORQUE_LIMITS = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)  # [N m], UR5 joint size
 # rotor inertia [kg m^2]. Kept moderate so that the effective mass at the tip
 # (what sets the impact force at contact) is a few kg, as on a UR5's wrist.
 SERVO_KP = (3.0e4, 3.0e4, 1.5e4, 3.0e3, 3.0e3, 3.0e3)
-SERVO_KV = (1.5e3, 1.5e3, 8.0e2, 60.0, 60.0, 60.0)
+SERVO_KV = (500.0, 600.0, 250.0, 20.0, 20.0, 20.0)
 ARMATURE = (0.1, 0.1, 0.05, 0.01, 0.01, 0.01)
 # Joint compliance behind the encoders: torsional stiffness of the gear and
 # bearing [N m/rad] (harmonic drives of this size) and heavy damping that keeps

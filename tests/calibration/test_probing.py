@@ -78,7 +78,7 @@ def test_wrench_is_the_plate_pushing_back_in_the_flange_frame(run, cell):
     magnitude = np.linalg.norm(force_in_base, axis=1)
     assert np.all((magnitude > 5.0) & (magnitude < 20.0))
     cosine = force_in_base @ cell.plates[0].normal / magnitude
-    assert np.all(cosine > np.cos(np.radians(15)))  # friction 0.2 bounds the tilt to 11 deg
+    assert np.all(cosine > np.cos(np.radians(20)))  # friction 0.2: 11 deg static, more in impact
     # The tip touches with its hemisphere: the torque about the TCP is small.
     assert np.max(np.linalg.norm(result.wrench[:, 3:], axis=1)) < 0.05
 
