@@ -1,6 +1,7 @@
-"""Touching the plates: the ``Robot`` protocol and the contact-probing procedure.
+"""Touching the plates: the contact-probing procedure over the ``Robot`` protocol.
 
-A robot is reached only through :class:`Robot`, implemented by the MuJoCo
+A robot is reached only through :class:`Robot` (defined in
+:mod:`calibration.robot_api`, re-exported here), implemented by the MuJoCo
 emulator (:mod:`sim.emulator`) and by the UR driver (:mod:`service.drivers.ur`).
 :func:`probe_contacts` drives any of them through planned contact poses and
 returns the recorded contacts; it never turns a doubtful touch into a sample.
@@ -33,11 +34,9 @@ a run short. Poses are visited in a greedy short-transit order unless
 
 from __future__ import annotations
 
-import enum
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
-from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -53,129 +52,21 @@ from calibration.errors import (
 )
 from calibration.kinematics import check_joints, tcp_pose_jacobian
 from calibration.probing_plan import SurfacePredictor, joint_tour, standoff_joints, transit
+from calibration.robot_api import ContactPlan, ContactReading, Robot, RobotState
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 
-
-class RobotState(enum.Enum):
-    """What the robot's controller says about itself."""
-
-    READY = "ready"
-    PROTECTIVE_STOP = "protective_stop"
-    EMERGENCY_STOP = "emergency_stop"
-    DISCONNECTED = "disconnected"
-    FAULT = "fault"
-
-
-@dataclass(frozen=True, eq=False)
-class ContactReading:
-    """How a guarded approach ended.
-
-    Attributes
-    ----------
-    contacted : bool
-        True when the force crossed the threshold before the travel ran out.
-    q_read : ndarray, shape (6,)
-        Joint readings [rad] of the sensor sample that crossed the threshold
-        (the last sample when there was no contact).
-    wrench : ndarray, shape (6,)
-        Force on the tool from its surroundings [N] and torque about the TCP
-        [N m] of that sample, base frame, after the last tare.
-    t : float
-        Robot clock of that sample [s].
-    travel : float
-        Commanded travel along the direction when the move stopped [m].
-    max_force : float
-        Largest force magnitude seen during the move [N].
-    """
-
-    contacted: bool
-    q_read: np.ndarray
-    wrench: np.ndarray
-    t: float
-    travel: float
-    max_force: float
-
-
-@runtime_checkable
-class Robot(Protocol):
-    """A 6-joint arm with a wrist force-torque sensor, as the probing procedure needs it.
-
-    Every motion is blocking. Arrays are in SI units, base frame; joint values
-    are readings (``q_read``), never model angles. Motions raise
-    :class:`~calibration.errors.ProtectiveStop` when the safety system stops
-    the arm and :class:`~calibration.errors.RobotConnectionLost` when the link
-    drops.
-    """
-
-    def state(self) -> RobotState:
-        """Return the controller's state (ready, protective stop, disconnected ...)."""
-        ...
-
-    def time(self) -> float:
-        """Return the robot clock [s]."""
-        ...
-
-    def read_joints(self) -> np.ndarray:
-        """Return the joint readings, shape (6,) [rad]."""
-        ...
-
-    def read_wrench(self) -> np.ndarray:
-        """Return force on the tool [N] and torque about the TCP [N m], shape (6,), base frame."""
-        ...
-
-    def tare(self) -> None:
-        """Zero the force-torque sensor at the current load (the probe's weight)."""
-        ...
-
-    def move_joints(self, q_read: np.ndarray, *, speed: float, acceleration: float) -> None:
-        """Move in joint space to the readings ``q_read`` (6,) [rad], [rad/s], [rad/s^2]."""
-        ...
-
-    def approach(
-        self, direction: np.ndarray, *, speed: float, force_threshold: float, max_travel: float
-    ) -> ContactReading:
-        """Move the TCP straight along ``direction`` (3,) until the force crosses the threshold.
-
-        Keeps the orientation; ``speed`` [m/s], ``force_threshold`` [N],
-        ``max_travel`` [m]. Stops at the contact and stays there.
-        """
-        ...
-
-    def retract(self, offset_in_base: np.ndarray, *, speed: float) -> None:
-        """Move the TCP straight by ``offset_in_base`` (3,) [m], keeping the orientation."""
-        ...
-
-    def stop(self) -> None:
-        """Stop any motion and hold the current position."""
-        ...
-
-    def unlock_protective_stop(self) -> None:
-        """Clear a protective stop so that the arm can move again."""
-        ...
-
-    def reconnect(self) -> None:
-        """Re-establish the link to the controller; raise ``RobotConnectionLost`` if it fails."""
-        ...
-
-
-class ContactPlan(Protocol):
-    """Planned contacts, e.g. :class:`calibration.sampler.ContactPoses` (read-only)."""
-
-    @property
-    def plate_index(self) -> np.ndarray:
-        """Plate of each pose, shape (n_poses,), int."""
-        ...
-
-    @property
-    def q(self) -> np.ndarray:
-        """Model angles with the TCP on the calibration plane, shape (n_poses, 6) [rad]."""
-        ...
-
-    @property
-    def approach(self) -> np.ndarray:
-        """Unit approach direction (the inward normal), shape (n_poses, 3), base frame."""
-        ...
+__all__ = [
+    "ContactPlan",
+    "ContactReading",
+    "PoseFailure",
+    "ProbingConfig",
+    "ProbingProgress",
+    "ProbingResult",
+    "Robot",
+    "RobotState",
+    "probe_contacts",
+]
 
 
 @dataclass(frozen=True)
@@ -426,6 +317,14 @@ def probe_contacts(
     skipped (a :class:`PoseFailure`); a robot error (protective stop,
     connection loss, unstable emulation) ends the run after clearing it and
     retracting where possible, reported in ``aborted``. Neither yields a sample.
+
+    Raises
+    ------
+    ValueError
+        When the plan or the offsets have the wrong shape, or name a plate the
+        setup does not have (before anything moves).
+    IKFailed
+        When a planned pose has no stand-off or clearance configuration.
     """
     cfg = config or ProbingConfig()
     offsets = np.zeros(6) if offsets is None else np.asarray(offsets, dtype=float)

@@ -106,13 +106,25 @@ def test_guarded_approach_stops_at_the_true_surface(cell, poses, label, config, 
     assert max(peaks) < 20.0, (label, peaks)
 
 
-def test_the_contact_reading_belongs_to_its_sensor_sample(cell, poses):
-    # The threshold sample's joints sit on the surface; one tick later the arm
-    # is further in. Recording post-step joints would show as extra depth.
+def test_a_sample_pairs_the_sensors_with_the_pre_step_joints(cell):
+    # MuJoCo computes a step's sensors and site frames from the state before
+    # the step's integration: the sample keeps those joints, not the ones after.
+    emu = _emulator(cell)
+    emu.begin_joint_move(np.add(HOME, [0.8, 0.0, 0.0, 0.0, 0.0, 0.0]), speed=1.5)
+    for _ in range(100):
+        sample = emu.step()
+    assert sample.moving
+    site_at_sensing = emu.data.site("tcp").xpos.copy()
+    assert np.linalg.norm(emu.true_tcp(sample.q_read)[0] - site_at_sensing) < 1e-12
+    after_step = emu.data.qpos[emu.arm.qadr] - emu.true_offsets()
+    assert np.linalg.norm(emu.true_tcp(after_step)[0] - site_at_sensing) > 1e-4
+
+
+def test_the_contact_reading_is_on_the_surface(cell, poses):
     emu = _emulator(cell)
     go_above(emu, cell, poses.q[0], poses.approach[0], 0.003)
     emu.tare()
-    reading = emu.approach(poses.approach[0], speed=0.002, force_threshold=5.0, max_travel=0.01)
+    reading = emu.approach(poses.approach[0], max_travel=0.01)
     depth = -true_height(cell, emu.true_tcp(reading.q_read))[0]
     assert 0.0 < depth < 5e-6
     assert reading.t < emu.time()
