@@ -274,8 +274,8 @@ class _Run:
         if angle > cfg.max_force_angle:
             raise EarlyContact(k, height, angle, "contact force not along the plate normal")
 
-    def recover(self) -> None:
-        """After a robot error: clear it if possible and retract; never raise."""
+    def recover(self) -> ZerocalError | None:
+        """After a robot error: clear it if possible and retract; return a second error."""
         try:
             state = self.robot.state()
             if state is RobotState.DISCONNECTED:
@@ -284,10 +284,12 @@ class _Run:
                 self.robot.unlock_protective_stop()
             if self.robot.state() is RobotState.READY:
                 self.retract_to_clearance()
-        except ZerocalError:
-            # The run is already aborted with the first error; a second one
-            # (e.g. the reconnect failing) leaves the arm where it is.
+        except ZerocalError as exc:
+            # The run is aborted already; the second error (the reconnect
+            # failing, say) is reported too, and the arm stays where it is.
             self.plate = None
+            return exc
+        return None
 
 
 def probe_contacts(
@@ -365,7 +367,9 @@ def probe_contacts(
             aborted = exc
         if aborted is not None:
             failures.append(PoseFailure(k, aborted))
-            run.recover()
+            second = run.recover()
+            if second is not None:
+                failures.append(PoseFailure(k, second))
         try:
             cell_time.append(robot.time() - begin)
         except RobotConnectionLost:

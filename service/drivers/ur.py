@@ -68,7 +68,8 @@ class UrOptions:
     poll_interval : float
         Sleep between reads of the receive interface [s] (wall time).
     stall_time : float
-        Robot time without motion after which an approach counts as ended [s].
+        Robot time without motion after which an approach counts as ended
+        [s]; before the arm has started moving, a second.
     unlock_timeout : float
         Wall time to wait for a protective stop to clear [s].
     """
@@ -186,7 +187,7 @@ class UrRobot:
         accel = self.options.linear_acceleration
         if not self._call("moveL", target.tolist(), speed, accel, True):
             self._refused("moveL")
-        peak, last_t, still_since, travel_before = 0.0, None, None, -1.0
+        peak, last_t, still_since, travel_before, moved = 0.0, None, 0.0, -1.0, False
         while True:
             t, q, wrench, pose = self._sample()
             if t == last_t:
@@ -202,8 +203,9 @@ class UrRobot:
                 self._call("stopL", self.options.stop_deceleration)
                 return ContactReading(True, q, wrench, t, travel, peak)
             if abs(travel - travel_before) > 1e-7:
+                moved = travel_before >= 0.0
                 still_since, travel_before = t, travel
-            elif still_since is not None and t - still_since > self.options.stall_time:
+            elif t - still_since > (self.options.stall_time if moved else 1.0):
                 # The move has ended (or the arm stands still) without a contact.
                 self._call("stopL", self.options.stop_deceleration)
                 return ContactReading(False, q, wrench, t, travel, peak)
