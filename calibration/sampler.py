@@ -23,6 +23,7 @@ from calibration.setup import CellSetup
 IK_TOLERANCE = 1e-12  # [m] and [rad]
 ARM_CLEARANCE = 0.05  # [m] joint origins and link midpoints above a plate
 FLANGE_CLEARANCE = 0.02  # [m]
+FLOOR_CLEARANCE = 0.05  # [m] elbow, wrist and flange above the base's mounting plane
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,7 +99,7 @@ def solve_ik(
 
 
 def _clear_of_plates(setup: CellSetup, q: np.ndarray) -> np.ndarray:
-    """Return a bool per row of ``q`` (n, 6): no arm point reaches into a plate."""
+    """Return a bool per row of ``q`` (n, 6): no arm point reaches into a plate or the floor."""
     state = chain_state(setup.robot, q)
     origins = state.origins
     mids = 0.5 * (origins[:, 1:] + origins[:, :-1])
@@ -117,6 +118,9 @@ def _clear_of_plates(setup: CellSetup, q: np.ndarray) -> np.ndarray:
             )
             below = rel @ plate.normal < clearance
             ok &= ~np.any(over & below, axis=1)
+    # The mounting surface (base z = 0): everything beyond the shoulder stays above it.
+    ok &= np.all(origins[:, 2:, 2] > FLOOR_CLEARANCE, axis=1)
+    ok &= np.all(mids[:, 1:, 2] > FLOOR_CLEARANCE, axis=1) & (flange[:, 2] > FLOOR_CLEARANCE)
     return ok
 
 

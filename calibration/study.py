@@ -149,7 +149,7 @@ def table1(runs: list[Run], q_noises=PAPER_Q_NOISE, p_noises=PAPER_P_NOISE) -> n
     table = np.full((len(q_noises), len(p_noises)), np.nan)
     for i, dq in enumerate(q_noises):
         for j, dp in enumerate(p_noises):
-            worst = {}
+            worst: dict[int, float] = {}
             for r in runs:
                 if (
                     r.q_noise == dq

@@ -86,3 +86,10 @@ def test_an_unreachable_plate_is_a_clear_error():
     setup = cell(TILTED_OFF_AXIS, plate0={"point": [3.0, 0.0, 0.1]})
     with pytest.raises(IKFailed, match="contact poses reachable"):
         sample_contact_poses(setup, 5, np.random.default_rng(0), max_rounds=2)
+
+
+def test_the_arm_stays_above_its_mounting_surface(three_plate_poses):
+    setup, poses = three_plate_poses
+    state = chain_state(setup.robot, poses.q)
+    assert np.all(state.origins[:, 2:, 2] > 0.05)
+    assert np.all(state.flange2base[:, 2, 3] > 0.05)
