@@ -37,6 +37,24 @@ RIDGE = 1e-9  # relative regulariser so that the greedy start is defined
 SCREEN = 64  # E-criterion: candidates ranked exactly after a first-order screen
 
 
+@dataclass(frozen=True)
+class CellTime:
+    """Cell-time model of a probing run [s]: a fixed time per contact plus transit.
+
+    The defaults are fitted on the emulated cell with the default probing
+    procedure (tests/sim): 4.9 s per contact (retract, tare, approach, double
+    touch) and 0.27 s per radian of the largest joint move between poses.
+    """
+
+    per_contact_s: float = 4.9
+    per_radian_s: float = 0.27
+
+    def of(self, q: np.ndarray) -> float:
+        """Return the estimated cell time of visiting poses ``q`` (n, 6) in a short tour."""
+        _, transit = visiting_order(q)
+        return len(q) * self.per_contact_s + transit * self.per_radian_s
+
+
 @dataclass(frozen=True, eq=False)
 class Design:
     """Chosen poses and what they are predicted to achieve.
@@ -61,6 +79,7 @@ class Design:
     identifiable: np.ndarray
     criterion: str
     transit_rad: float
+    cell_time_s: float
 
     @property
     def std(self) -> np.ndarray:
@@ -142,6 +161,8 @@ def select(
     q_std: float = 0.0005 / np.sqrt(3),
     p_std: float = 0.001 / np.sqrt(3),
     exchange_passes: int = 3,
+    time_budget_s: float | None = None,
+    cell_time: CellTime | None = None,
 ) -> Design:
     """Return ``n`` poses chosen from ``candidates`` by optimal design, in visiting order.
 
@@ -150,7 +171,10 @@ def select(
     candidates : ContactPoses
         The pool (reachable, collision-free), e.g. from ``sample_contact_poses``.
     n : int
-        Number of contacts to choose.
+        Number of contacts to choose; with ``time_budget_s`` the most to choose.
+    time_budget_s : float, optional
+        Cell time the run may take [s] under ``cell_time``: the greedy stops
+        before the estimate exceeds it, and no exchange may break it.
     q_std, p_std : float
         Noise model for the weights [rad], [m]; the default is the paper's
         realistic uniform noise (+-0.0005 rad, +-0.001 m).
@@ -169,6 +193,11 @@ def select(
     if n < p:
         raise ValueError(f"n must be at least {p} (the number of unknowns), got {n}")
     ridge = RIDGE * float(np.max(np.einsum("ij,ij->i", x, x) * w)) * np.eye(p)
+    timing = cell_time or CellTime()
+    q_sorted = candidates.q[order]
+
+    def fits(rows: list[int]) -> bool:
+        return time_budget_s is None or timing.of(q_sorted[rows]) <= time_budget_s
 
     chosen: list[int] = []
     info = ridge.copy()
@@ -176,8 +205,16 @@ def select(
         gains = _gains(np.linalg.inv(info), x, w, n_off, criterion)
         gains[chosen] = -np.inf
         best = int(np.argmax(gains))
+        if not fits([*chosen, best]):
+            break
         chosen.append(best)
         info += w[best] * np.outer(x[best], x[best])
+    if len(chosen) < p:
+        raise ValueError(
+            f"the time budget of {time_budget_s} s allows {len(chosen)} contacts, "
+            f"fewer than the {p} unknowns"
+        )
+    n = len(chosen)
 
     for _ in range(exchange_passes):
         improved = False
@@ -189,7 +226,8 @@ def select(
             best = int(np.argmax(gains))
             trial = reduced + w[best] * np.outer(x[best], x[best])
             before, after = _score(info, n_off, criterion), _score(trial, n_off, criterion)
-            if after > before + 1e-9 * abs(before):
+            swapped = [*chosen[:slot], best, *chosen[slot + 1 :]]
+            if after > before + 1e-9 * abs(before) and fits(swapped):
                 chosen[slot] = best
                 info = trial
                 improved = True
@@ -210,7 +248,8 @@ def select(
         tcp=candidates.tcp[picked],
         approach=candidates.approach[picked],
     )
-    return Design(poses, picked, cov, free, criterion, transit)
+    cell_s = len(picked) * timing.per_contact_s + transit * timing.per_radian_s
+    return Design(poses, picked, cov, free, criterion, transit, cell_s)
 
 
 def visiting_order(q: np.ndarray) -> tuple[np.ndarray, float]:

@@ -85,6 +85,11 @@ def _parser() -> argparse.ArgumentParser:
         help="A: mean squared error, D: determinant, E: min singular value",
     )
     plan.add_argument("--pool", type=int, default=5000, help="random candidates to choose from")
+    plan.add_argument(
+        "--budget-s",
+        type=float,
+        help="cell time the run may take [s]; --n is then the most contacts",
+    )
     _noise_arguments(plan)
     plan.add_argument("--seed", type=int, default=0)
     plan.add_argument("-o", "--output", type=Path, required=True, help="poses CSV to write")
@@ -170,7 +175,10 @@ def format_plan(outcome: commands.PlanOutcome, output: Path) -> str:
         )
     lines.append(f"predicted RMS offset error: {design.rms_error:.5f} rad")
     lines.append(f"predicted TCP error over the workspace: {outcome.tcp_error_m * 1e3:.3f} mm RMS")
-    lines.append(f"tour: {design.transit_rad:.1f} rad of largest-joint travel")
+    lines.append(
+        f"estimated cell time: {design.cell_time_s:.0f} s "
+        f"(tour: {design.transit_rad:.1f} rad of largest-joint travel)"
+    )
     return "\n".join(lines)
 
 
@@ -305,6 +313,7 @@ def run(argv: Sequence[str] | None = None) -> int:
                 q_noise=args.q_noise,
                 p_noise=args.p_noise,
                 noise=args.noise,
+                budget_s=args.budget_s,
             )
             print(format_plan(planned, args.output))
         elif args.command == "probe":

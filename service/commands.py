@@ -129,8 +129,12 @@ def plan_file(
     q_noise: float = 0.0005,
     p_noise: float = 0.001,
     noise: NoiseKind = "uniform",
+    budget_s: float | None = None,
 ) -> PlanOutcome:
-    """Choose ``n`` contact poses by optimal design and write them to ``output`` (CSV)."""
+    """Choose ``n`` contact poses by optimal design and write them to ``output`` (CSV).
+
+    With ``budget_s`` at most ``n`` poses whose estimated cell time fits the budget.
+    """
     if pool < n:
         raise ValueError(f"--pool ({pool}) must be at least --n ({n})")
     setup = load_setup(setup_path)
@@ -139,7 +143,15 @@ def plan_file(
         raise ValueError("give a positive --q-noise or --p-noise")
     rng = np.random.default_rng(seed)
     candidates = sample_contact_poses(setup, pool, rng)
-    design = select(setup, candidates, n, criterion=criterion, q_std=model.q_std, p_std=model.p_std)
+    design = select(
+        setup,
+        candidates,
+        n,
+        criterion=criterion,
+        q_std=model.q_std,
+        p_std=model.p_std,
+        time_budget_s=budget_s,
+    )
     write_samples(
         output, ContactSamples(plate_index=design.poses.plate_index, q_read=design.poses.q), setup
     )

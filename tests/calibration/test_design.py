@@ -94,3 +94,15 @@ def test_bad_arguments_are_rejected(pool):
         select(setup, candidates, 3)
     with pytest.raises(ValueError, match="pool size"):
         select(setup, candidates, 5000)
+
+
+def test_a_cell_time_budget_is_respected(pool):
+    setup, candidates = pool
+    design = select(setup, candidates, 200, time_budget_s=120.0)
+    assert design.cell_time_s <= 120.0
+    # At 4.9 s per contact plus transit, 120 s holds 19-24 contacts: the budget binds.
+    assert 19 <= len(design.poses) <= 24
+    unbounded = select(setup, candidates, len(design.poses))
+    assert np.trace(design.covariance) <= 1.5 * np.trace(unbounded.covariance)
+    with pytest.raises(ValueError, match="allows 4 contacts, fewer than the 6 unknowns"):
+        select(setup, candidates, 30, time_budget_s=22.0)
