@@ -8,8 +8,9 @@ corrected for several planes at once, with:
   noise propagated through the row), so the estimate approaches the
   Cramer-Rao bound;
 - a robust first phase (Cauchy or Huber loss, iteratively reweighted, scale
-  from the median absolute deviation), then a plain weighted Gauss-Newton on
-  the inliers, whose normal matrix gives the covariance;
+  from the median absolute deviation, never below the noise model's), then a
+  plain weighted Gauss-Newton on the inliers, whose normal matrix gives the
+  covariance;
 - Levenberg-Marquardt damping whenever a step does not reduce the cost;
 - offsets the contacts cannot identify held at their prior and reported.
 
@@ -151,10 +152,13 @@ def _robust_weights(z: np.ndarray, loss: str) -> np.ndarray:
 
 
 def _scale(z: np.ndarray, known: bool) -> float:
-    """Return the residual scale: 1 when the noise is known, else the MAD estimate."""
-    if known:
-        return 1.0
-    return max(MAD_TO_STD * float(np.median(np.abs(z))), MIN_SCALE)
+    """Return the scale of the normalised residuals ``z``: the MAD estimate.
+
+    With a known noise model the scale is at least 1: a model that claims less
+    noise than the contacts show must not turn good contacts into outliers.
+    """
+    mad = MAD_TO_STD * float(np.median(np.abs(z)))
+    return max(mad, 1.0) if known else max(mad, MIN_SCALE)
 
 
 def _irls_step(jac, res, variance, known: bool, loss: str, iterations: int = 50):

@@ -196,3 +196,16 @@ def test_an_unconverged_solve_says_so_and_returns_the_last_iterate():
     assert not result.converged and result.iterations == 1
     assert np.all(np.isfinite(result.offsets))
     assert np.linalg.norm(result.offsets - TRUE * 10) < np.linalg.norm(TRUE * 10)
+
+
+def test_a_noise_model_that_claims_too_little_noise_rejects_no_good_contact():
+    setup = cell(TILTED_OFF_AXIS)
+    samples, _ = synthesize(
+        setup, 100, TRUE, np.random.default_rng(12), q_noise=5e-4, p_noise=1e-3, noise="gauss"
+    )
+    honest = solve(setup, samples, noise=NoiseModel(5e-4, 1e-3))
+    optimistic = solve(setup, samples, noise=NoiseModel(1e-4, 2e-4))
+    assert len(optimistic.outliers) <= 1
+    # The std follow the residuals, not the claim: within 20% of the honest solve's.
+    np.testing.assert_allclose(optimistic.std, honest.std, rtol=0.2)
+    assert optimistic.sigma_scale > 3
