@@ -2,9 +2,12 @@
 
 On the example cell, uniform noise +-0.0005 rad on every joint reading and
 +-0.001 m along the plate normal (Lind's realistic case). Each repetition
-draws a new candidate pool (for the design), new random poses (for the
-baseline) and new noise; the figure is the RMS offset error over all
-repetitions and joints, with the spread of the per-repetition RMS.
+draws new random poses (the baseline: the sampler's default 25 deg tool cone),
+new candidate pools and new noise. Two designs: "chosen" picks from the
+design's own candidate pool (``candidate_pool``: 40 deg cone, the default of
+``zerocal plan``); "chosen-25" picks from a pool drawn exactly like the random
+poses, which isolates the selection itself. The figure is the RMS offset error
+over all repetitions and joints, with the spread of the per-repetition RMS.
 Targets: 30 chosen <= 100 random; 100 chosen <= 0.6 x 100 random; 30 poses
 chosen from 5,000 candidates in under 2 s.
 
@@ -19,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.design import select
+from calibration.design import candidate_pool, select
+from calibration.observability import predicted_covariance
 from calibration.sampler import contacts_from_poses, sample_contact_poses
 from calibration.setup import load_setup
 from calibration.solver import NoiseModel, solve
@@ -29,8 +33,11 @@ SETUP = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"
 Q, P = 0.0005, 0.001
 
 
-def error(setup, poses, rng, noise):
+def error(setup, poses, rng, noise, predicted):
+    """Return the offset error of one calibration at ``poses``; note its predicted trace."""
     samples = contacts_from_poses(setup, poses, TRUE, rng, q_noise=Q, p_noise=P)
+    cov, _ = predicted_covariance(setup, poses.q, poses.plate_index, noise.q_std, noise.p_std)
+    predicted.append(np.trace(cov) / 6)
     return solve(setup, samples, noise=noise).offsets - TRUE
 
 
@@ -40,26 +47,47 @@ def main():
     args = parser.parse_args()
     setup = load_setup(SETUP)
     noise = NoiseModel.uniform(Q, P)
-    errors = {"random 30": [], "random 100": [], "chosen 30": [], "chosen 100": []}
+    names = ("random", "chosen", "chosen-25")
+    errors = {f"{name} {n}": [] for n in (30, 100) for name in names}
+    predicted = {key: [] for key in errors}
     for rep in range(args.reps):
         rng = np.random.default_rng(1000 + rep)
-        pool = sample_contact_poses(setup, 2000, rng)
+        pools = {
+            "chosen": candidate_pool(setup, 3000, rng),
+            "chosen-25": sample_contact_poses(setup, 3000, rng),
+        }
         for n in (30, 100):
             random = sample_contact_poses(setup, n, rng)
-            errors[f"random {n}"].append(error(setup, random, rng, noise))
-            chosen = select(setup, pool, n, q_std=noise.q_std, p_std=noise.p_std).poses
-            errors[f"chosen {n}"].append(error(setup, chosen, rng, noise))
+            key = f"random {n}"
+            errors[key].append(error(setup, random, rng, noise, predicted[key]))
+            for name, pool in pools.items():
+                chosen = select(setup, pool, n, q_std=noise.q_std, p_std=noise.p_std).poses
+                key = f"{name} {n}"
+                errors[key].append(error(setup, chosen, rng, noise, predicted[key]))
     rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in errors.items()}
+    expected = {k: float(np.sqrt(np.mean(v))) for k, v in predicted.items()}
     print(f"{args.reps} repetitions, uniform noise +-{Q} rad / +-{P} m, example cell")
-    print(f"{'poses':>11} {'RMS error rad':>14} {'per-rep RMS: median':>20} {'[10%, 90%]':>20}")
+    print(
+        f"{'poses':>14} {'RMS error rad':>14} {'predicted':>10} {'per-rep RMS: median':>20} "
+        f"{'[10%, 90%]':>20}"
+    )
     for name, values in errors.items():
         per_rep = np.sqrt(np.mean(np.square(values), axis=1))
         lo, med, hi = np.percentile(per_rep, [10, 50, 90])
-        print(f"{name:>11} {rms[name]:>14.5f} {med:>20.5f} {f'[{lo:.5f}, {hi:.5f}]':>20}")
-    print(f"30 chosen / 100 random: {rms['chosen 30'] / rms['random 100']:.2f} (target <= 1)")
-    print(f"100 chosen / 100 random: {rms['chosen 100'] / rms['random 100']:.2f} (target <= 0.6)")
+        print(
+            f"{name:>14} {rms[name]:>14.5f} {expected[name]:>10.5f} {med:>20.5f} "
+            f"{f'[{lo:.5f}, {hi:.5f}]':>20}"
+        )
+    for name in ("chosen", "chosen-25"):
+        for n, target in ((30, "<= 1"), (100, "<= 0.6")):
+            measured = rms[f"{name} {n}"] / rms["random 100"]
+            ratio = expected[f"{name} {n}"] / expected["random 100"]
+            print(
+                f"{n} {name} / 100 random: {measured:.2f} measured, {ratio:.2f} predicted "
+                f"(target {target})"
+            )
 
-    candidates = sample_contact_poses(setup, 5000, np.random.default_rng(5))
+    candidates = candidate_pool(setup, 5000, np.random.default_rng(5))
     for criterion in ("A", "D", "E"):
         start = time.perf_counter()
         select(setup, candidates, 30, criterion=criterion)

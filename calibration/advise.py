@@ -11,12 +11,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from calibration.design import select
+from calibration.design import candidate_pool, select
 from calibration.errors import IKFailed
 from calibration.kinematics import chain_state, tcp_position_jacobian
 from calibration.observability import explain, predicted_covariance
 from calibration.robots import RobotModel
-from calibration.sampler import ContactPoses, sample_contact_poses
+from calibration.sampler import sample_contact_poses
 from calibration.setup import CellSetup, Plate, Probe
 
 COUNTS = (10, 20, 30, 50, 100)
@@ -89,11 +89,8 @@ class Advice:
         }
 
 
-def _pool(setup: CellSetup, rng: np.random.Generator, n: int) -> ContactPoses:
-    return sample_contact_poses(setup, n, rng)
-
-
-def _predict(setup, pool, counts, q_std, p_std, workspace, rng):
+def _predict(setup, pool, candidates, counts, q_std, p_std, workspace, rng):
+    """Predict random poses drawn from ``pool`` and poses chosen from ``candidates``."""
     tcp = setup.probe.tcp_in_flange
     out = []
     for n in counts:
@@ -104,7 +101,7 @@ def _predict(setup, pool, counts, q_std, p_std, workspace, rng):
             ],
             axis=0,
         )
-        design = select(setup, pool, n, q_std=q_std, p_std=p_std)
+        design = select(setup, candidates, n, q_std=q_std, p_std=p_std)
         free = max(int(design.identifiable.sum()), 1)
         out.append(
             Prediction(
@@ -165,7 +162,8 @@ def advise(
     The default noise is the paper's realistic case (uniform +-0.0005 rad,
     +-0.001 m, given here as standard deviations).
     """
-    pool = _pool(setup, rng, pool_size)
+    pool = sample_contact_poses(setup, pool_size, rng)
+    candidates = candidate_pool(setup, pool_size, rng)
     workspace = workspace_configurations(setup.robot, 500, rng)
     _, free = predicted_covariance(setup, pool.q, pool.plate_index, q_std, p_std)
     reasons: tuple[str, ...] = ()
@@ -177,11 +175,11 @@ def advise(
             explain(int(j), setup, pool.plate_index, state.axes, state.origins, tcp, estimated)
             for j in np.flatnonzero(~free)
         )
-    predictions = _predict(setup, pool, counts, q_std, p_std, workspace, rng)
+    predictions = _predict(setup, pool, candidates, counts, q_std, p_std, workspace, rng)
     suggestions = []
     for change, variant in _variants(setup):
         try:
-            variant_pool = _pool(variant, rng, pool_size)
+            variant_pool = candidate_pool(variant, pool_size, rng)
         except IKFailed:
             continue  # the changed cell is out of the arm's reach: no advice to give
         design = select(variant, variant_pool, 30, q_std=q_std, p_std=p_std)

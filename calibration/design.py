@@ -16,7 +16,12 @@ Criteria (on the information matrix ``M = sum_i w_i r_i r_i^T`` with
   paper's measure).
 
 Candidates are put in a canonical order first, so that the selection does not
-depend on the order they arrive in.
+depend on the order they arrive in. The candidate pool (:func:`candidate_pool`)
+allows the tool axis up to 40 deg from the plate normal, wider than the 25 deg
+of random probing: with a probe off the flange axis, tilt is what makes the
+wrist-3 offset observable (a turn about a tool axis along the normal keeps the
+probe's height), and the hemispherical tip touches correctly at any tilt
+below 90 deg.
 """
 
 from __future__ import annotations
@@ -28,13 +33,14 @@ import numpy as np
 
 from calibration.observability import free_offsets
 from calibration.problem import N_OFFSETS, Planes, Problem
-from calibration.sampler import ContactPoses
+from calibration.sampler import ContactPoses, sample_contact_poses
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 
 Criterion = Literal["A", "D", "E"]
 RIDGE = 1e-9  # relative regulariser so that the greedy start is defined
 SCREEN = 64  # E-criterion: candidates ranked exactly after a first-order screen
+CANDIDATE_CONE_DEG = 40.0  # tool-axis cone of the candidate pool (see the module docstring)
 
 
 @dataclass(frozen=True)
@@ -90,6 +96,11 @@ class Design:
     def rms_error(self) -> float:
         """Predicted RMS error of the identifiable offsets [rad]."""
         return float(np.sqrt(np.trace(self.covariance) / max(int(self.identifiable.sum()), 1)))
+
+
+def candidate_pool(setup: CellSetup, n: int, rng: np.random.Generator) -> ContactPoses:
+    """Return ``n`` reachable, collision-free candidate poses for the design to choose from."""
+    return sample_contact_poses(setup, n, rng, cone_deg=CANDIDATE_CONE_DEG)
 
 
 def information_rows(

@@ -12,9 +12,9 @@ from typing import Literal
 import numpy as np
 
 from calibration.advise import Advice, advise, tcp_error_rms, workspace_configurations
-from calibration.design import Criterion, Design, select
+from calibration.design import Criterion, Design, candidate_pool, select
 from calibration.export import calibrated_urdf, offsets_json, write_atomic
-from calibration.sampler import sample_contact_poses, synthesize
+from calibration.sampler import synthesize
 from calibration.samples import ContactSamples, load_samples, write_samples
 from calibration.setup import CellSetup, load_setup
 from calibration.solver import CalibrationResult, NoiseModel, SolveOptions, solve
@@ -142,7 +142,7 @@ def plan_file(
     if model is None:
         raise ValueError("give a positive --q-noise or --p-noise")
     rng = np.random.default_rng(seed)
-    candidates = sample_contact_poses(setup, pool, rng)
+    candidates = candidate_pool(setup, pool, rng)
     design = select(
         setup,
         candidates,

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.advise import workspace_configurations
-from calibration.design import Criterion, select
+from calibration.design import Criterion, candidate_pool, select
 from calibration.errors import InputError, ZerocalError
 from calibration.probing import ProbingProgress, ProbingResult, probe_contacts
 from calibration.sampler import ContactPoses, poses_from_joints, sample_contact_poses
@@ -89,7 +89,7 @@ def plan_poses(
         return poses_from_joints(setup, planned.plate_index, planned.q_read)
     if not design:
         return sample_contact_poses(setup, n, rng)
-    candidates = sample_contact_poses(setup, max(pool, n), rng)
+    candidates = candidate_pool(setup, max(pool, n), rng)
     return select(
         setup,
         candidates,
