@@ -105,18 +105,21 @@ def indices(
     weights : ndarray, shape (n_contacts,)
         Least-squares weights (1 / variance) of the rows.
     """
-    off = jac[:, :n_offsets][:, free]
-    planes = jac[:, n_offsets:]
-    if planes.shape[1]:
-        basis, _ = np.linalg.qr(planes)
-        off = off - basis @ (basis.T @ off)
-    s = np.linalg.svd(off, compute_uv=False)
-    n = jac.shape[0]
+    # From the small Gram matrices (p x p) rather than SVDs of the n x p
+    # Jacobian: the same values, squared, at a fraction of the cost.
     cols = np.concatenate([np.flatnonzero(free), np.arange(n_offsets, jac.shape[1])])
-    scaled, _ = scale_columns(jac[:, cols] * np.sqrt(weights)[:, None])
-    sw = np.linalg.svd(scaled, compute_uv=False)
-    with np.errstate(divide="ignore"):
-        cond = float(sw[0] / sw[-1]) if sw[-1] > 0 else float("inf")
+    sub = jac[:, cols]
+    m = int(free.sum())
+    gram = sub.T @ sub
+    schur = gram[:m, :m]
+    if gram.shape[0] > m:  # project out the estimated plane parameters
+        schur = schur - gram[:m, m:] @ np.linalg.solve(gram[m:, m:], gram[m:, :m])
+    s = np.sqrt(np.maximum(np.linalg.eigvalsh(schur)[::-1], 0.0))
+    n = jac.shape[0]
+    info = sub.T @ (sub * weights[:, None])
+    scale = np.sqrt(np.diag(info))
+    eig = np.linalg.eigvalsh(info / np.outer(scale, scale))
+    cond = float(np.sqrt(eig[-1] / eig[0])) if eig[0] > 0 else float("inf")
     return Observability(
         singular_values=s,
         o1=float(np.exp(np.mean(np.log(np.maximum(s, 1e-300)))) / np.sqrt(n)),

@@ -157,7 +157,9 @@ def _scale(z: np.ndarray, known: bool) -> float:
     With a known noise model the scale is at least 1: a model that claims less
     noise than the contacts show must not turn good contacts into outliers.
     """
-    mad = MAD_TO_STD * float(np.median(np.abs(z)))
+    a = np.abs(z)
+    half = len(a) // 2
+    mad = MAD_TO_STD * float(np.partition(a, half)[half])  # np.median is slow for this
     return max(mad, 1.0) if known else max(mad, MIN_SCALE)
 
 
