@@ -22,6 +22,7 @@ from calibration.errors import InputError
 from calibration.probing import probe_contacts
 from calibration.sampler import sample_contact_poses
 from calibration.setup import CellSetup, load_setup, parse_setup
+from calibration.solver import solve
 from calibration.study import PAPER_P_NOISE, PAPER_Q_NOISE, PAPER_TABLE1, Run, run_study, table1
 from service.emulated import DEFAULT_TRUE_OFFSETS, REALISTIC
 from sim.emulator import Emulator
@@ -53,6 +54,7 @@ class StudyOutcome:
     runs: list[Run]
     table: np.ndarray  # (3, 3) Table 1 [rad]
     identifiable: int
+    reasons: tuple[str, ...]  # why the other offsets are not identifiable
     pool_size: int
     probe_s: float
     study_s: float
@@ -119,8 +121,11 @@ def run(
         _write_runs(output_dir / "study_runs.csv", runs),
         *_figures(output_dir, runs),
     )
-    identifiable = max((r.identifiable for r in runs), default=0)
-    return StudyOutcome(runs, table, identifiable, len(pool), probe_s, study_s, files)
+    whole = solve(setup, pool)  # on the whole pool: which offsets the cell can identify, why
+    identifiable = int(whole.identifiable.sum())
+    return StudyOutcome(
+        runs, table, identifiable, whole.reasons, len(pool), probe_s, study_s, files
+    )
 
 
 def _write_runs(path: Path, runs: list[Run]) -> Path:
@@ -203,6 +208,7 @@ def format_table(outcome: StudyOutcome) -> str:
                 continue
             paper = PAPER_TABLE1[i, j]
             lines.append(f"{dq:>10.4f} {dp:>9.4f} {ours:>9.5f} {paper:>9.5f} {ours / paper:>7.2f}")
+    lines += [f"note (RMS over the identifiable offsets only): {r}" for r in outcome.reasons]
     lines.append(
         f"probing {outcome.probe_s:.1f} s, study {outcome.study_s:.1f} s; wrote "
         + ", ".join(str(f) for f in outcome.files)

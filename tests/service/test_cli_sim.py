@@ -88,3 +88,17 @@ def test_study_quick_writes_its_table_runs_and_figures(tmp_path, capsys):
     assert len(rows) == 4 * 3 and {r["identifiable"] for r in rows} == {"6"}
     for name in ("figure2a_observability.png", "figure2b_error.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_study_says_which_offsets_a_setup_cannot_identify(tmp_path, capsys):
+    setup = tmp_path / "horizontal.toml"
+    setup.write_text(
+        '[robot]\nmodel = "ur5"\n[probe]\ntcp = [0.0, 0.0, 0.10]\nradius = 0.01\n'
+        '[[planes]]\nname = "table"\npoint = [0.4, 0.0, 0.05]\nnormal = [0.0, 0.0, 1.0]\n'
+        "size = [0.30, 0.30]\n"
+    )
+    assert run(["study", "--quick", "--setup", str(setup), "-o", str(tmp_path / "out")]) == 0
+    printed = capsys.readouterr().out
+    assert "(4 identifiable offsets" in printed
+    assert "note (RMS over the identifiable offsets only): joint 1:" in printed
+    assert "joint 6: the probe centre lies on its axis" in printed
