@@ -1,0 +1,197 @@
+"""Loading and writing contact samples (CSV): every bad input is named."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta, timezone
+from pathlib import Path
+
+import numpy as np
+import pytest
+from io_helpers import EXAMPLES, SETUP, check_error, write
+
+from calibration.errors import SamplesError
+from calibration.samples import ContactSamples, load_samples, write_samples
+from calibration.setup import load_setup
+
+# ---------------------------------------------------------------------------
+# Contact samples.
+
+HEADER = "plane,q1,q2,q3,q4,q5,q6"
+ROW0 = "plate0,0.1,-1.2,1.0,-1.4,1.5,0.2"
+ROW1 = "plate1,-0.3,-1.0,1.2,-1.6,-1.5,0.4"
+
+
+@pytest.fixture
+def cell_setup(tmp_path: Path):
+    return load_setup(write(tmp_path, SETUP))
+
+
+def write_csv(tmp_path: Path, lines: list[str]) -> Path:
+    path = tmp_path / "samples.csv"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+W = "fx,fy,fz,tx,ty,tz"
+WV = "1.0,2.0,-15.0,0.1,0.2,0.0"
+
+# (lines, problem fragment, 1-based line of the error or None)
+SAMPLES_CASES = {
+    "unknown column": ([HEADER + ",colour", ROW0 + ",red"], "unknown column 'colour'", 1),
+    "missing q column": (
+        ["plane,q1,q2,q3,q5,q6", "plate0,0.1,-1.2,1.0,1.5,0.2"],
+        "missing column 'q4'",
+        1,
+    ),
+    "missing plane column": (["q1,q2,q3,q4,q5,q6", "0,0,0,0,0,0"], "missing column 'plane'", 1),
+    "duplicate column": ([HEADER + ",q1", ROW0 + ",0.1"], "a column appears twice", 1),
+    "too few fields": ([HEADER, ROW0, ROW1, "plate0,0.1,0.2"], "3 fields, the header has 7", 4),
+    "too many fields after a blank line": (
+        [HEADER, ROW0, "", ROW1 + ",9.0"],
+        "8 fields, the header has 7",
+        4,
+    ),
+    "non-number": (
+        [HEADER, ROW0, "plate1,-0.3,abc,1.2,-1.6,-1.5,0.4"],
+        "q2='abc' is not a number",
+        3,
+    ),
+    "nan": ([HEADER, "plate1,-0.3,-1.0,nan,-1.6,-1.5,0.4", ROW0], "q3 is nan (must be finite)", 2),
+    "inf": ([HEADER, ROW0, ROW1, "plate0,inf,0,0,0,0,0"], "q1 is inf (must be finite)", 4),
+    "overflow to inf": ([HEADER, "plate0,0,0,0,0,0,1e999"], "q6 is 1e999 (must be finite)", 2),
+    "unknown plane": ([HEADER, ROW0, "plate9,0,0,0,0,0,0"], "unknown plane 'plate9'", 3),
+    "elbow outside limits": (
+        [HEADER, ROW0, ROW1, "plate0,0.0,-1.0,4.0,0.0,0.0,0.0"],
+        "q3=4 rad is outside the joint limits",
+        4,
+    ),
+    "base outside limits": ([HEADER, "plate0,-6.5,-1.0,1.0,0.0,0.0,0.0"], "q1=-6.5 rad", 2),
+    "partial wrench": (
+        [HEADER + ",fx,fy,fz", ROW0 + ",1,2,3"],
+        "give all six of fx,fy,fz,tx,ty,tz or none",
+        1,
+    ),
+    "wrench non-number": (
+        [f"{HEADER},{W}", f"{ROW0},{WV}", f"{ROW1},1,2,x,0,0,0"],
+        "fz='x' is not a number",
+        3,
+    ),
+    "bad time": ([HEADER + ",t", ROW0 + ",yesterday"], "t='yesterday' is not an ISO 8601 time", 2),
+    "naive time": (
+        [HEADER + ",t", ROW0 + ",2026-12-14T06:00:00Z", ROW1 + ",2026-12-14T06:01:00"],
+        "t='2026-12-14T06:01:00' has no time zone",
+        3,
+    ),
+    "empty file": ([], "empty file", 1),
+    "header only": ([HEADER], "no contact rows after the header", None),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SAMPLES_CASES))
+def test_bad_samples_name_file_line_and_problem(tmp_path: Path, cell_setup, case: str) -> None:
+    lines, fragment, line = SAMPLES_CASES[case]
+    path = tmp_path / "samples.csv"
+    path.write_text("".join(each + "\n" for each in lines), encoding="utf-8")
+    with pytest.raises(SamplesError) as info:
+        load_samples(path, cell_setup)
+    check_error(info, path, fragment, line)
+
+
+def test_elbow_limit_names_the_joint_and_model(tmp_path: Path, cell_setup) -> None:
+    path = write_csv(tmp_path, [HEADER, "plate0,0.0,-1.0,4.0,0.0,0.0,0.0"])
+    with pytest.raises(SamplesError) as info:
+        load_samples(path, cell_setup)
+    assert "q3=4" in info.value.problem
+    assert "ur5" in info.value.problem
+    # The same reading inside the limits of the other joints is accepted.
+    path = write_csv(tmp_path, [HEADER, "plate0,4.0,-1.0,3.0,4.0,-4.0,6.0"])
+    assert len(load_samples(path, cell_setup)) == 1
+
+
+def test_missing_samples_file(tmp_path: Path, cell_setup) -> None:
+    path = tmp_path / "none.csv"
+    with pytest.raises(SamplesError) as info:
+        load_samples(path, cell_setup)
+    check_error(info, path, "cannot read", None)
+
+
+def test_samples_not_utf8_is_a_samples_error(tmp_path: Path, cell_setup) -> None:
+    path = tmp_path / "samples.csv"
+    path.write_bytes((HEADER + "\n").encode() + b"plat\xe90,0,0,0,0,0,0\n")
+    with pytest.raises(SamplesError) as info:
+        load_samples(path, cell_setup)
+    assert info.value.source == str(path)
+
+
+def test_header_with_spaces_and_column_order(tmp_path: Path, cell_setup) -> None:
+    path = write_csv(
+        tmp_path, ["q6, q5, q4, q3, q2, q1, plane", "0.6,0.5,0.4,0.3,0.2,0.1,plate1", ""]
+    )
+    samples = load_samples(path, cell_setup)
+    np.testing.assert_array_equal(samples.q_read, [[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]])
+    np.testing.assert_array_equal(samples.plate_index, [1])
+    assert samples.wrench is None
+    assert samples.times is None
+
+
+def random_samples(rng: np.random.Generator, n: int, *, wrench: bool, times: bool):
+    start = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
+    return ContactSamples(
+        plate_index=rng.integers(0, 2, n),
+        q_read=rng.uniform(-np.pi, np.pi, (n, 6)),
+        wrench=rng.normal(0.0, 10.0, (n, 6)) if wrench else None,
+        times=tuple(
+            start + timedelta(seconds=float(s))
+            for s in np.round(np.sort(rng.uniform(0, 3600, n)), 6)
+        )
+        if times
+        else None,
+    )
+
+
+@pytest.mark.parametrize(("wrench", "times"), [(True, True), (False, False), (True, False)])
+def test_write_then_load_round_trip(tmp_path: Path, cell_setup, wrench: bool, times: bool) -> None:
+    original = random_samples(np.random.default_rng(5), 17, wrench=wrench, times=times)
+    path = tmp_path / "out.csv"
+    write_samples(path, original, cell_setup)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cell.toml", "out.csv"]
+    loaded = load_samples(path, cell_setup)
+    np.testing.assert_array_equal(loaded.plate_index, original.plate_index)
+    np.testing.assert_array_equal(loaded.q_read, original.q_read)
+    if wrench:
+        np.testing.assert_array_equal(loaded.wrench, original.wrench)
+    else:
+        assert loaded.wrench is None
+    if times:
+        assert loaded.times == original.times
+        assert all(t.utcoffset() == timedelta(0) for t in loaded.times)
+    else:
+        assert loaded.times is None
+
+
+def test_round_trip_of_times_in_another_zone(tmp_path: Path, cell_setup) -> None:
+    cet = timezone(timedelta(hours=1))
+    stamp = datetime(2026, 12, 14, 7, 30, 15, 250000, tzinfo=cet)
+    original = ContactSamples(plate_index=np.array([0]), q_read=np.zeros((1, 6)), times=(stamp,))
+    path = tmp_path / "out.csv"
+    write_samples(path, original, cell_setup)
+    (loaded,) = load_samples(path, cell_setup).times
+    assert loaded == stamp
+    assert loaded.tzinfo == UTC
+    assert loaded.hour == 6
+
+
+def test_load_accepts_z_and_offsets(tmp_path: Path, cell_setup) -> None:
+    path = write_csv(
+        tmp_path,
+        [HEADER + ",t", ROW0 + ",2026-12-14T06:00:00Z", ROW1 + ",2026-12-14T08:00:00+02:00"],
+    )
+    times = load_samples(path, cell_setup).times
+    assert times == (datetime(2026, 12, 14, 6, tzinfo=UTC),) * 2
+
+
+def test_example_samples_load() -> None:
+    setup = load_setup(EXAMPLES / "cell.toml")
+    samples = load_samples(EXAMPLES / "samples.csv", setup)
+    assert len(samples) == 100
+    assert np.all(setup.robot.within_limits(samples.q_read))
