@@ -63,8 +63,8 @@ class Suggestion:
 
     change: str
     identifiable: tuple[bool, ...]
-    chosen_rms_rad: float
-    chosen_tcp_m: float
+    chosen_rms_rad: float | None = None  # None when the changed cell is out of reach
+    chosen_tcp_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -180,8 +180,9 @@ def advise(
     for change, variant in _variants(setup):
         try:
             variant_pool = candidate_pool(variant, pool_size, rng)
-        except IKFailed:
-            continue  # the changed cell is out of the arm's reach: no advice to give
+        except IKFailed as exc:
+            suggestions.append(Suggestion(f"{change}: not reachable ({exc})", (False,) * 6))
+            continue
         design = select(variant, variant_pool, 30, q_std=q_std, p_std=p_std)
         suggestions.append(
             Suggestion(

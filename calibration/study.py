@@ -52,6 +52,7 @@ class Run:
     predicted_rms_rad: float
     min_singular_value: float
     identifiable: int
+    error: str = ""  # why this calibration failed (its figures are then NaN)
 
 
 def perturb(
@@ -116,8 +117,12 @@ def run_study(
                     sub = noisy.subset(rows)
                     try:
                         result = solve(setup, sub, noise=noise)
-                    except ZerocalError:
-                        continue  # too few contacts for the unknowns at this size
+                    except ZerocalError as exc:  # e.g. too few contacts at this size
+                        nan = float("nan")
+                        out.append(Run(dq, dp, size, k, nan, nan, nan, 0, error=str(exc)))
+                        if progress is not None:
+                            progress(len(out), total)
+                        continue
                     free = result.identifiable
                     err = result.offsets[free] - true_offsets[free]
                     cov, _ = predicted_covariance(
@@ -155,6 +160,7 @@ def table1(runs: list[Run], q_noises=PAPER_Q_NOISE, p_noises=PAPER_P_NOISE) -> n
                     r.q_noise == dq
                     and r.p_noise == dp
                     and TABLE_SIZES[0] <= r.size <= TABLE_SIZES[1]
+                    and not r.error
                 ):
                     worst[r.size] = max(worst.get(r.size, 0.0), r.rms_error_rad)
             if worst:

@@ -200,6 +200,9 @@ def format_advice(advice: Advice) -> str:
     lines.append("")
     lines.append("what would help (30 chosen contacts):")
     for sug in advice.suggestions:
+        if sug.chosen_rms_rad is None or sug.chosen_tcp_m is None:
+            lines.append(f"  {sug.change}")
+            continue
         joints = ", ".join(str(j + 1) for j in range(6) if sug.identifiable[j])
         lines.append(
             f"  {sug.change}: joints {joints} identifiable, "

@@ -150,7 +150,10 @@ def _figures(output_dir: Path, runs: list[Run]) -> tuple[Path, ...]:
     if not picked:
         return ()
     sizes = np.array(sorted({r.size for r in picked}))
-    sv = [np.array([r.min_singular_value for r in picked if r.size == s]) for s in sizes]
+    sv = [
+        np.array([r.min_singular_value for r in picked if r.size == s and not r.error])
+        for s in sizes
+    ]
     title = f"dq = {dq} rad, dp = {dp} m (uniform)"
 
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -169,6 +172,7 @@ def _figures(output_dir: Path, runs: list[Run]) -> tuple[Path, ...]:
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 4))
+    picked = [r for r in picked if not r.error]
     o3 = np.array([r.min_singular_value for r in picked])
     ax.scatter(o3, [r.rms_error_rad for r in picked], s=6, label="calibrations")
     order = np.argsort(o3)
@@ -209,6 +213,12 @@ def format_table(outcome: StudyOutcome) -> str:
             paper = PAPER_TABLE1[i, j]
             lines.append(f"{dq:>10.4f} {dp:>9.4f} {ours:>9.5f} {paper:>9.5f} {ours / paper:>7.2f}")
     lines += [f"note (RMS over the identifiable offsets only): {r}" for r in outcome.reasons]
+    failed = [r for r in outcome.runs if r.error]
+    if failed:
+        lines.append(
+            f"{len(failed)} calibrations failed and are left out, e.g. size "
+            f"{failed[0].size}: {failed[0].error}"
+        )
     lines.append(
         f"probing {outcome.probe_s:.1f} s, study {outcome.study_s:.1f} s; wrote "
         + ", ".join(str(f) for f in outcome.files)
