@@ -1,7 +1,8 @@
 """The ``zerocal`` command: argument parsing and output only; the work is in commands.
 
 Exit codes: 0 success, 1 other zerocal error, 2 bad input (file, line,
-problem), 3 too few contacts, 4 poor observability, 5 unreachable poses.
+problem), 3 too few contacts, 4 poor observability, 5 unreachable poses,
+6 probing failure, 7 robot error, 8 robot driver not installed.
 """
 
 from __future__ import annotations
