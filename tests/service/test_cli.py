@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from cells import HORIZONTAL_AXIAL as HORIZONTAL
 
 from calibration.kinematics import chain_state
 from calibration.samples import load_samples
@@ -35,21 +36,6 @@ SOLVE_KEYS = {
     "planes",
 }
 EXTRA_KEYS = {"reasons", "converged"}
-
-HORIZONTAL = """\
-[robot]
-model = "ur5"
-
-[probe]
-tcp = [0.0, 0.0, 0.1]
-radius = 0.01
-
-[[planes]]
-name = "table"
-point = [0.4, 0.1, 0.0]
-normal = [0.0, 0.0, 1.0]
-size = [0.3, 0.3]
-"""
 
 
 def strict_json(text: str) -> dict:

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from cells import HORIZONTAL_AXIAL
 
 from calibration.samples import load_samples
 from calibration.setup import load_setup
@@ -14,18 +15,6 @@ from service.cli import run
 
 ROOT = Path(__file__).resolve().parents[2]
 CELL = ROOT / "examples" / "cell.toml"
-HORIZONTAL_AXIAL = """\
-[robot]
-model = "ur5"
-[probe]
-tcp = [0.0, 0.0, 0.10]
-radius = 0.01
-[[planes]]
-name = "table"
-point = [0.4, 0.0, 0.05]
-normal = [0.0, 0.0, 1.0]
-size = [0.30, 0.30]
-"""
 
 
 def test_plan_writes_a_poses_csv_and_predicts_the_accuracy(tmp_path, capsys):
