@@ -105,7 +105,3 @@ class Problem:
             col = N_OFFSETS + PLANE_PARAMS * slot
             planes = planes.moved(plane, delta[col], delta[col + 1], delta[col + 2])
         return new_offsets, planes
-
-    def plane_columns(self) -> np.ndarray:
-        """Return the Jacobian column indices of the plane parameters."""
-        return np.arange(N_OFFSETS, self.n_params)
