@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -329,6 +330,7 @@ def run(argv: Sequence[str] | None = None) -> int:
                 design=not args.random,
                 true_offsets=args.true_offsets,
                 output=args.output,
+                started_at=datetime.now(UTC),  # the CLI is the clock's edge
                 progress=_progress,
             )
             result = probed.result

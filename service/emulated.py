@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +111,7 @@ def probe_sim(
     true_offsets: np.ndarray = DEFAULT_TRUE_OFFSETS,
     config: EmulatorConfig = REALISTIC,
     output: Path | None = None,
+    started_at: datetime | None = None,
     progress: Callable[[ProbingProgress], None] | None = None,
 ) -> ProbeOutcome:
     """Probe the emulated cell at planned poses; write the contacts CSV if asked.
@@ -132,7 +134,8 @@ def probe_sim(
         reason = result.aborted or (result.failures[0].error if result.failures else None)
         raise ZerocalError(f"no contact recorded: {reason}")
     if output is not None:
-        write_samples(output, result.to_samples(), setup)
+        # Contact times: the robot clock from ``started_at`` (UTC), when given.
+        write_samples(output, result.to_samples(started_at), setup)
     return ProbeOutcome(setup, poses, result, emulator, wall, cpu)
 
 

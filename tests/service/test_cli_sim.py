@@ -23,6 +23,8 @@ def test_probe_writes_contacts_with_wrenches(tmp_path, capsys):
     assert "wrote 12 contacts" in capsys.readouterr().out
     samples = load_samples(out, load_setup(CELL))
     assert len(samples) == 12 and samples.wrench is not None
+    assert samples.times is not None and all(t.tzinfo is not None for t in samples.times)
+    assert list(samples.times) == sorted(samples.times)  # robot clock order
     # Each contact pressed the plate with about the 5 N threshold, along the normal.
     assert np.all(np.linalg.norm(samples.wrench[:, :3], axis=1) > 4.0)
 
