@@ -56,6 +56,7 @@ class DHTable:
     d: np.ndarray
     a: np.ndarray
     alpha: np.ndarray
+    theta: np.ndarray | None = None  # joint angle at zero reading (a UR controller's own)
 
     def link_transform(self, i: int) -> np.ndarray:
         """Return the fixed part Tz(d) Tx(a) Rx(alpha) of link ``i``, shape (4, 4)."""
@@ -179,9 +180,12 @@ def from_dh(
 ) -> RobotModel:
     """Return the chain model of a standard-DH table (6 joints)."""
     placements = np.empty((N_JOINTS, 4, 4))
-    placements[0] = np.eye(4)
-    for i in range(1, N_JOINTS):
-        placements[i] = table.link_transform(i - 1)
+    theta = np.zeros(N_JOINTS) if table.theta is None else np.asarray(table.theta, float)
+    for i in range(N_JOINTS):
+        # Joint i turns by q_i + theta_i about z: theta_i is a fixed turn before it.
+        c, s = np.cos(theta[i]), np.sin(theta[i])
+        turn = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+        placements[i] = (np.eye(4) if i == 0 else table.link_transform(i - 1)) @ turn
     return RobotModel(
         name=name,
         joint_in_parent=placements,

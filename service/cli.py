@@ -19,6 +19,7 @@ import numpy as np
 from calibration.advise import Advice
 from calibration.errors import ZerocalError
 from calibration.probing import ProbingProgress
+from calibration.robots import BUILTIN_MODELS
 from calibration.solver import CalibrationResult
 from service import commands, study
 from service.emulated import DEFAULT_TRUE_OFFSETS, CalibrateOutcome, calibrate_sim, probe_sim
@@ -103,6 +104,19 @@ def _parser() -> argparse.ArgumentParser:
     calibrate = sub.add_parser("calibrate", help="plan, probe and solve end to end")
     _cell_arguments(calibrate, default_n=40)
     calibrate.add_argument("--json", action="store_true", help="print one JSON object")
+
+    ur_model = sub.add_parser(
+        "ur-model", help="write a UR controller's own calibrated kinematics as a URDF"
+    )
+    ur_model.add_argument("host", help="controller address (primary interface)")
+    ur_model.add_argument(
+        "--family",
+        required=True,
+        choices=BUILTIN_MODELS,
+        help="the arm's model, for joint limits and names",
+    )
+    ur_model.add_argument("--port", type=int, default=30001)
+    ur_model.add_argument("-o", "--output", type=Path, required=True, help="URDF to write")
 
     study_cmd = sub.add_parser("study", help="reproduce the paper's Table 1 and Figure 2")
     study_cmd.add_argument("--setup", type=Path, help="cell TOML (default: the paper's cell)")
@@ -356,6 +370,24 @@ def run(argv: Sequence[str] | None = None) -> int:
                 print(json.dumps(calibrated.to_json()))
             else:
                 print(format_calibration(calibrated))
+        elif args.command == "ur-model":
+            read = commands.ur_model_file(args.host, args.family, args.output, port=args.port)
+            kin = read.kinematics
+            print(
+                f"wrote {args.output}: {args.family} kinematics of {args.host} "
+                f"(calibration status {kin.calibration_status})"
+            )
+            for name, values in (
+                ("theta", kin.theta),
+                ("a", kin.a),
+                ("d", kin.d),
+                ("alpha", kin.alpha),
+            ):
+                print(f"  {name:>5}: " + " ".join(f"{v:12.6f}" for v in values))
+            print(
+                f"flange differs from the nominal {args.family} by up to "
+                f"{read.deviation_m * 1e3:.3f} mm over the workspace"
+            )
         elif args.command == "study":
             studied = study.run(args.setup, args.output, seed=args.seed, quick=args.quick)
             print(study.format_table(studied))

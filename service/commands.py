@@ -14,10 +14,17 @@ import numpy as np
 from calibration.advise import Advice, advise, tcp_error_rms, workspace_configurations
 from calibration.design import Criterion, Design, candidate_pool, select
 from calibration.export import calibrated_urdf, offsets_json, write_atomic
+from calibration.kinematics import tcp_positions
+from calibration.robots import RobotModel, dh_model
 from calibration.sampler import synthesize
 from calibration.samples import ContactSamples, load_samples, write_samples
 from calibration.setup import CellSetup, load_setup
 from calibration.solver import CalibrationResult, NoiseModel, SolveOptions, solve
+from service.drivers.ur_primary import (
+    PRIMARY_PORT,
+    ControllerKinematics,
+    read_controller_kinematics,
+)
 
 NoiseKind = Literal["uniform", "gauss"]
 
@@ -174,3 +181,37 @@ def advise_file(
     if model is None:
         raise ValueError("give a positive --q-noise or --p-noise")
     return advise(setup, np.random.default_rng(seed), q_std=model.q_std, p_std=model.p_std)
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerModelOutcome:
+    """What ``zerocal ur-model`` produced."""
+
+    kinematics: ControllerKinematics
+    model: RobotModel
+    deviation_m: float  # largest flange difference from the family's nominal DH [m]
+
+
+def ur_model_file(
+    host: str, family: str, output: Path, *, port: int = PRIMARY_PORT, timeout: float = 5.0
+) -> ControllerModelOutcome:
+    """Read a UR controller's calibrated kinematics and write them as a URDF.
+
+    The URDF is the nominal model for a cell setup (``urdf = ...``,
+    ``tip_frame = "tool0"``): zerocal's offsets are then identified on top of
+    the controller's own calibration.
+    """
+    kinematics = read_controller_kinematics(host, port, timeout)
+    model = kinematics.model(family)
+    q = workspace_configurations(model, 200, np.random.default_rng(0))
+    nominal = dh_model(family)
+    deviation = float(
+        np.max(
+            np.linalg.norm(
+                tcp_positions(model, q, np.zeros(3)) - tcp_positions(nominal, q, np.zeros(3)),
+                axis=1,
+            )
+        )
+    )
+    write_atomic(output, calibrated_urdf(model, np.zeros(6)))
+    return ControllerModelOutcome(kinematics, model, deviation)

@@ -17,7 +17,8 @@ detection, whose force level cannot be set; they are not used.)
 
 Nominal model: the controller's own kinematics, with its factory calibration
 (``calibration.conf``) applied, is what its joint readings mean. Build the
-cell setup from it (e.g. a URDF exported by ``ur_calibration``) and check it
+cell setup from it (``zerocal ur-model HOST --family ur5e -o arm.urdf`` reads it
+from the primary interface, :mod:`service.drivers.ur_primary`) and check it
 with :meth:`UrRobot.model_deviation`; zerocal's offsets go on top of it.
 
 Wrench convention: ``getActualTCPForce`` is the external force on the TCP and

@@ -1,0 +1,138 @@
+"""A UR controller's own calibrated kinematics, read from its primary interface.
+
+Every UR controller (software 3.6 and later) sends a ``KINEMATICS_INFO``
+package in its robot-state messages on the primary client interface (port
+30001): the DH parameters with the factory calibration (``calibration.conf``)
+applied. That is what the controller's joint readings mean, so it is the
+nominal model zerocal identifies its offsets on top of (ECOSYSTEM.md: the
+calibration's theta corrections are not joint offsets). Plain sockets and
+``struct``: nothing to install.
+
+Wire format (big-endian): a message is ``int32 size`` (including itself),
+``uint8 type``; a robot-state message (type 16) holds packages, each
+``int32 size``, ``uint8 type``; ``KINEMATICS_INFO`` (type 5) is 6 ``uint32``
+checksums, then 6 doubles each of DH theta, a, d, alpha, then ``uint32``
+calibration status.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.errors import RobotConnectionLost, RobotError
+from calibration.robots import BUILTIN_MODELS, DHTable, RobotModel, dh_model, from_dh
+
+PRIMARY_PORT = 30001
+MESSAGE_ROBOT_STATE = 16
+PACKAGE_KINEMATICS_INFO = 5
+_HEADER = struct.Struct(">iB")
+_KINEMATICS = struct.Struct(">6I24dI")
+MAX_MESSAGE_BYTES = 1 << 16  # a robot-state message is a few kB: more is a broken stream
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerKinematics:
+    """The controller's DH parameters [m, rad], shape (6,) each, and its calibration tags."""
+
+    theta: np.ndarray
+    a: np.ndarray
+    d: np.ndarray
+    alpha: np.ndarray
+    checksums: tuple[int, ...]
+    calibration_status: int
+
+    def model(self, family: str) -> RobotModel:
+        """Return the robot model of these kinematics, with ``family``'s limits and names."""
+        if family not in BUILTIN_MODELS:
+            raise ValueError(f"unknown UR family {family!r}; known: {', '.join(BUILTIN_MODELS)}")
+        nominal = dh_model(family)
+        table = DHTable(d=self.d, a=self.a, alpha=self.alpha, theta=self.theta)
+        return from_dh(
+            f"{family}_controller", table, nominal.lower, nominal.upper, nominal.joint_names
+        )
+
+
+def parse_kinematics(package: bytes) -> ControllerKinematics:
+    """Return the kinematics in a ``KINEMATICS_INFO`` package body (after its header)."""
+    if len(package) < _KINEMATICS.size:
+        raise RobotError(
+            f"KINEMATICS_INFO package of {len(package)} bytes, expected {_KINEMATICS.size}"
+        )
+    values = _KINEMATICS.unpack_from(package)
+    doubles = np.array(values[6:30]).reshape(4, 6)
+    if not np.all(np.isfinite(doubles)):
+        raise RobotError("KINEMATICS_INFO holds NaN or infinite DH parameters")
+    return ControllerKinematics(
+        theta=doubles[0],
+        a=doubles[1],
+        d=doubles[2],
+        alpha=doubles[3],
+        checksums=tuple(values[:6]),
+        calibration_status=int(values[30]),
+    )
+
+
+def kinematics_in_message(body: bytes) -> ControllerKinematics | None:
+    """Return the kinematics in a robot-state message body (after its header), if present."""
+    offset = 0
+    while offset + _HEADER.size <= len(body):
+        size, kind = _HEADER.unpack_from(body, offset)
+        if size < _HEADER.size or offset + size > len(body):
+            raise RobotError(f"robot-state package of size {size} at byte {offset} is cut off")
+        if kind == PACKAGE_KINEMATICS_INFO:
+            return parse_kinematics(body[offset + _HEADER.size : offset + size])
+        offset += size
+    return None
+
+
+def _receive(sock: socket.socket, count: int, where: str) -> bytes:
+    chunks, left = [], count
+    while left:
+        chunk = sock.recv(left)
+        if not chunk:
+            raise RobotConnectionLost(f"{where} closed the primary interface")
+        chunks.append(chunk)
+        left -= len(chunk)
+    return b"".join(chunks)
+
+
+def read_controller_kinematics(
+    host: str, port: int = PRIMARY_PORT, timeout: float = 5.0
+) -> ControllerKinematics:
+    """Return the calibrated kinematics the controller at ``host`` reports.
+
+    Raises
+    ------
+    RobotConnectionLost
+        When the controller cannot be reached, closes the link, or sends no
+        kinematics within ``timeout`` seconds.
+    RobotError
+        When the stream is not the primary interface's format.
+    """
+    where = f"{host}:{port}"
+    deadline = time.monotonic() + timeout
+    try:
+        with socket.create_connection((host, port), timeout=timeout) as sock:
+            while time.monotonic() < deadline:
+                sock.settimeout(max(deadline - time.monotonic(), 0.01))
+                size, kind = _HEADER.unpack(_receive(sock, _HEADER.size, where))
+                if not _HEADER.size <= size <= MAX_MESSAGE_BYTES:
+                    raise RobotError(
+                        f"{where} sent a message of size {size}: not a UR primary "
+                        "interface, or the stream lost its framing"
+                    )
+                body = _receive(sock, size - _HEADER.size, where)
+                if kind == MESSAGE_ROBOT_STATE:
+                    found = kinematics_in_message(body)
+                    if found is not None:
+                        return found
+    except TimeoutError as exc:
+        raise RobotConnectionLost(f"{where} sent no kinematics within {timeout} s") from exc
+    except OSError as exc:
+        raise RobotConnectionLost(f"{where}: {exc.strerror or exc}") from exc
+    raise RobotConnectionLost(f"{where} sent no kinematics within {timeout} s")
