@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from calibration.clearance import TIP_MARGIN, arm_points, clear_of_plates
 from calibration.errors import IKFailed
 from calibration.kinematics import (
     chain_state,
@@ -105,11 +106,6 @@ def joint_tour(q_start: np.ndarray, q_targets: np.ndarray) -> np.ndarray:
     return np.array(order, dtype=int)
 
 
-# Margins of the transit check [m]: arm points (joint origins, link midpoints)
-# as the sampler keeps them at contact; the flange; the probe tip beyond its radius.
-ARM_MARGIN = 0.05
-FLANGE_MARGIN = 0.02
-TIP_MARGIN = 0.005
 FLOOR_HEIGHT = 0.0  # [m] the mounting surface, base z = 0
 PATH_RESOLUTION = 0.02  # [rad] joint-space spacing of the checked path samples
 
@@ -125,26 +121,11 @@ def path_is_clear(setup: CellSetup, q_from: np.ndarray, q_to: np.ndarray) -> boo
     count = max(2, int(np.ceil(span / PATH_RESOLUTION)) + 1)
     q = q_from + np.linspace(0.0, 1.0, count)[:, None] * (q_to - q_from)
     state = chain_state(setup.robot, q)
-    origins = state.origins
-    mids = 0.5 * (origins[:, 1:] + origins[:, :-1])
     flange = state.flange2base[:, None, :3, 3]
     tip = state.point(setup.probe.tcp_in_flange)[:, None]
     radius = setup.probe.radius
-    checks = (
-        (origins, ARM_MARGIN),
-        (mids, ARM_MARGIN),
-        (flange, FLANGE_MARGIN),
-        (tip, radius + TIP_MARGIN),
-    )
-    for plate in setup.plates:
-        u, v = plate.axes()
-        for points, margin in checks:
-            rel = points - plate.point
-            over = (np.abs(rel @ u) < plate.size[0] / 2 + margin) & (
-                np.abs(rel @ v) < plate.size[1] / 2 + margin
-            )
-            if np.any(over & (rel @ plate.normal < margin)):
-                return False
+    if not np.all(clear_of_plates(setup, [*arm_points(state), (tip, radius + TIP_MARGIN)])):
+        return False
     low = np.concatenate([flange[..., 2], tip[..., 2] - radius], axis=1)
     return bool(np.all(low > FLOOR_HEIGHT + TIP_MARGIN))
 

@@ -15,14 +15,13 @@ from typing import Literal
 
 import numpy as np
 
+from calibration.clearance import arm_points, clear_of_plates
 from calibration.errors import IKFailed
 from calibration.kinematics import chain_state, tcp_along_normals, tcp_pose_jacobian
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 
 IK_TOLERANCE = 1e-12  # [m] and [rad]
-ARM_CLEARANCE = 0.05  # [m] joint origins and link midpoints above a plate
-FLANGE_CLEARANCE = 0.02  # [m]
 FLOOR_CLEARANCE = 0.05  # [m] elbow, wrist and flange above the base's mounting plane
 
 
@@ -101,27 +100,13 @@ def solve_ik(
 def _clear_of_plates(setup: CellSetup, q: np.ndarray) -> np.ndarray:
     """Return a bool per row of ``q`` (n, 6): no arm point reaches into a plate or the floor."""
     state = chain_state(setup.robot, q)
+    ok = clear_of_plates(setup, arm_points(state))
+    # The mounting surface (base z = 0): everything beyond the shoulder stays above it.
     origins = state.origins
     mids = 0.5 * (origins[:, 1:] + origins[:, :-1])
-    flange = state.flange2base[:, :3, 3]
-    ok = np.ones(len(q), dtype=bool)
-    for plate in setup.plates:
-        u, v = plate.axes()
-        for points, clearance in (
-            (origins, ARM_CLEARANCE),
-            (mids, ARM_CLEARANCE),
-            (flange[:, None], FLANGE_CLEARANCE),
-        ):
-            rel = points - plate.point
-            over = (np.abs(rel @ u) < plate.size[0] / 2 + clearance) & (
-                np.abs(rel @ v) < plate.size[1] / 2 + clearance
-            )
-            below = rel @ plate.normal < clearance
-            ok &= ~np.any(over & below, axis=1)
-    # The mounting surface (base z = 0): everything beyond the shoulder stays above it.
     ok &= np.all(origins[:, 2:, 2] > FLOOR_CLEARANCE, axis=1)
-    ok &= np.all(mids[:, 1:, 2] > FLOOR_CLEARANCE, axis=1) & (flange[:, 2] > FLOOR_CLEARANCE)
-    return ok
+    ok &= np.all(mids[:, 1:, 2] > FLOOR_CLEARANCE, axis=1)
+    return ok & (state.flange2base[:, 2, 3] > FLOOR_CLEARANCE)
 
 
 def _random_flange_rotations(approach: np.ndarray, cone: float, rng: np.random.Generator):
