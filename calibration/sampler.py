@@ -100,13 +100,13 @@ def solve_ik(
 def _clear_of_plates(setup: CellSetup, q: np.ndarray) -> np.ndarray:
     """Return a bool per row of ``q`` (n, 6): no arm point reaches into a plate or the floor."""
     state = chain_state(setup.robot, q)
-    ok = clear_of_plates(setup, arm_points(state))
+    points = arm_points(state)
+    ok = clear_of_plates(setup, points)
     # The mounting surface (base z = 0): everything beyond the shoulder stays above it.
-    origins = state.origins
-    mids = 0.5 * (origins[:, 1:] + origins[:, :-1])
+    (origins, _), (mids, _), (flange, _) = points
     ok &= np.all(origins[:, 2:, 2] > FLOOR_CLEARANCE, axis=1)
     ok &= np.all(mids[:, 1:, 2] > FLOOR_CLEARANCE, axis=1)
-    return ok & (state.flange2base[:, 2, 3] > FLOOR_CLEARANCE)
+    return ok & (flange[:, 0, 2] > FLOOR_CLEARANCE)
 
 
 def _random_flange_rotations(approach: np.ndarray, cone: float, rng: np.random.Generator):

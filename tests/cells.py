@@ -3,21 +3,12 @@
 from __future__ import annotations
 
 import tomllib
+from pathlib import Path
 
 from calibration.setup import CellSetup, parse_setup
 
-TILTED_OFF_AXIS = """
-[robot]
-model = "ur5"
-[probe]
-tcp = [0.03, 0.0, 0.10]
-radius = 0.01
-[[planes]]
-name = "plate0"
-point = [0.0, -0.45, 0.10]
-normal = [0.0, -0.479, 0.878]
-size = [0.30, 0.30]
-"""
+# The example cell of the repository: a UR5, one tilted plate, a probe 30 mm off axis.
+TILTED_OFF_AXIS = (Path(__file__).resolve().parents[1] / "examples" / "cell.toml").read_text()
 
 HORIZONTAL_AXIAL = """
 [robot]

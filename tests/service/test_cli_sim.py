@@ -104,3 +104,20 @@ def test_study_says_which_offsets_a_setup_cannot_identify(tmp_path, capsys):
     assert "(4 identifiable offsets" in printed
     assert "note (RMS over the identifiable offsets only): joint 1:" in printed
     assert "joint 6: the probe centre lies on its axis" in printed
+
+
+def test_the_studys_built_in_cell_is_the_example_cell():
+    import tomllib
+
+    from calibration.setup import parse_setup
+    from service.study import PAPER_CELL
+
+    built_in = parse_setup(tomllib.loads(PAPER_CELL))
+    example = load_setup(CELL)
+    np.testing.assert_array_equal(built_in.probe.tcp_in_flange, example.probe.tcp_in_flange)
+    assert built_in.probe.radius == example.probe.radius
+    assert built_in.robot.name == example.robot.name
+    for a, b in zip(built_in.plates, example.plates, strict=True):
+        np.testing.assert_array_equal(a.point, b.point)
+        np.testing.assert_array_equal(a.normal, b.normal)
+        assert a.size == b.size and a.name == b.name
