@@ -141,6 +141,8 @@ class Robot(Base):
     address: Mapped[str | None] = mapped_column(String(255))  # host of a real controller
     thresholds: Mapped[dict[str, Any]]  # gates and bounds; documented defaults when absent
     created_at: Mapped[datetime]
+    # The fixed check poses, chosen once by design: {"plate": [...], "q": [[6 floats] ...]}.
+    check_poses: Mapped[dict[str, Any] | None] = mapped_column(JSON)
 
 
 class Run(Base):
@@ -168,6 +170,8 @@ class Run(Base):
     ended_at: Mapped[datetime | None]
     cell_time_s: Mapped[float | None] = mapped_column(Float)  # robot time used [s]
     phase: Mapped[str | None] = mapped_column(String(64))  # e.g. "probing": where a crash hit
+    # What a re-solve needs beside the contacts: noise model, prior, options.
+    solve_config: Mapped[dict[str, Any] | None] = mapped_column(JSON)
 
 
 class Contact(Base):
@@ -265,3 +269,43 @@ class VersionEvent(Base):
     who: Mapped[str] = mapped_column(String(NAME_LENGTH))
     reason: Mapped[str] = mapped_column(Text)
     at: Mapped[datetime]
+
+
+class RobotLock(Base):
+    """Who holds a robot for a run: one row per robot, the run and its lease.
+
+    On PostgreSQL the lock itself is a session advisory lock (it ends with the
+    holder's connection) and this row only names the holder; on SQLite the row
+    is the lock, and a holder whose ``lease_until`` has passed may be replaced.
+    """
+
+    __tablename__ = "robot_locks"
+
+    robot_id: Mapped[int] = mapped_column(
+        ForeignKey("robots.id", ondelete="RESTRICT"), primary_key=True
+    )
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="RESTRICT"))
+    holder: Mapped[str] = mapped_column(String(255))  # "pid 123 on host"
+    taken_at: Mapped[datetime]
+    lease_until: Mapped[datetime]
+
+
+class EmulatedArm(Base):
+    """The hidden state of a robot's emulated arm, kept between commands and processes.
+
+    ``drift`` holds the :class:`sim.drift.DriftConfig` (true offsets at time 0,
+    thermal terms, walk seed, knocks); ``emulated_time_s`` is the arm's clock
+    when it was last saved, at ``saved_at`` (UTC); the clock runs on with the
+    wall clock between commands. ``runs`` counts the sessions, to seed each
+    one's sensor noise differently.
+    """
+
+    __tablename__ = "emulated_arms"
+
+    robot_id: Mapped[int] = mapped_column(
+        ForeignKey("robots.id", ondelete="RESTRICT"), primary_key=True
+    )
+    drift: Mapped[dict[str, Any]]
+    emulated_time_s: Mapped[float] = mapped_column(Float)
+    saved_at: Mapped[datetime]
+    sessions: Mapped[int]

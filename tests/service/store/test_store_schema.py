@@ -18,7 +18,16 @@ from service.store.errors import StoreError
 from service.store.models import Base, OffsetVersion, Robot, Run, VersionEvent
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
-TABLES = {"robots", "runs", "contacts", "accuracy_estimates", "offset_versions", "version_events"}
+TABLES = {
+    "robots",
+    "runs",
+    "contacts",
+    "accuracy_estimates",
+    "offset_versions",
+    "version_events",
+    "robot_locks",
+    "emulated_arms",
+}
 
 
 def _robot(name: str, created_at: datetime = T0) -> Robot:
