@@ -1,11 +1,13 @@
-"""What the operations need: robot locks, emulated arms, check poses and solve inputs.
+"""What the operations need: robot locks, emulated arms, check poses, check contacts, solve inputs.
 
 Revision ID: 0003
 Revises: 0002
 Create Date: 2026-12-15 19:50:00
 
 Columns are added with plain ``ALTER TABLE ... ADD COLUMN`` (SQLite does this
-without rebuilding the table), so the triggers of 0002 stay in place.
+without rebuilding the table), so the triggers of 0002 stay in place. The
+contacts' role CHECK gains ``check``: on SQLite that rebuilds ``contacts``
+(batch mode), which has no triggers.
 """
 
 from collections.abc import Sequence
@@ -22,6 +24,10 @@ depends_on: str | Sequence[str] | None = None
 def upgrade() -> None:
     op.add_column("robots", sa.Column("check_poses", sa.JSON(), nullable=True))
     op.add_column("runs", sa.Column("solve_config", sa.JSON(), nullable=True))
+    op.add_column("contacts", sa.Column("residual_m", sa.Float(), nullable=True))
+    with op.batch_alter_table("contacts") as batch:
+        batch.drop_constraint(op.f("ck_contacts_role"), type_="check")
+        batch.create_check_constraint("role", "role IN ('fit', 'held_out', 'check')")
     op.create_table(
         "robot_locks",
         sa.Column("robot_id", sa.Integer(), nullable=False),
@@ -60,6 +66,10 @@ def upgrade() -> None:
 def downgrade() -> None:
     op.drop_table("emulated_arms")
     op.drop_table("robot_locks")
+    with op.batch_alter_table("contacts") as batch:
+        batch.drop_constraint(op.f("ck_contacts_role"), type_="check")
+        batch.create_check_constraint("role", "role IN ('fit', 'held_out')")
+        batch.drop_column("residual_m")
     with op.batch_alter_table("runs") as batch:
         batch.drop_column("solve_config")
     with op.batch_alter_table("robots") as batch:

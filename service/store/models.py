@@ -80,10 +80,11 @@ class RunState(StrEnum):
 
 
 class ContactRole(StrEnum):
-    """Whether a contact was used in the fit or held out to validate it."""
+    """What a contact was for: the fit, held out to validate it, or an accuracy check."""
 
     FIT = "fit"
     HELD_OUT = "held_out"
+    CHECK = "check"
 
 
 class VersionState(StrEnum):
@@ -201,6 +202,8 @@ class Contact(Base):
     tz: Mapped[float | None] = mapped_column(Float)
     robot_time: Mapped[datetime | None]
     role: Mapped[str] = mapped_column(String(16))
+    # Signed distance from the plate [m] with the version active when it was measured.
+    residual_m: Mapped[float | None] = mapped_column(Float)
 
 
 class AccuracyEstimate(Base):
