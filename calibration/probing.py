@@ -365,17 +365,36 @@ def _drive(
         except RobotConnectionLost:
             cell_time.append(float("nan"))
         if progress is not None:
-            progress(_progress(k, n, rows, failures, cell_time[-1]))
+            progress(_progress(k, n, rows, failures, cell_time[-1], _just_recorded(run, rows, k)))
         if aborted is not None:
             break
     return _result(setup, rows, offsets, cell_time, failures, aborted)
 
 
 def _progress(
-    k: int, n: int, rows: list, failures: list[PoseFailure], cell_time: float
+    k: int,
+    n: int,
+    rows: list,
+    failures: list[PoseFailure],
+    cell_time: float,
+    recorded: tuple[int, ContactReading, np.ndarray] | None = None,
 ) -> ProbingProgress:
+    """Return the progress after pose ``k``; ``recorded``: (plate, reading, flange wrench)."""
+    if recorded is None:
+        return ProbingProgress(
+            pose_index=k, n_poses=n, recorded=len(rows), failed=len(failures), cell_time=cell_time
+        )
+    plate, reading, wrench = recorded
     return ProbingProgress(
-        pose_index=k, n_poses=n, recorded=len(rows), failed=len(failures), cell_time=cell_time
+        pose_index=k,
+        n_poses=n,
+        recorded=len(rows),
+        failed=len(failures),
+        cell_time=cell_time,
+        plate_index=plate,
+        q_read=reading.q_read.copy(),
+        wrench=wrench,
+        t=float(reading.t),
     )
 
 
@@ -399,12 +418,7 @@ def _result(
     """Return the frozen result; wrenches rotated into the flange frame."""
     q_read = np.array([r.q_read for _, _, r, _ in rows]).reshape(-1, 6)
     wrench_base = np.array([r.wrench for _, _, r, _ in rows]).reshape(-1, 6)
-    wrench = np.empty_like(wrench_base)
-    if len(rows):
-        _, rot, _ = tcp_pose_jacobian(setup.robot, q_read + offsets, setup.probe.tcp_in_flange)
-        # base -> flange: R^T v, row-wise
-        wrench[:, :3] = np.einsum("nji,nj->ni", rot, wrench_base[:, :3])
-        wrench[:, 3:] = np.einsum("nji,nj->ni", rot, wrench_base[:, 3:])
+    wrench = _in_flange(setup, q_read + offsets, wrench_base)
     return ProbingResult(
         pose_index=np.array([k for k, _, _, _ in rows], dtype=int),
         plate_index=np.array([plate for _, plate, _, _ in rows], dtype=int),
@@ -416,3 +430,25 @@ def _result(
         failures=tuple(failures),
         aborted=aborted,
     )
+
+
+def _in_flange(setup: CellSetup, q_model: np.ndarray, wrench_base: np.ndarray) -> np.ndarray:
+    """Return wrenches (n, 6) rotated from the base into the flange frame at ``q_model`` (n, 6)."""
+    wrench = np.empty_like(wrench_base)
+    if len(wrench_base):
+        _, rot, _ = tcp_pose_jacobian(setup.robot, q_model, setup.probe.tcp_in_flange)
+        # base -> flange: R^T v, row-wise
+        wrench[:, :3] = np.einsum("nji,nj->ni", rot, wrench_base[:, :3])
+        wrench[:, 3:] = np.einsum("nji,nj->ni", rot, wrench_base[:, 3:])
+    return wrench
+
+
+def _just_recorded(
+    run: _Run, rows: list[tuple[int, int, ContactReading, float]], k: int
+) -> tuple[int, ContactReading, np.ndarray] | None:
+    """Return (plate, reading, flange wrench) of the contact pose ``k`` just made, if any."""
+    if not rows or rows[-1][0] != k:
+        return None
+    _, plate, reading, _ = rows[-1]
+    wrench = _in_flange(run.setup, reading.q_read[None, :] + run.offsets, reading.wrench[None, :])
+    return plate, reading, wrench[0]

@@ -17,13 +17,23 @@ from calibration.samples import ContactSamples
 
 @dataclass(frozen=True, kw_only=True)
 class ProbingProgress:
-    """One finished pose, for a progress callback."""
+    """One finished pose, for a progress callback.
+
+    ``q_read``, ``wrench`` (flange frame, as in :class:`ProbingResult`) and
+    ``t`` are the contact just recorded at this pose, None when the pose
+    failed: a caller can keep each contact as it comes (the service's store
+    does, so a run that dies half-way keeps what it measured).
+    """
 
     pose_index: int
     n_poses: int
     recorded: int
     failed: int
     cell_time: float  # [s] robot time spent on this pose
+    plate_index: int | None = None
+    q_read: np.ndarray | None = None  # (6,) [rad]
+    wrench: np.ndarray | None = None  # (6,) [N, N m]
+    t: float | None = None  # robot clock [s]
 
 
 @dataclass(frozen=True)

@@ -83,6 +83,17 @@ def test_progress_and_cell_time(run):
     assert result.cell_time.sum() == pytest.approx(elapsed, abs=1e-6)
 
 
+def test_progress_carries_each_contact_as_the_result_records_it(run):
+    result, _, seen, _ = run
+    assert all(p.q_read is not None for p in seen)  # five poses, five contacts
+    for row, progress in enumerate(seen):
+        assert progress.pose_index == result.pose_index[row]
+        assert progress.plate_index == result.plate_index[row]
+        assert np.array_equal(progress.q_read, result.q_read[row])
+        assert np.allclose(progress.wrench, result.wrench[row], rtol=0, atol=1e-12)
+        assert progress.t == result.t[row]
+
+
 def test_to_samples_carries_times_from_an_origin(run):
     result, _, _, _ = run
     origin = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
