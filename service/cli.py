@@ -18,8 +18,10 @@ driver gets its category's code):
   6  probing failure
   7  robot error: protective stop, connection lost, simulation unstable
   8  robot driver not installed
-  9  result not trustworthy (its verdict is not ok; nothing exported unless --export-anyway)
+  9  result not trustworthy (its verdict is not ok; nothing exported unless --export-anyway;
+     robot calibrate: the candidate was parked or rejected by a gate)
  10  store unavailable or inconsistent (bad database URL, unreachable, unknown schema)
+ 11  robot busy: another run holds the robot (named), or this run lost its hold
 130  interrupted (Ctrl-C); nothing written
 ===  ==========================================================================
 
@@ -50,9 +52,10 @@ from calibration.solver import CalibrationResult
 from service import cli_format
 from service.cli_console import Console
 from service.cli_options import add_commands
+from service.cli_robot import add_robot_command, robot
 from service.commands import cell, files, store, study
 from service.drivers.errors import DriverUnavailable
-from service.store.errors import StoreError
+from service.store.errors import RobotLockError, StoreError
 
 
 class Exit(IntEnum):
@@ -69,6 +72,7 @@ class Exit(IntEnum):
     DRIVER_MISSING = 8
     NOT_TRUSTWORTHY = 9
     STORE = 10
+    ROBOT_BUSY = 11
     INTERRUPTED = 130
 
 
@@ -84,6 +88,7 @@ EXIT_CODES: dict[type[ZerocalError], Exit] = {
     RobotError: Exit.ROBOT_ERROR,
     DriverUnavailable: Exit.DRIVER_MISSING,
     StoreError: Exit.STORE,
+    RobotLockError: Exit.ROBOT_BUSY,
 }
 
 EXIT_MEANINGS: dict[Exit, str] = {
@@ -96,8 +101,10 @@ EXIT_MEANINGS: dict[Exit, str] = {
     Exit.PROBING_FAILED: "probing failure",
     Exit.ROBOT_ERROR: "robot error (protective stop, connection lost, simulation unstable)",
     Exit.DRIVER_MISSING: "robot driver not installed",
-    Exit.NOT_TRUSTWORTHY: "result not trustworthy (no export unless --export-anyway)",
+    Exit.NOT_TRUSTWORTHY: "result not trustworthy (no export unless --export-anyway; "
+    "robot calibrate: candidate parked or rejected)",
     Exit.STORE: "store unavailable or inconsistent",
+    Exit.ROBOT_BUSY: "robot busy: another run holds it (or this run lost its hold)",
     Exit.INTERRUPTED: "interrupted (Ctrl-C); nothing written",
 }
 
@@ -261,6 +268,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace, Console], Exit]] = {
     "advise": _advise,
     "ur-model": _ur_model,
     "db": _db,
+    "robot": lambda args, console: Exit(robot(args, console)),
 }
 
 
@@ -288,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the traceback of an error (also: environment ZEROCAL_DEBUG=1)",
     )
-    add_commands(parser, COMMANDS)
+    add_commands(parser, COMMANDS, extras=(add_robot_command,))
     return parser
 
 

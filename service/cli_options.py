@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -93,7 +93,7 @@ def six_offsets(text: str) -> np.ndarray:
     return values
 
 
-class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+class Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
     """Shows defaults, except where there is none (None, a flag's False)."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
@@ -209,8 +209,15 @@ def _offsets_text(values: np.ndarray) -> str:
     return ",".join(f"{v:g}" for v in values)
 
 
-def add_commands(parser: argparse.ArgumentParser, handlers: dict[str, Callable[..., Any]]) -> None:
-    """Add every command's subparser to ``parser``, each set to its handler in ``handlers``."""
+def add_commands(
+    parser: argparse.ArgumentParser,
+    handlers: dict[str, Callable[..., Any]],
+    extras: Sequence[Callable[[Callable[..., argparse.ArgumentParser]], None]] = (),
+) -> None:
+    """Add every command's subparser to ``parser``, each set to its handler in ``handlers``.
+
+    ``extras`` add command groups defined in their own modules (``zerocal robot``).
+    """
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def command(
@@ -221,7 +228,7 @@ def add_commands(parser: argparse.ArgumentParser, handlers: dict[str, Callable[.
             help=summary,
             description=kw.pop("description", summary[0].upper() + summary[1:] + "."),
             parents=list(parents),
-            formatter_class=_Formatter,
+            formatter_class=Formatter,
             **kw,
         )
         cmd.set_defaults(func=handlers[name])
@@ -261,9 +268,11 @@ def add_commands(parser: argparse.ArgumentParser, handlers: dict[str, Callable[.
     )
     _ur_model(command)
     _db(command)
+    for extra in extras:
+        extra(command)
 
 
-def _database_url() -> argparse.ArgumentParser:
+def database_url_option() -> argparse.ArgumentParser:
     parent = _parent()
     parent.add_argument(
         "--database-url",
@@ -291,8 +300,8 @@ def _db(command: Callable[..., argparse.ArgumentParser]) -> None:
             name,
             help=summary,
             description=summary[0].upper() + summary[1:] + ".",
-            parents=[_database_url(), _json()],
-            formatter_class=_Formatter,
+            parents=[database_url_option(), _json()],
+            formatter_class=Formatter,
         )
 
 

@@ -28,6 +28,7 @@ check the sign once: pressing the tool down must read a negative z force.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 from types import ModuleType
@@ -40,6 +41,8 @@ from calibration.kinematics import check_joints, tcp_positions
 from calibration.robot_protocol import ContactReading, RobotState
 from calibration.setup import CellSetup
 from service.drivers.errors import DriverUnavailable
+
+log = logging.getLogger(__name__)
 
 # Only what the driver reads: a short recipe keeps every sample small.
 RECEIVE_VARIABLES = [
@@ -224,6 +227,17 @@ class UrRobot:
         """Stop any motion (``stopL`` and ``stopJ``)."""
         self._call("stopL", self.options.stop_deceleration)
         self._call("stopJ", 2.0)
+
+    def close(self) -> None:
+        """Disconnect the control, receive and dashboard interfaces; a failure is logged."""
+        for name in ("control", "receive", "dashboard"):
+            disconnect = getattr(getattr(self, name), "disconnect", None)
+            if disconnect is None:
+                continue
+            try:
+                disconnect()
+            except RuntimeError as exc:  # the link may already be gone: say so, go on
+                log.warning("%s: disconnecting the %s interface failed: %s", self.host, name, exc)
 
     def unlock_protective_stop(self) -> None:
         """Unlock through the dashboard, wait for it to clear, restart the control script."""

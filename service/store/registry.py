@@ -72,6 +72,9 @@ __all__ = [
     "identity_hash",
     "park",
     "reject",
+    "robot",
+    "robot_row",
+    "robots",
     "rollback",
     "versions",
 ]
@@ -174,7 +177,7 @@ def add_candidate(
     ``offsets``: shape (6,) [rad]; ``covariance``: shape (6, 6) [rad^2], NaN
     where unknown (kept as JSON null); ``verdict``: ``{"ok": bool, "reasons": [...]}``.
     """
-    row = _robot_row(session, robot)
+    row = robot_row(session, robot)
     who = _text(who, "who", f"robot {robot!r}")
     values = _offsets(offsets, f"robot {robot!r}")
     last = session.scalar(
@@ -222,7 +225,7 @@ def activate(
     """
     if kind not in (EventKind.ACTIVATE, EventKind.ROLLBACK):
         raise ValueError(f"activate moves the pointer by activate or rollback, not {kind}")
-    row = _robot_row(session, robot)
+    row = robot_row(session, robot)
     who, reason = _who_and_reason(who, reason, robot)
     target = _version_row(session, row, version)
     if target.state == VersionState.ACTIVE:
@@ -244,7 +247,7 @@ def rollback(session: Session, robot: str, *, who: str, reason: str, clock: Cloc
     stack: an activation pushes, a rollback pops, so repeated rollbacks walk
     back through the history. Refused when no earlier version was active.
     """
-    row = _robot_row(session, robot)
+    row = robot_row(session, robot)
     who, reason = _who_and_reason(who, reason, robot)
     stack: list[int] = []
     for event_kind, number in session.execute(
@@ -281,15 +284,26 @@ def reject(
     return _change(session, robot, version, EventKind.REJECT, who, reason, clock)
 
 
+def robot(session: Session, name: str) -> RobotRecord:
+    """Return the robot called ``name`` with its active version (UnknownRobot if none)."""
+    return _robot_record(session, robot_row(session, name))
+
+
+def robots(session: Session) -> list[RobotRecord]:
+    """Return every robot, by name."""
+    rows = session.scalars(select(Robot).order_by(Robot.name)).all()
+    return [_robot_record(session, row) for row in rows]
+
+
 def active_version(session: Session, robot: str) -> VersionRecord:
     """Return the active version of ``robot``."""
-    row = _robot_row(session, robot)
+    row = robot_row(session, robot)
     return version_record(row.name, _active_row(session, row))
 
 
 def versions(session: Session, robot: str) -> list[VersionRecord]:
     """Return every version of ``robot``, by version number."""
-    row = _robot_row(session, robot)
+    row = robot_row(session, robot)
     rows = session.scalars(
         select(OffsetVersion)
         .where(OffsetVersion.robot_id == row.id)
@@ -300,7 +314,7 @@ def versions(session: Session, robot: str) -> list[VersionRecord]:
 
 def events(session: Session, robot: str) -> list[EventRecord]:
     """Return the events of every version of ``robot``, oldest first (in writing order)."""
-    row = _robot_row(session, robot)
+    row = robot_row(session, robot)
     found = session.execute(
         select(VersionEvent, OffsetVersion.version)
         .join(OffsetVersion, VersionEvent.version_id == OffsetVersion.id)
@@ -329,7 +343,7 @@ def _change(
     reason: str,
     clock: Clock,
 ) -> VersionRecord:
-    row = _robot_row(session, robot)
+    row = robot_row(session, robot)
     who, reason = _who_and_reason(who, reason, robot)
     target = _version_row(session, row, version)
     target.state = _check_move(robot, target, kind).value
@@ -361,7 +375,8 @@ def _event(
     session.flush()
 
 
-def _robot_row(session: Session, name: str) -> Robot:
+def robot_row(session: Session, name: str) -> Robot:
+    """Return the row of the robot called ``name`` (UnknownRobot when there is none)."""
     row = session.scalar(select(Robot).where(Robot.name == name))
     if row is None:
         raise UnknownRobot(name)

@@ -1,0 +1,265 @@
+"""``zerocal robot ...``: the robot commands on the store, their options and their handlers.
+
+Thin: each handler parses nothing itself, calls one typed function of
+:mod:`service.commands.robot` or :mod:`service.commands.robot_versions`, and
+prints its records as text, one JSON object (``--json``) or CSV (``--csv``,
+for history, runs and versions). Times are ISO 8601 with a zone, given and
+shown; a time without one is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import getpass
+import os
+from collections.abc import Callable
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from service import cli_robot_format as fmt
+from service.cli_console import Console
+from service.cli_options import Formatter, count, database_url_option, in_range, six_offsets
+from service.commands import robot as commands
+from service.commands import robot_versions as versions
+from service.store.history import parse_every
+
+Handler = Callable[[argparse.Namespace, Console], int]
+
+
+def aware_time(text: str) -> datetime:
+    """Return the ISO 8601 time ``text``; a time without a zone is refused (argparse error)."""
+    try:
+        value = datetime.fromisoformat(text.replace("Z", "+00:00") if text.endswith("Z") else text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not an ISO 8601 time: {text!r}") from exc
+    if value.tzinfo is None or value.utcoffset() is None:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} has no time zone: give one, e.g. {text}Z or {text}+01:00"
+        )
+    return value
+
+
+def _every(text: str) -> Any:
+    try:
+        return parse_every(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def _who_default() -> str:
+    try:
+        return getpass.getuser()
+    except (OSError, KeyError):  # no login name (a container without passwd entry)
+        return "operator"
+
+
+def _parent(*, output: str = "json") -> argparse.ArgumentParser:
+    parent = argparse.ArgumentParser(add_help=False, parents=[database_url_option()])
+    if output == "json":
+        parent.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    elif output == "table":
+        shown = parent.add_mutually_exclusive_group()
+        shown.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        shown.add_argument("--csv", action="store_true", help="print CSV on stdout")
+    return parent
+
+
+def _who() -> argparse.ArgumentParser:
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(
+        "--who", default=_who_default(), help="the operator's name, kept with every change"
+    )
+    return parent
+
+
+def _name() -> argparse.ArgumentParser:
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument("name", metavar="NAME", help="the robot's name in the store")
+    return parent
+
+
+def _reason(required: bool) -> argparse.ArgumentParser:
+    parent = argparse.ArgumentParser(add_help=False)
+    parent.add_argument(
+        "--reason",
+        required=required,
+        default=None if required else "operator request",
+        help="why (kept in the run or the event)",
+    )
+    return parent
+
+
+def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
+    """Add ``zerocal robot`` and its subcommands."""
+    robot = command("robot", "the store's robots: add, check, calibrate, versions, history")
+    sub = robot.add_subparsers(dest="robot_command", required=True, metavar="SUBCOMMAND")
+
+    def add(name: str, summary: str, *parents: argparse.ArgumentParser) -> argparse.ArgumentParser:
+        return sub.add_parser(
+            name,
+            help=summary,
+            description=summary[0].upper() + summary[1:] + ".",
+            parents=list(parents),
+            formatter_class=Formatter,
+        )
+
+    new = add("add", "store a robot: its setup, driver and settings; version 0 active", _name(), _parent(), _who())
+    new.add_argument("--setup", type=Path, required=True, metavar="FILE", help="cell setup (TOML)")
+    new.add_argument("--driver", choices=("sim", "ur"), required=True, help="emulated arm or UR arm")
+    new.add_argument("--host", help="the UR controller's address (--driver ur)")
+    new.add_argument("--config", type=Path, metavar="FILE", help="the robot's settings (TOML; see README)")
+    new.add_argument("--prior-offsets", type=six_offsets, metavar="O1,...,O6", help="version 0's offsets [rad] (default 0)")
+    new.add_argument(
+        "--true-offsets",
+        type=six_offsets,
+        metavar="O1,...,O6",
+        help="the emulated arm's hidden offsets at time 0 [rad] (--driver sim; default the demo's few mrad)",
+    )
+    add("list", "list the robots with their active versions", _parent())
+    add("show", "show a robot: settings, active version, last run, lock", _name(), _parent())
+    check = add("check", "touch the robot's check poses now and store the contacts", _name(), _parent(), _who())
+    check.add_argument("-n", "--count", type=count(50), default=None, help="check contacts (default: the robot's config)")
+    cal = add("calibrate", "calibrate now: design, probe, solve, gate, store", _name(), _parent(), _who(), _reason(False))
+    cal.add_argument("--budget", type=in_range(10.0, 36000.0, "s"), default=None, metavar="S", help="cell time the run may take [s] (default: the robot's config)")
+    add("force", "ask the scheduler for a calibration in the next idle window", _name(), _parent(), _who(), _reason(True))
+    history = add("history", "the robot's accuracy estimates over time", _name(), _parent(output="table"))
+    history.add_argument("--since", type=aware_time, metavar="T", help="from this time (ISO 8601 with a zone)")
+    history.add_argument("--until", type=aware_time, metavar="T", help="before this time (ISO 8601 with a zone)")
+    history.add_argument("--every", type=_every, metavar="INTERVAL", help="one row per interval: 30s, 15min, 1h, 1d")
+    runs = add("runs", "the robot's runs, newest first", _name(), _parent(output="table"))
+    runs.add_argument("--limit", type=count(100000), default=None, help="at most this many runs")
+    add("versions", "the robot's offset versions and their events", _name(), _parent(output="table"))
+    act = add("activate", "make a version the active one", _name(), _parent(), _who(), _reason(True))
+    act.add_argument("version", type=count(10**9, low=0), metavar="VERSION", help="the version number")
+    add("rollback", "make the previously active version active again", _name(), _parent(), _who(), _reason(True))
+    export = add("export", "write a version as a calibrated URDF or an offsets JSON", _name(), _parent(output="none"))
+    export.add_argument("--version", type=count(10**9, low=0), default=None, help="the version (default: the active one)")
+    export.add_argument("--urdf", type=Path, metavar="FILE", help="calibrated URDF to write")
+    export.add_argument(
+        "--json",
+        dest="json_file",
+        type=Path,
+        metavar="FILE",
+        help="offsets JSON to write; with it, the summary on stdout is JSON too",
+    )
+    knock = add("knock", "knock a sim robot's emulated arm (its true offsets step)", _name(), _parent())
+    knock.add_argument("--delta", type=six_offsets, required=True, metavar="D1,...,D6", help="the step [rad]")
+
+
+def robot(args: argparse.Namespace, console: Console) -> int:
+    """Run ``zerocal robot SUBCOMMAND``."""
+    with commands.open_store(args.database_url, environ=os.environ, config={}) as store:
+        return _HANDLERS[args.robot_command](store, args, console)
+
+
+def _add(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    record = commands.robot_add(
+        store,
+        args.name,
+        setup=args.setup,
+        driver=args.driver,
+        who=args.who,
+        host=args.host,
+        config_path=args.config,
+        prior_offsets=args.prior_offsets,
+        true_offsets=args.true_offsets,
+    )
+    console.show(args.json, fmt.robot_json(record), fmt.robot_added(record))
+    return 0
+
+
+def _list(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    records = commands.robot_list(store)
+    console.show(args.json, {"robots": [fmt.robot_json(r) for r in records]}, fmt.robot_table(records))
+    return 0
+
+
+def _show(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    detail = commands.robot_show(store, args.name)
+    console.show(args.json, fmt.detail_json(detail), fmt.detail_text(detail))
+    return 0
+
+
+def _check(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    outcome = commands.robot_check(store, args.name, n=args.count, who=args.who)
+    console.show(args.json, outcome.to_json(), fmt.check_text(outcome))
+    return 0
+
+
+def _calibrate(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    outcome = commands.robot_calibrate(store, args.name, reason=args.reason, who=args.who, budget_s=args.budget)
+    console.show(args.json, outcome.to_json(), fmt.calibration_text(outcome))
+    return 0 if outcome.activated else 9  # Exit.NOT_TRUSTWORTHY: parked or rejected, see the gates
+
+
+def _force(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    run = commands.robot_force(store, args.name, reason=args.reason, who=args.who)
+    console.show(args.json, run.to_json(), f"run {run.id}: calibration of {run.robot} planned: the scheduler serves it in the next idle window that fits")
+    return 0
+
+
+def _history(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    listing = commands.robot_history(store, args.name, since=args.since, until=args.until, every=args.every)
+    fmt.show_table(console, args, listing.to_json(), listing.rows(), listing.columns())
+    return 0
+
+
+def _runs(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    runs = commands.robot_runs(store, args.name, limit=args.limit)
+    docs = [r.to_json() for r in runs]
+    fmt.show_table(console, args, {"robot": args.name, "runs": docs}, docs, fmt.RUN_COLUMNS)
+    return 0
+
+
+def _versions(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    listing = versions.robot_versions(store, args.name)
+    if args.json:
+        console.json({"robot": args.name, "versions": [versions.version_json(v) for v in listing.versions], "events": [versions.event_json(e) for e in listing.events]})
+        return 0
+    fmt.show_table(console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS)
+    if not args.csv:
+        console.result(fmt.events_text(listing.events))
+    return 0
+
+
+def _activate(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    record = versions.robot_activate(store, args.name, args.version, reason=args.reason, who=args.who)
+    console.show(args.json, versions.version_json(record), f"{record.robot}: version {record.version} active (hash {record.hash[:12]})")
+    return 0
+
+
+def _rollback(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    record = versions.robot_rollback(store, args.name, reason=args.reason, who=args.who)
+    console.show(args.json, versions.version_json(record), f"{record.robot}: rolled back to version {record.version} (hash {record.hash[:12]})")
+    return 0
+
+
+def _export(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    outcome = versions.robot_export(store, args.name, version=args.version, urdf=args.urdf, json_path=args.json_file)
+    text = f"{args.name}: version {outcome.version.version} written to " + ", ".join(str(p) for p in outcome.written)
+    console.show(args.json_file is not None, outcome.to_json(), text)
+    return 0
+
+
+def _knock(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    state = commands.robot_knock(store, args.name, args.delta)
+    console.show(args.json, fmt.arm_json(state), f"{args.name}: emulated arm knocked at t = {state.emulated_time_s:.0f} s")
+    return 0
+
+
+_HANDLERS: dict[str, Callable[[commands.Store, argparse.Namespace, Console], int]] = {
+    "add": _add,
+    "list": _list,
+    "show": _show,
+    "check": _check,
+    "calibrate": _calibrate,
+    "force": _force,
+    "history": _history,
+    "runs": _runs,
+    "versions": _versions,
+    "activate": _activate,
+    "rollback": _rollback,
+    "export": _export,
+    "knock": _knock,
+}

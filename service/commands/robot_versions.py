@@ -1,0 +1,128 @@
+"""The robot commands on offset versions: list them, move the pointer, export one.
+
+Typed functions over an open :class:`service.commands.robot.Store`, as in
+:mod:`service.commands.robot`. Moves are the operator's (``who``) with a reason;
+the registry refuses what the states forbid, naming the version.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from calibration.atomic import write_all
+from calibration.errors import InputError
+from calibration.export import calibrated_urdf, offsets_json
+from service.commands.robot import Store
+from service.drivers.connect import load_stored_setup
+from service.store import registry
+from service.store.records import EventRecord, RegistryError, VersionRecord
+
+
+def version_json(version: VersionRecord) -> dict[str, object]:
+    """Return a version as the JSON object of ``robot versions --json``."""
+    std = None if version.std is None else [None if not np.isfinite(s) else float(s) for s in version.std]
+    return {
+        "robot": version.robot,
+        "version": version.version,
+        "state": version.state.value,
+        "active": version.active,
+        "offsets": version.offsets.tolist(),
+        "std": std,
+        "hash": version.hash,
+        "created_at": version.created_at.isoformat(),
+        "run": version.run,
+        "software_version": version.software_version,
+        "setup_sha256": version.setup_sha256,
+        "verdict": version.verdict,
+    }
+
+
+def event_json(event: EventRecord) -> dict[str, object]:
+    """Return an event of the audit trail as a JSON object."""
+    return {
+        "robot": event.robot,
+        "version": event.version,
+        "kind": event.kind.value,
+        "who": event.who,
+        "reason": event.reason,
+        "at": event.at.isoformat(),
+    }
+
+
+@dataclass(frozen=True, kw_only=True)
+class VersionsListing:
+    """A robot's versions and the audit trail of their events."""
+
+    versions: list[VersionRecord]
+    events: list[EventRecord]
+
+
+def robot_versions(store: Store, name: str) -> VersionsListing:
+    """Return every version of the robot and every event, oldest first."""
+    with store.sessions() as session:
+        return VersionsListing(
+            versions=registry.versions(session, name), events=registry.events(session, name)
+        )
+
+
+def robot_activate(store: Store, name: str, version: int, *, reason: str, who: str) -> VersionRecord:
+    """Make ``version`` the active one (a parked candidate, or an older version)."""
+    with store.sessions.begin() as session:
+        return registry.activate(session, name, version, who=who, reason=reason, clock=store.clock)
+
+
+def robot_rollback(store: Store, name: str, *, reason: str, who: str) -> VersionRecord:
+    """Make the previously active version active again."""
+    with store.sessions.begin() as session:
+        return registry.rollback(session, name, who=who, reason=reason, clock=store.clock)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExportOutcome:
+    """What ``robot export`` wrote."""
+
+    version: VersionRecord
+    written: tuple[Path, ...]
+
+    def to_json(self) -> dict[str, object]:
+        """Return the version exported and the files written."""
+        return {
+            "robot": self.version.robot,
+            "version": self.version.version,
+            "hash": self.version.hash,
+            "written": [str(p) for p in self.written],
+        }
+
+
+def robot_export(
+    store: Store,
+    name: str,
+    *,
+    version: int | None = None,
+    urdf: Path | None = None,
+    json_path: Path | None = None,
+) -> ExportOutcome:
+    """Write a version (default: the active one) as a calibrated URDF and/or an offsets JSON."""
+    if urdf is None and json_path is None:
+        raise InputError("robot export", "give --urdf FILE, --json FILE or both")
+    if urdf is not None and json_path is not None and urdf.resolve() == json_path.resolve():
+        raise InputError("--urdf/--json", f"both name {urdf}: the second would replace the first")
+    with store.sessions() as session:
+        row = registry.robot_row(session, name)
+        setup = load_stored_setup(row)
+        listed = {v.version: v for v in registry.versions(session, name)}
+    chosen = next(v for v in listed.values() if v.active) if version is None else listed.get(version)
+    if chosen is None:
+        raise RegistryError(f"robot {name!r}", f"has no version {version}")
+    std = chosen.std if chosen.std is not None else np.full(6, np.nan)
+    identifiable = np.isfinite(std)
+    files: dict[Path, str] = {}
+    if urdf is not None:
+        files[urdf] = calibrated_urdf(setup.robot, chosen.offsets)
+    if json_path is not None:
+        files[json_path] = offsets_json(setup.robot, chosen.offsets, std, identifiable)
+    write_all(files, inputs=(setup.robot.urdf_path,))
+    return ExportOutcome(version=chosen, written=tuple(files))

@@ -1,0 +1,48 @@
+"""A stored robot's arm for the duration of a run: its emulated arm, or its UR controller.
+
+``driver = "sim"``: the robot's emulated arm in the store
+(:func:`service.emulated_arm.open_arm`), resumed where the last command left
+it. ``driver = "ur"``: a :class:`service.drivers.ur.UrRobot` on the robot's
+address, disconnected at the end.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from datetime import datetime
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from calibration.robot_protocol import Robot as RobotArm
+from calibration.setup import CellSetup, parse_setup
+from service.drivers.ur import UrRobot
+from service.emulated_arm import open_arm
+from service.store.models import Driver, Robot
+
+Clock = Callable[[], datetime]
+
+
+def load_stored_setup(robot: Robot) -> CellSetup:
+    """Return the robot's setup parsed from the text the store keeps (checked at ``robot add``)."""
+    return parse_setup(tomllib.loads(robot.setup_toml), f"robot {robot.name!r} setup", robot.setup_toml)
+
+
+@contextmanager
+def connect(
+    sessions: sessionmaker[Session], robot_id: int, setup: CellSetup, *, clock: Clock
+) -> Iterator[RobotArm]:
+    """Yield the arm of stored robot ``robot_id``, released when the block ends."""
+    with sessions() as session:
+        robot = session.get_one(Robot, robot_id)
+        driver, address = robot.driver, robot.address
+    if driver == Driver.SIM:
+        with open_arm(sessions, robot_id, setup, clock=clock) as emulator:
+            yield emulator
+        return
+    arm = UrRobot(str(address))
+    try:
+        yield arm
+    finally:
+        arm.close()
