@@ -1,0 +1,526 @@
+"""The acceptance gates of a calibration candidate: whether it may replace the active.
+
+Four gates, in this order, each evaluated even after one failed (so that every
+reason is stored): ``verdict``, the solve's verdict is ok; ``held_out``, the
+contacts held out of the fit (every k-th of the run, :func:`held_out_mask`) are
+predicted better by the candidate than by the active version, beyond their
+noise; ``identified``, every offset expected to be identifiable is; ``jump``,
+no identified offset moved from the active version by more than a bound (more
+is a crash, a swapped motor or a bad plate, not drift). The first failing gate
+decides: ``reject`` for the first three, ``park`` (for an operator) for the
+jump; all passing is ``activate``.
+
+The held-out statistic. For held-out contact i (of m) and version v (c the
+candidate, a the active version), ``r_vi`` [m] is its signed distance from
+its plane and ``z_vi = r_vi / sigma_i``, with ``sigma_i^2 = p_std^2 + q_std^2
+|J_i|^2`` (:meth:`NoiseModel.variances`, the solver's weights; ``J_i`` the
+offset row at the candidate). With ``r_vi = mu_vi + e_i``, ``mu_vi`` the
+version's own error there and ``e_i`` the contact's noise (the same for both:
+one touch, one reading; variance ``sigma_i^2``; independent of both versions,
+since the contact was not fitted), and ``delta_i = r_ai - r_ci = mu_ai -
+mu_ci`` (the noise cancels, but for the offset change times the reading
+noise)::
+
+    D = sum z_ai^2 - sum z_ci^2
+      = sum (mu_ai^2 - mu_ci^2) / sigma_i^2 + 2 sum e_i delta_i / sigma_i^2
+
+The squared noise cancels: D is linear in the noise, with variance ``4 sum
+(delta_i / sigma_i)^2`` exactly, normal for normal noise (nearly, by the
+central limit theorem, otherwise). Under the null that both versions predict
+equally well (``sum mu_a^2 / sigma^2 = sum mu_c^2 / sigma^2``) its mean is 0::
+
+    T = D / (2 sqrt(sum (delta_i / sigma_i)^2))  ~  N(0, 1)
+
+The gate passes when ``T > held_out_margin``: at the default 3 a candidate no
+better than the active version passes once in 740. Against a perfect
+candidate ``E[T] = |mu_a / sigma| / 2``, so with 8 held-out contacts the
+active version must be off by about 2 noise std per contact for the gain to
+show. T trusts the noise model; the verdict gate checks it on the fit.
+
+Where the setup estimates plates' poses, the active version predicts with its
+own planes: each estimated plate's plane is the weighted least-squares plane
+through its TCPs on the fit inliers at the active offsets (:func:`fitted_planes`),
+as the candidate's planes were fitted by the solve to the same contacts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+import numpy as np
+from scipy.special import chdtri
+
+from calibration.errors import InputError
+from calibration.noise import NoiseModel
+from calibration.problem import N_OFFSETS, Planes, Problem
+from calibration.result import CalibrationResult
+from calibration.samples import JOINT_COLUMNS, ContactSamples
+from calibration.setup import CellSetup
+from calibration.verdict import CHI2_LEVEL
+
+GATE_NAMES = ("verdict", "held_out", "identified", "jump")
+Outcome = Literal["activate", "reject", "park"]
+# A candidate whose first failing gate is one of these is parked for an operator; any
+# other failing gate rejects it.
+PARKING_GATES = ("jump",)
+# Beyond half a turn an offset change is not an angle error of any kind (and
+# angles wrap); the bound means nothing there.
+MAX_JUMP_BOUND_RAD = math.pi
+
+
+@dataclass(frozen=True, kw_only=True)
+class GateConfig:
+    """The gates' bounds, as the robot's thresholds give them (``"gates"``), with defaults.
+
+    Attributes
+    ----------
+    held_out_every : int
+        Every k-th contact of a run (by its index in the run, the k-th, 2k-th,
+        ...) is held out of the fit to test the candidate on; k >= 2. The
+        default 5 keeps 80% of the contacts for the fit and gives 8 held-out
+        contacts in a 40-contact run.
+    held_out_margin : float
+        How far the candidate must predict the held-out contacts better than
+        the active version, in standard deviations of the statistic T (the
+        module docstring); >= 0. The default 3 lets a candidate that is no
+        better pass once in 740.
+    max_jump_rad : float
+        Largest change of an identified offset from the active version [rad],
+        per joint; in (0, pi]. The default 0.02 rad (1.1 deg) is twice the
+        largest mastering error a recalibration corrects (0.001-0.01 rad,
+        ``calibration.verdict.MAX_OFFSET_STD_RAD``) and a few mm at the TCP:
+        more is a crash, a swapped motor or a plate out of place, for an
+        operator to look at.
+    """
+
+    held_out_every: int = 5
+    held_out_margin: float = 3.0
+    max_jump_rad: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("held_out_every", "held_out_margin", "max_jump_rad"):
+            object.__setattr__(self, name, _checked_setting(name, getattr(self, name)))
+
+    @classmethod
+    def from_thresholds(cls, thresholds: Mapping[str, Any]) -> GateConfig:
+        """Return the gate settings of a robot's thresholds JSON, defaults for those absent.
+
+        The settings are the keys of ``thresholds["gates"]``; the other keys of
+        ``thresholds`` belong to other parts of the service and are not read.
+
+        Raises
+        ------
+        InputError
+            Naming the key: ``thresholds`` or ``gates`` not an object, an
+            unknown setting, a wrong type or a value out of range.
+        """
+        if not isinstance(thresholds, Mapping):
+            raise InputError("thresholds", f"must be an object, got {type(thresholds).__name__}")
+        gates = thresholds.get("gates", {})
+        if not isinstance(gates, Mapping):
+            raise InputError("gates", f"must be an object, got {type(gates).__name__}")
+        known = tuple(f.name for f in fields(cls))
+        for key in gates:
+            if key not in known:
+                raise InputError(
+                    f"gates.{key}", f"is not a gate setting (known: {', '.join(known)})"
+                )
+        return cls(**{str(key): value for key, value in gates.items()})
+
+    def to_json(self) -> dict[str, Any]:
+        """Return the settings as the ``"gates"`` object of the thresholds JSON."""
+        return asdict(self)
+
+
+def _checked_setting(name: str, value: object) -> int | float:
+    """Return a gate setting checked for type and range, or raise InputError naming it."""
+    source = f"gates.{name}"
+    if name == "held_out_every":
+        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+            raise InputError(source, f"must be an integer, got {value!r}")
+        if value < 2:
+            raise InputError(source, f"is {value}: must be at least 2 (1 holds out every contact)")
+        return int(value)
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InputError(source, f"must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise InputError(source, f"is {number}: must be finite")
+    if name == "held_out_margin" and number < 0:
+        raise InputError(source, f"is {number:g}: must be >= 0 (standard deviations)")
+    if name == "max_jump_rad" and not 0 < number <= MAX_JUMP_BOUND_RAD:
+        raise InputError(source, f"is {number:g} rad: must be in (0, pi]")
+    return number
+
+
+def held_out_mask(n: int, every: int) -> np.ndarray:
+    """Return which of a run's ``n`` contacts are held out: every ``every``-th one.
+
+    Returns
+    -------
+    ndarray, shape (n,), bool
+        True at indices ``every - 1, 2 every - 1, ...`` (the fifth, tenth, ...
+        for 5); all False when ``n < every``.
+    """
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
+        raise InputError("contacts", f"the number of contacts must be an integer >= 0, got {n!r}")
+    every = int(_checked_setting("held_out_every", every))
+    return np.arange(n) % every == every - 1
+
+
+@dataclass(frozen=True, kw_only=True)
+class Gate:
+    """One gate's result: whether it passed, why, and the figures it judged by."""
+
+    name: str
+    passed: bool
+    reason: str  # one line, with the numbers
+    figures: dict[str, Any]  # JSON-ready
+
+    def to_json(self) -> dict[str, Any]:
+        """Return ``{"name", "passed", "reason", "figures"}``."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class GateReport:
+    """All four gates in order and the outcome the first failing one decides."""
+
+    gates: tuple[Gate, ...]
+    outcome: Outcome
+
+    @classmethod
+    def decide(cls, gates: tuple[Gate, ...]) -> GateReport:
+        """Return the report of ``gates`` (in :data:`GATE_NAMES` order) with its outcome."""
+        if tuple(g.name for g in gates) != GATE_NAMES:
+            raise ValueError(f"gates must be {GATE_NAMES}, got {tuple(g.name for g in gates)}")
+        failed = next((g for g in gates if not g.passed), None)
+        if failed is None:
+            return cls(gates, "activate")
+        return cls(gates, "park" if failed.name in PARKING_GATES else "reject")
+
+    @property
+    def deciding(self) -> Gate | None:
+        """Return the first failing gate (the one that decided), or None when all passed."""
+        return next((g for g in self.gates if not g.passed), None)
+
+    def to_json(self) -> dict[str, Any]:
+        """Return ``{"outcome", "decided_by", "gates": [...]}``, JSON-ready."""
+        decided_by = None if self.deciding is None else self.deciding.name
+        gates = [g.to_json() for g in self.gates]
+        return {"outcome": self.outcome, "decided_by": decided_by, "gates": gates}
+
+    def summary(self) -> str:
+        """Return one line: the outcome, and the gate that failed first and why."""
+        deciding = self.deciding
+        if deciding is None:
+            return f"activate: all {len(self.gates)} gates passed ({', '.join(GATE_NAMES)})"
+        line = f"{self.outcome}: gate {deciding.name} failed: {deciding.reason}"
+        return " ".join(line.split())
+
+
+@dataclass(frozen=True, kw_only=True)
+class HeldOutComparison:
+    """The two versions' chi-squares on the held-out contacts, and the statistic T.
+
+    See the module docstring for the derivation.
+    """
+
+    n_held_out: int
+    chi2_candidate: float  # sum of z_ci^2
+    chi2_active: float  # sum of z_ai^2
+    null_std: float  # 2 sqrt(sum (delta_i / sigma_i)^2): std of D when both are equally good
+    rms_candidate_m: float
+    rms_active_m: float
+
+    @property
+    def difference(self) -> float:
+        """Return D = chi2_active - chi2_candidate (positive: the candidate predicts better)."""
+        return self.chi2_active - self.chi2_candidate
+
+    @property
+    def t(self) -> float:
+        """Return T = D / null_std (N(0, 1) under the null); NaN when both predict alike."""
+        return self.difference / self.null_std if self.null_std > 0 else math.nan
+
+    @property
+    def chi2_limit(self) -> float:
+        """Return the chi-square a version exact to the noise stays below at ``CHI2_LEVEL``."""
+        return float(chdtri(self.n_held_out, 1.0 - CHI2_LEVEL))
+
+    @property
+    def active_within_noise(self) -> bool:
+        """Return whether the active version already predicts the contacts within the noise."""
+        return self.chi2_active <= self.chi2_limit
+
+    def to_json(self) -> dict[str, Any]:
+        """Return every figure, JSON-ready (T is None when undefined)."""
+        t, limit, within = self.t, self.chi2_limit, self.active_within_noise
+        t_json = None if math.isnan(t) else t
+        derived = {"difference": self.difference, "t": t_json, "chi2_limit": limit}
+        return {**asdict(self), **derived, "active_within_noise": within}
+
+
+def compare_predictions(
+    setup: CellSetup,
+    held_out: ContactSamples,
+    candidate: tuple[np.ndarray, Planes],
+    active: tuple[np.ndarray, Planes],
+    noise: NoiseModel,
+) -> HeldOutComparison:
+    """Return how well two versions predict the held-out contacts, and T.
+
+    Parameters
+    ----------
+    held_out : ContactSamples
+        At least one contact, none of them used to fit either version.
+    candidate, active : (ndarray shape (6,) [rad], Planes)
+        Each version's offsets and the planes it predicts with.
+    """
+    if len(held_out) == 0:
+        raise InputError("held-out contacts", "none given: nothing to compare the versions on")
+    problem = Problem.build(setup, held_out)
+    res_c, jac, _ = problem.evaluate(np.asarray(candidate[0], float), candidate[1])
+    res_a, _, _ = problem.evaluate(np.asarray(active[0], float), active[1])
+    sigma = np.sqrt(noise.variances(jac[:, :N_OFFSETS]))
+    z_c, z_a = res_c / sigma, res_a / sigma
+    return HeldOutComparison(
+        n_held_out=len(held_out),
+        chi2_candidate=float(z_c @ z_c),
+        chi2_active=float(z_a @ z_a),
+        null_std=2.0 * float(np.linalg.norm(z_a - z_c)),
+        rms_candidate_m=float(np.sqrt(np.mean(res_c**2))),
+        rms_active_m=float(np.sqrt(np.mean(res_a**2))),
+    )
+
+
+def planes_of(result: CalibrationResult) -> Planes:
+    """Return the planes the candidate predicts with: the solve's, estimated or as given."""
+    normals, heights = [p.normal for p in result.planes], [p.height for p in result.planes]
+    return Planes(np.array(normals), np.array(heights))
+
+
+def fitted_planes(
+    setup: CellSetup, fit: ContactSamples, offsets: np.ndarray, noise: NoiseModel
+) -> Planes:
+    """Return the setup's planes, each estimated plate's fitted to ``fit`` at fixed offsets.
+
+    The weighted least-squares plane through the plate's TCPs at ``q_read +
+    offsets`` (weights ``1 / sigma_i^2`` at the setup's plane): the weighted
+    centroid and the normal of least weighted scatter, facing as the setup's.
+
+    Parameters
+    ----------
+    fit : ContactSamples
+        The contacts the planes are fitted to (the fit inliers).
+    offsets : ndarray, shape (6,) [rad]
+    """
+    given = Planes.from_setup(setup)
+    problem = Problem.build(setup, fit)
+    _, jac, tcp = problem.evaluate(np.asarray(offsets, float), given)
+    weights = 1.0 / noise.variances(jac[:, :N_OFFSETS])
+    normals, heights = given.normals.copy(), given.heights.copy()
+    for k in problem.estimated_planes:
+        on = fit.plate_index == k
+        if int(on.sum()) < 3:
+            raise InputError(
+                "fit contacts",
+                f"the estimated plate {setup.plates[k].name!r} has {int(on.sum())} fit "
+                "contacts: a plane needs at least 3",
+            )
+        w, points = weights[on], tcp[on]
+        centre = w @ points / w.sum()
+        spread = points - centre
+        _, vectors = np.linalg.eigh((spread * w[:, None]).T @ spread)
+        normal = vectors[:, 0] if vectors[:, 0] @ given.normals[k] >= 0 else -vectors[:, 0]
+        normals[k], heights[k] = normal, float(normal @ centre)
+    return Planes(normals, heights)
+
+
+def _joints(mask: np.ndarray) -> list[str]:
+    return [JOINT_COLUMNS[j] for j in np.flatnonzero(mask)]
+
+
+def verdict_gate(result: CalibrationResult) -> Gate:
+    """Return the verdict gate: the solve's own verdict is ok."""
+    ok, reasons = result.verdict.ok, list(result.verdict.reasons)
+    reason = "the solve's verdict is ok" if ok else "the solve's verdict is not ok: "
+    figures = {"reasons": reasons}
+    return Gate(name="verdict", passed=ok, reason=reason + "; ".join(reasons), figures=figures)
+
+
+def held_out_gate(
+    setup: CellSetup,
+    result: CalibrationResult,
+    held_out: ContactSamples,
+    fit: ContactSamples,
+    active_offsets: np.ndarray,
+    config: GateConfig,
+    noise: NoiseModel,
+) -> Gate:
+    """Return the held-out gate: the candidate predicts the held-out contacts better by T."""
+    margin = config.held_out_margin
+    if len(held_out) == 0:
+        return Gate(
+            name="held_out",
+            passed=False,
+            reason=f"no contact was held out (every {config.held_out_every}th of the run is; "
+            f"the fit had {len(fit)}): the candidate cannot be tested on unseen contacts",
+            figures={"n_held_out": 0, "margin": margin},
+        )
+    active_planes = fitted_planes(setup, fit.subset(result.inliers), active_offsets, noise)
+    comparison = compare_predictions(
+        setup, held_out, (result.offsets, planes_of(result)), (active_offsets, active_planes), noise
+    )
+    figures = {**comparison.to_json(), "margin": margin}
+    m, t, c = comparison.n_held_out, comparison.t, comparison
+    figures_text = f"T = {t:.3g}, RMS {c.rms_candidate_m * 1e6:.3g} um against active's "
+    figures_text += f"{c.rms_active_m * 1e6:.3g} um"
+    passed = bool(t > margin)  # NaN (identical predictions) fails
+    if passed:
+        reason = f"the candidate predicts the {m} held-out contacts better than the active "
+        reason += f"version: {figures_text}, T above the margin {margin:g}"
+    elif math.isnan(t):
+        reason = f"the candidate predicts the {m} held-out contacts exactly as the active "
+        reason += "version does: nothing to gain"
+    else:
+        reason = f"the candidate does not predict the {m} held-out contacts better than the "
+        reason += f"active version beyond the noise: {figures_text}, T not above {margin:g}"
+    if not passed and comparison.active_within_noise:
+        reason += (
+            f"; the active version already predicts them within the noise (chi-square "
+            f"{comparison.chi2_active:.3g} for {m} contacts, below {comparison.chi2_limit:.3g} at "
+            f"the {CHI2_LEVEL:.1%} level): nothing to gain"
+        )
+    return Gate(name="held_out", passed=passed, reason=reason, figures=figures)
+
+
+def identified_gate(result: CalibrationResult, expected_identifiable: np.ndarray) -> Gate:
+    """Return the identified gate: every offset expected to be identifiable is identified."""
+    missing = expected_identifiable & ~result.identifiable
+    figures = {
+        "expected": _joints(expected_identifiable),
+        "identified": _joints(result.identifiable),
+        "missing": _joints(missing),
+    }
+    # The solve explains each unidentified offset, in the order of the joints.
+    why = dict(zip(np.flatnonzero(~result.identifiable).tolist(), result.reasons, strict=False))
+    explained = "; ".join(
+        f"{JOINT_COLUMNS[j]}: {why.get(int(j), '')}" for j in np.flatnonzero(missing)
+    )
+    reason = f"every expected offset is identified ({', '.join(figures['expected'])})"
+    if missing.any():
+        reason = f"{', '.join(figures['missing'])} expected to be identified but not: {explained}"
+    return Gate(name="identified", passed=not missing.any(), reason=reason, figures=figures)
+
+
+def jump_gate(result: CalibrationResult, active_offsets: np.ndarray, config: GateConfig) -> Gate:
+    """Return the jump gate: no identified offset moved further than ``max_jump_rad``."""
+    bound = config.max_jump_rad
+    identified = result.identifiable
+    jump = np.abs(result.offsets - active_offsets)
+    over = identified & (jump > bound)
+    figures: dict[str, Any] = {
+        "jump_rad": [float(d) if ok else None for ok, d in zip(identified, jump, strict=True)],
+        "bound_rad": bound,
+        "largest_joint": None,
+        "largest_jump_rad": None,
+    }
+    if not identified.any():
+        return Gate(name="jump", passed=True, reason="no offset is identified", figures=figures)
+    largest = int(np.flatnonzero(identified)[np.argmax(jump[identified])])
+    figures.update(largest_joint=JOINT_COLUMNS[largest], largest_jump_rad=float(jump[largest]))
+    bound_text = f"the bound of {bound * 1e3:.3g} mrad"
+    reason = f"the largest change from the active version is {JOINT_COLUMNS[largest]} by "
+    reason += f"{jump[largest] * 1e3:.3g} mrad, within {bound_text}"
+    if over.any():
+        order = sorted(np.flatnonzero(over), key=lambda j: -jump[j])
+        moved = ", ".join(f"{JOINT_COLUMNS[j]} by {jump[j] * 1e3:.3g} mrad" for j in order)
+        reason = f"offsets moved from the active version beyond {bound_text}: {moved}; a jump "
+        reason += (
+            "that large is a crash, a swapped motor or a bad plate, not drift: for an operator"
+        )
+    return Gate(name="jump", passed=not over.any(), reason=reason, figures=figures)
+
+
+def _checked_contacts(setup: CellSetup, samples: ContactSamples, what: str) -> None:
+    """Raise InputError when contacts name a plate the setup lacks or hold non-finite readings."""
+    plates = samples.plate_index
+    if np.any((plates < 0) | (plates >= len(setup.plates))):
+        raise InputError(what, "a contact names a plate the setup does not have")
+    if not np.all(np.isfinite(samples.q_read)):
+        raise InputError(what, "joint readings hold NaN or infinite values")
+
+
+def _checked_inputs(setup, result, held_out, fit, active_offsets, expected_identifiable):
+    """Return the active offsets and the expected mask as arrays after checking every input."""
+    active = np.asarray(active_offsets, dtype=float)
+    if active.shape != (N_OFFSETS,) or not np.all(np.isfinite(active)):
+        raise InputError(
+            "active offsets", f"must be 6 finite numbers [rad], got {active_offsets!r}"
+        )
+    expected = np.asarray(expected_identifiable)
+    if expected.shape != (N_OFFSETS,) or expected.dtype != bool:
+        raise InputError(
+            "expected identifiable", f"must be 6 booleans, got {expected_identifiable!r}"
+        )
+    _checked_contacts(setup, held_out, "held-out contacts")
+    _checked_contacts(setup, fit, "fit contacts")
+    if len(result.inliers) != len(fit):
+        raise InputError(
+            "fit contacts",
+            f"{len(fit)} given, but the result was solved from {len(result.inliers)} contacts",
+        )
+    if len(result.planes) != len(setup.plates):
+        raise InputError(
+            "result", f"has {len(result.planes)} planes for the setup's {len(setup.plates)} plates"
+        )
+    return active, expected
+
+
+def evaluate_gates(
+    setup: CellSetup,
+    result: CalibrationResult,
+    held_out: ContactSamples,
+    fit: ContactSamples,
+    active_offsets: np.ndarray,
+    expected_identifiable: np.ndarray,
+    config: GateConfig,
+    noise: NoiseModel,
+) -> GateReport:
+    """Return the four gates of a candidate against the active version, and the outcome.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+        The candidate: the solve of ``fit`` on ``setup`` with ``noise``.
+    held_out : ContactSamples
+        The run's contacts kept out of the fit (:func:`held_out_mask`).
+    fit : ContactSamples
+        The contacts ``result`` was solved from, in the same order.
+    active_offsets : ndarray, shape (6,) [rad]
+        The offsets of the active version.
+    expected_identifiable : ndarray, shape (6,), bool
+        The offsets this robot's setup is expected to identify.
+    noise : NoiseModel
+        The noise model the solve used.
+
+    Raises
+    ------
+    InputError
+        Naming the input that is malformed or does not belong to ``result``.
+    """
+    active, expected = _checked_inputs(
+        setup, result, held_out, fit, active_offsets, expected_identifiable
+    )
+    return GateReport.decide(
+        (
+            verdict_gate(result),
+            held_out_gate(setup, result, held_out, fit, active, config, noise),
+            identified_gate(result, expected),
+            jump_gate(result, active, config),
+        )
+    )
