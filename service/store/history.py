@@ -1,0 +1,340 @@
+"""The accuracy-estimate history of a robot: add estimates, read them back, downsample them.
+
+An estimate is the drift filter's predicted TCP error of a robot at time
+``t`` [m], its standard deviation [m] and the filter state behind it. A year
+of one-minute estimates is half a million rows per robot, so reads ask the
+database for what they show: the latest row by the ``(robot_id, t)`` index,
+a time range by the same index, and a downsampled history aggregated in SQL
+(one row per interval that has data), never the rows themselves.
+
+Buckets are aligned to the Unix epoch (UTC) in whole multiples of ``every``:
+with ``every`` = 1 h a bucket starts on the hour, with 1 d at midnight UTC.
+
+The caller owns the transaction: :func:`add_estimates` flushes but never
+commits, and writes all of its rows or none (a savepoint), even when the rows
+are streamed and a bad one comes late. Times are aware UTC.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+from sqlalchemy import ColumnElement, Select, func, insert, literal_column, select
+from sqlalchemy.orm import Session
+
+from calibration.errors import InputError
+from service.store.models import AccuracyEstimate, Robot
+
+__all__ = [
+    "CHUNK_ROWS",
+    "MAX_EVERY",
+    "EstimateBucket",
+    "EstimateRecord",
+    "HistoryError",
+    "add_estimates",
+    "downsampled",
+    "estimates",
+    "latest_estimate",
+    "parse_every",
+]
+
+CHUNK_ROWS = 5_000  # rows per INSERT statement: bounded memory for any length of input
+MAX_EVERY = timedelta(days=366)  # one bucket a year at the coarsest
+EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+_UNITS = {"s": 1, "m": 60, "min": 60, "h": 3600, "d": 86400}
+_EVERY = re.compile(r"\s*(\d+)\s*(s|min|m|h|d)\s*")
+
+
+class HistoryError(InputError):
+    """An estimate, a time range or an interval that cannot be stored or asked for."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimateRecord:
+    """One accuracy estimate of a robot, as stored.
+
+    Attributes
+    ----------
+    t : datetime
+        When the estimate holds (aware UTC).
+    tcp_error_m, tcp_error_std_m : float
+        Predicted TCP error and its standard deviation [m].
+    filter_state : dict or None
+        The filter state behind it; only in the full-row form
+        (:func:`latest_estimate`, or :func:`estimates` with ``with_state``).
+    state_version : int or None
+        Format of ``filter_state``; None when ``filter_state`` is.
+    """
+
+    t: datetime
+    tcp_error_m: float
+    tcp_error_std_m: float
+    filter_state: dict[str, Any] | None = None
+    state_version: int | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimateBucket:
+    """The estimates of a robot in one interval ``[start, end)`` that has data.
+
+    Attributes
+    ----------
+    start, end : datetime
+        The interval (aware UTC); ``start`` is a whole multiple of ``every``
+        after the Unix epoch and ``end - start == every``.
+    n : int
+        How many estimates fall in it (at least 1).
+    tcp_error_mean_m, tcp_error_max_m : float
+        Mean and largest predicted TCP error over them [m].
+    tcp_error_std_m : float
+        The standard deviation of the *last* estimate in the interval [m]:
+        the filter's uncertainty where the interval ends, not a spread of the
+        interval's errors (those are ``mean`` and ``max``).
+    last_t : datetime
+        Time of the last estimate in the interval (aware UTC).
+    """
+
+    start: datetime
+    end: datetime
+    n: int
+    tcp_error_mean_m: float
+    tcp_error_max_m: float
+    tcp_error_std_m: float
+    last_t: datetime
+
+
+def parse_every(text: str) -> timedelta:
+    """Return the interval that ``text`` names: ``30s``, ``15min`` (or ``15m``), ``1h``, ``1d``.
+
+    One whole number and one unit; more than zero and at most :data:`MAX_EVERY`.
+    Raises :class:`HistoryError` naming the value otherwise.
+    """
+    match = _EVERY.fullmatch(text) if isinstance(text, str) else None
+    if match is None:
+        raise HistoryError(
+            f"interval {text!r}", "expected a whole number and a unit: 30s, 15min, 1h, 1d"
+        )
+    every = timedelta(seconds=int(match[1]) * _UNITS[match[2]])
+    return _checked_every(every, f"interval {text!r}")
+
+
+def _checked_every(every: timedelta, source: str) -> timedelta:
+    if not isinstance(every, timedelta):
+        raise HistoryError(source, f"expected a timedelta, got {type(every).__name__}")
+    if every <= timedelta(0) or every > MAX_EVERY:
+        raise HistoryError(source, f"must be more than 0 s and at most {MAX_EVERY.days} days")
+    if every.microseconds:
+        raise HistoryError(source, "must be a whole number of seconds")
+    return every
+
+
+def add_estimates(
+    session: Session,
+    robot_id: int,
+    rows: Iterable[tuple[datetime, float, float, Mapping[str, Any]]],
+    state_version: int,
+) -> int:
+    """Store the estimates ``rows`` of robot ``robot_id``; return how many were stored.
+
+    Parameters
+    ----------
+    rows : iterable of (t, tcp_error_m, tcp_error_std_m, filter_state)
+        ``t`` aware (any zone, stored as UTC), errors finite and >= 0 [m],
+        ``filter_state`` a JSON-able mapping. May be a generator: it is read
+        once and written in chunks of :data:`CHUNK_ROWS`.
+    state_version : int
+        Format of the filter states, >= 0.
+
+    Raises :class:`HistoryError` for an unknown robot or a bad row (naming its
+    index and what is wrong); then none of ``rows`` is written.
+    """
+    if isinstance(state_version, bool) or not isinstance(state_version, int) or state_version < 0:
+        raise HistoryError("state_version", f"expected an int >= 0, got {state_version!r}")
+    if session.get(Robot, robot_id) is None:
+        raise HistoryError(f"robot id {robot_id!r}", "no robot with this id in the store")
+    statement = insert(AccuracyEstimate)
+    count = 0
+    with session.begin_nested():  # a bad row late in a stream undoes the chunks before it
+        chunk: list[dict[str, Any]] = []
+        for index, row in enumerate(rows):
+            chunk.append(_checked_row(index, row, robot_id, state_version))
+            if len(chunk) == CHUNK_ROWS:
+                session.execute(statement, chunk)
+                count += len(chunk)
+                chunk = []
+        if chunk:
+            session.execute(statement, chunk)
+            count += len(chunk)
+    return count
+
+
+def _checked_row(index: int, row: Any, robot_id: int, state_version: int) -> dict[str, Any]:
+    source = f"estimate {index}"
+    try:
+        t, error, std, state = row
+    except (TypeError, ValueError) as exc:
+        raise HistoryError(source, "expected (t, tcp_error_m, tcp_error_std_m, state)") from exc
+    _check_aware(t, source)
+    for name, value in (("tcp_error_m", error), ("tcp_error_std_m", std)):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise HistoryError(source, f"{name} must be a number, got {type(value).__name__}")
+        if not math.isfinite(value) or value < 0:
+            raise HistoryError(source, f"{name} must be finite and >= 0 [m], got {value!r}")
+    if not isinstance(state, Mapping):
+        raise HistoryError(source, f"filter state must be a mapping, got {type(state).__name__}")
+    return {
+        "robot_id": robot_id,
+        "t": t,
+        "tcp_error_m": float(error),
+        "tcp_error_std_m": float(std),
+        "filter_state": dict(state),
+        "state_version": state_version,
+    }
+
+
+def _check_aware(t: Any, source: str) -> None:
+    if not isinstance(t, datetime):
+        raise HistoryError(source, f"time must be a datetime, got {type(t).__name__}")
+    if t.tzinfo is None or t.utcoffset() is None:
+        raise HistoryError(source, f"naive time {t.isoformat()} refused: give it a time zone")
+
+
+def latest_estimate(session: Session, robot_id: int) -> EstimateRecord | None:
+    """Return the newest estimate of robot ``robot_id`` with its filter state; None if none."""
+    e = AccuracyEstimate
+    row = session.execute(
+        select(e.t, e.tcp_error_m, e.tcp_error_std_m, e.filter_state, e.state_version)
+        .where(e.robot_id == robot_id)
+        .order_by(e.t.desc(), e.id.desc())
+        .limit(1)
+    ).one_or_none()
+    if row is None:
+        return None
+    return EstimateRecord(**row._asdict())  # not row.t: a Row's .t is the row as a tuple
+
+
+def estimates(
+    session: Session,
+    robot_id: int,
+    *,
+    since: datetime | None,
+    until: datetime | None,
+    limit: int | None = None,
+    with_state: bool = False,
+) -> list[EstimateRecord]:
+    """Return the estimates of robot ``robot_id`` with ``since <= t < until``, oldest first.
+
+    ``since`` or ``until`` None leaves that side open; ``limit`` keeps the
+    first (oldest) ``limit`` of them. The filter state is read only with
+    ``with_state`` (it is most of a row's size). Raises :class:`HistoryError`
+    for a naive bound, ``since`` after ``until`` or a ``limit`` below 1.
+    """
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise HistoryError("limit", f"expected an int >= 1 or None, got {limit!r}")
+    e = AccuracyEstimate
+    columns: list[Any] = [e.t, e.tcp_error_m, e.tcp_error_std_m]
+    if with_state:
+        columns += [e.filter_state, e.state_version]
+    query = _in_range(select(*columns), robot_id, since, until).order_by(e.t, e.id)
+    if limit is not None:
+        query = query.limit(limit)
+    return [EstimateRecord(**row._asdict()) for row in session.execute(query)]
+
+
+def _in_range(
+    query: Select[Any], robot_id: int, since: datetime | None, until: datetime | None
+) -> Select[Any]:
+    for bound, name in ((since, "since"), (until, "until")):
+        if bound is not None:
+            _check_aware(bound, name)
+    if since is not None and until is not None and since > until:
+        raise HistoryError(
+            "since", f"{since.isoformat()} is after until {until.isoformat()}: nothing between"
+        )
+    e = AccuracyEstimate
+    query = query.where(e.robot_id == robot_id)
+    if since is not None:
+        query = query.where(e.t >= since)
+    if until is not None:
+        query = query.where(e.t < until)
+    return query
+
+
+def downsampled(
+    session: Session,
+    robot_id: int,
+    *,
+    since: datetime | None,
+    until: datetime | None,
+    every: timedelta,
+) -> list[EstimateBucket]:
+    """Return one :class:`EstimateBucket` per ``every`` of ``[since, until)`` that has estimates.
+
+    Buckets are aligned to the Unix epoch in whole multiples of ``every`` (so
+    a bucket may begin before ``since``; it then holds only the estimates at
+    or after ``since``). Oldest first. Raises :class:`HistoryError` as
+    :func:`estimates` does, or for an ``every`` that :func:`parse_every`
+    would refuse.
+    """
+    seconds = int(_checked_every(every, "every").total_seconds())
+    e = AccuracyEstimate
+    bucket = _bucket_seconds(session, seconds).label("bucket")
+    groups = _in_range(
+        select(
+            bucket,
+            func.count().label("n"),
+            func.avg(e.tcp_error_m).label("mean"),
+            func.max(e.tcp_error_m).label("max"),
+            func.max(e.t).label("last_t"),
+        ),
+        robot_id,
+        since,
+        until,
+    ).group_by(bucket)
+    grouped = groups.subquery()
+    # The last estimate's std: one index lookup per bucket, not a second pass over the rows.
+    last_std = (
+        select(e.tcp_error_std_m)
+        .where(e.robot_id == robot_id, e.t == grouped.c.last_t)
+        .order_by(e.id.desc())
+        .limit(1)
+        .scalar_subquery()
+    )
+    query = select(grouped, last_std.label("std")).order_by(grouped.c.bucket)
+    return [
+        EstimateBucket(
+            start=(start := EPOCH + timedelta(seconds=int(row.bucket))),
+            end=start + every,
+            n=row.n,
+            tcp_error_mean_m=float(row.mean),
+            tcp_error_max_m=row.max,
+            tcp_error_std_m=row.std,
+            last_t=row.last_t,
+        )
+        for row in session.execute(query)
+    ]
+
+
+def _bucket_seconds(session: Session, seconds: int) -> ColumnElement[Any]:
+    """Return the SQL for a row's bucket start in whole seconds after the epoch.
+
+    ``seconds`` is written into the SQL as a number (it is an int we checked):
+    as a bound parameter the GROUP BY would not be the SELECT's expression
+    for PostgreSQL.
+    """
+    e = AccuracyEstimate
+    step: ColumnElement[int] = literal_column(str(int(seconds)))
+    if session.get_bind().dialect.name == "sqlite":
+        # unixepoch() drops the fraction (the stored text is naive UTC); floor
+        # with a modulo that stays right for times before 1970.
+        epoch = func.unixepoch(e.t)
+        return epoch - (epoch % step + step) % step
+    # date_bin bins a timestamptz in C; the origin is the epoch, so bins align to it.
+    interval: ColumnElement[Any] = literal_column(f"INTERVAL '{int(seconds)} seconds'")
+    origin: ColumnElement[Any] = literal_column("TIMESTAMPTZ '1970-01-01 00:00:00+00'")
+    return func.extract("epoch", func.date_bin(interval, e.t, origin))
