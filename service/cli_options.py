@@ -273,6 +273,7 @@ def add_commands(
 
 
 def database_url_option() -> argparse.ArgumentParser:
+    """Return the parent parser of ``--database-url`` (every store command takes it)."""
     parent = _parent()
     parent.add_argument(
         "--database-url",

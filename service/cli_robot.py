@@ -104,37 +104,116 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
             formatter_class=Formatter,
         )
 
-    new = add("add", "store a robot: its setup, driver and settings; version 0 active", _name(), _parent(), _who())
+    new = add(
+        "add",
+        "store a robot: its setup, driver and settings; version 0 active",
+        _name(),
+        _parent(),
+        _who(),
+    )
     new.add_argument("--setup", type=Path, required=True, metavar="FILE", help="cell setup (TOML)")
-    new.add_argument("--driver", choices=("sim", "ur"), required=True, help="emulated arm or UR arm")
+    new.add_argument(
+        "--driver", choices=("sim", "ur"), required=True, help="emulated arm or UR arm"
+    )
     new.add_argument("--host", help="the UR controller's address (--driver ur)")
-    new.add_argument("--config", type=Path, metavar="FILE", help="the robot's settings (TOML; see README)")
-    new.add_argument("--prior-offsets", type=six_offsets, metavar="O1,...,O6", help="version 0's offsets [rad] (default 0)")
+    new.add_argument(
+        "--config", type=Path, metavar="FILE", help="the robot's settings (TOML; see README)"
+    )
+    new.add_argument(
+        "--prior-offsets",
+        type=six_offsets,
+        metavar="O1,...,O6",
+        help="version 0's offsets [rad] (default 0)",
+    )
     new.add_argument(
         "--true-offsets",
         type=six_offsets,
         metavar="O1,...,O6",
-        help="the emulated arm's hidden offsets at time 0 [rad] (--driver sim; default the demo's few mrad)",
+        help="the emulated arm's hidden offsets at time 0 [rad] (--driver sim; "
+        "default: the demo's few mrad)",
     )
     add("list", "list the robots with their active versions", _parent())
     add("show", "show a robot: settings, active version, last run, lock", _name(), _parent())
-    check = add("check", "touch the robot's check poses now and store the contacts", _name(), _parent(), _who())
-    check.add_argument("-n", "--count", type=count(50), default=None, help="check contacts (default: the robot's config)")
-    cal = add("calibrate", "calibrate now: design, probe, solve, gate, store", _name(), _parent(), _who(), _reason(False))
-    cal.add_argument("--budget", type=in_range(10.0, 36000.0, "s"), default=None, metavar="S", help="cell time the run may take [s] (default: the robot's config)")
-    add("force", "ask the scheduler for a calibration in the next idle window", _name(), _parent(), _who(), _reason(True))
-    history = add("history", "the robot's accuracy estimates over time", _name(), _parent(output="table"))
-    history.add_argument("--since", type=aware_time, metavar="T", help="from this time (ISO 8601 with a zone)")
-    history.add_argument("--until", type=aware_time, metavar="T", help="before this time (ISO 8601 with a zone)")
-    history.add_argument("--every", type=_every, metavar="INTERVAL", help="one row per interval: 30s, 15min, 1h, 1d")
+    check = add(
+        "check",
+        "touch the robot's check poses now and store the contacts",
+        _name(),
+        _parent(),
+        _who(),
+    )
+    check.add_argument(
+        "-n",
+        "--count",
+        type=count(50),
+        default=None,
+        help="check contacts (default: the robot's config)",
+    )
+    cal = add(
+        "calibrate",
+        "calibrate now: design, probe, solve, gate, store",
+        _name(),
+        _parent(),
+        _who(),
+        _reason(False),
+    )
+    cal.add_argument(
+        "--budget",
+        type=in_range(10.0, 36000.0, "s"),
+        default=None,
+        metavar="S",
+        help="cell time the run may take [s] (default: the robot's config)",
+    )
+    add(
+        "force",
+        "ask the scheduler for a calibration in the next idle window",
+        _name(),
+        _parent(),
+        _who(),
+        _reason(True),
+    )
+    history = add(
+        "history", "the robot's accuracy estimates over time", _name(), _parent(output="table")
+    )
+    history.add_argument(
+        "--since", type=aware_time, metavar="T", help="from this time (ISO 8601 with a zone)"
+    )
+    history.add_argument(
+        "--until", type=aware_time, metavar="T", help="before this time (ISO 8601 with a zone)"
+    )
+    history.add_argument(
+        "--every", type=_every, metavar="INTERVAL", help="one row per interval: 30s, 15min, 1h, 1d"
+    )
     runs = add("runs", "the robot's runs, newest first", _name(), _parent(output="table"))
     runs.add_argument("--limit", type=count(100000), default=None, help="at most this many runs")
-    add("versions", "the robot's offset versions and their events", _name(), _parent(output="table"))
-    act = add("activate", "make a version the active one", _name(), _parent(), _who(), _reason(True))
-    act.add_argument("version", type=count(10**9, low=0), metavar="VERSION", help="the version number")
-    add("rollback", "make the previously active version active again", _name(), _parent(), _who(), _reason(True))
-    export = add("export", "write a version as a calibrated URDF or an offsets JSON", _name(), _parent(output="none"))
-    export.add_argument("--version", type=count(10**9, low=0), default=None, help="the version (default: the active one)")
+    add(
+        "versions", "the robot's offset versions and their events", _name(), _parent(output="table")
+    )
+    act = add(
+        "activate", "make a version the active one", _name(), _parent(), _who(), _reason(True)
+    )
+    act.add_argument(
+        "version", type=count(10**9, low=0), metavar="VERSION", help="the version number"
+    )
+    add(
+        "rollback",
+        "make the previously active version active again",
+        _name(),
+        _parent(),
+        _who(),
+        _reason(True),
+    )
+    export = add(
+        "export",
+        "write a version as a calibrated URDF or an offsets JSON",
+        _name(),
+        _parent(output="none"),
+    )
+    export.add_argument(
+        "--version",
+        type=count(10**9, low=0),
+        default=None,
+        help="the version (default: the active one)",
+    )
     export.add_argument("--urdf", type=Path, metavar="FILE", help="calibrated URDF to write")
     export.add_argument(
         "--json",
@@ -143,8 +222,12 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
         metavar="FILE",
         help="offsets JSON to write; with it, the summary on stdout is JSON too",
     )
-    knock = add("knock", "knock a sim robot's emulated arm (its true offsets step)", _name(), _parent())
-    knock.add_argument("--delta", type=six_offsets, required=True, metavar="D1,...,D6", help="the step [rad]")
+    knock = add(
+        "knock", "knock a sim robot's emulated arm (its true offsets step)", _name(), _parent()
+    )
+    knock.add_argument(
+        "--delta", type=six_offsets, required=True, metavar="D1,...,D6", help="the step [rad]"
+    )
 
 
 def robot(args: argparse.Namespace, console: Console) -> int:
@@ -171,7 +254,9 @@ def _add(store: commands.Store, args: argparse.Namespace, console: Console) -> i
 
 def _list(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
     records = commands.robot_list(store)
-    console.show(args.json, {"robots": [fmt.robot_json(r) for r in records]}, fmt.robot_table(records))
+    console.show(
+        args.json, {"robots": [fmt.robot_json(r) for r in records]}, fmt.robot_table(records)
+    )
     return 0
 
 
@@ -188,19 +273,28 @@ def _check(store: commands.Store, args: argparse.Namespace, console: Console) ->
 
 
 def _calibrate(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
-    outcome = commands.robot_calibrate(store, args.name, reason=args.reason, who=args.who, budget_s=args.budget)
+    outcome = commands.robot_calibrate(
+        store, args.name, reason=args.reason, who=args.who, budget_s=args.budget
+    )
     console.show(args.json, outcome.to_json(), fmt.calibration_text(outcome))
     return 0 if outcome.activated else 9  # Exit.NOT_TRUSTWORTHY: parked or rejected, see the gates
 
 
 def _force(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
     run = commands.robot_force(store, args.name, reason=args.reason, who=args.who)
-    console.show(args.json, run.to_json(), f"run {run.id}: calibration of {run.robot} planned: the scheduler serves it in the next idle window that fits")
+    console.show(
+        args.json,
+        run.to_json(),
+        f"run {run.id}: calibration of {run.robot} planned; the scheduler serves it "
+        "in the next idle window that fits",
+    )
     return 0
 
 
 def _history(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
-    listing = commands.robot_history(store, args.name, since=args.since, until=args.until, every=args.every)
+    listing = commands.robot_history(
+        store, args.name, since=args.since, until=args.until, every=args.every
+    )
     fmt.show_table(console, args, listing.to_json(), listing.rows(), listing.columns())
     return 0
 
@@ -215,36 +309,62 @@ def _runs(store: commands.Store, args: argparse.Namespace, console: Console) -> 
 def _versions(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
     listing = versions.robot_versions(store, args.name)
     if args.json:
-        console.json({"robot": args.name, "versions": [versions.version_json(v) for v in listing.versions], "events": [versions.event_json(e) for e in listing.events]})
+        console.json(
+            {
+                "robot": args.name,
+                "versions": [versions.version_json(v) for v in listing.versions],
+                "events": [versions.event_json(e) for e in listing.events],
+            }
+        )
         return 0
-    fmt.show_table(console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS)
+    fmt.show_table(
+        console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
+    )
     if not args.csv:
         console.result(fmt.events_text(listing.events))
     return 0
 
 
 def _activate(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
-    record = versions.robot_activate(store, args.name, args.version, reason=args.reason, who=args.who)
-    console.show(args.json, versions.version_json(record), f"{record.robot}: version {record.version} active (hash {record.hash[:12]})")
+    record = versions.robot_activate(
+        store, args.name, args.version, reason=args.reason, who=args.who
+    )
+    console.show(
+        args.json,
+        versions.version_json(record),
+        f"{record.robot}: version {record.version} active (hash {record.hash[:12]})",
+    )
     return 0
 
 
 def _rollback(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
     record = versions.robot_rollback(store, args.name, reason=args.reason, who=args.who)
-    console.show(args.json, versions.version_json(record), f"{record.robot}: rolled back to version {record.version} (hash {record.hash[:12]})")
+    console.show(
+        args.json,
+        versions.version_json(record),
+        f"{record.robot}: rolled back to version {record.version} (hash {record.hash[:12]})",
+    )
     return 0
 
 
 def _export(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
-    outcome = versions.robot_export(store, args.name, version=args.version, urdf=args.urdf, json_path=args.json_file)
-    text = f"{args.name}: version {outcome.version.version} written to " + ", ".join(str(p) for p in outcome.written)
+    outcome = versions.robot_export(
+        store, args.name, version=args.version, urdf=args.urdf, json_path=args.json_file
+    )
+    text = f"{args.name}: version {outcome.version.version} written to " + ", ".join(
+        str(p) for p in outcome.written
+    )
     console.show(args.json_file is not None, outcome.to_json(), text)
     return 0
 
 
 def _knock(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
     state = commands.robot_knock(store, args.name, args.delta)
-    console.show(args.json, fmt.arm_json(state), f"{args.name}: emulated arm knocked at t = {state.emulated_time_s:.0f} s")
+    console.show(
+        args.json,
+        fmt.arm_json(state),
+        f"{args.name}: emulated arm knocked at t = {state.emulated_time_s:.0f} s",
+    )
     return 0
 
 

@@ -33,7 +33,16 @@ RUN_COLUMNS = (
     "cell_time_s",
     "contacts",
 )
-VERSION_COLUMNS = ("version", "state", "active", "hash", "created_at", "run", *(f"o{j}" for j in range(1, 7)), *(f"std{j}" for j in range(1, 7)))
+VERSION_COLUMNS = (
+    "version",
+    "state",
+    "active",
+    "hash",
+    "created_at",
+    "run",
+    *(f"o{j}" for j in range(1, 7)),
+    *(f"std{j}" for j in range(1, 7)),
+)
 
 
 def _mrad(values: np.ndarray) -> str:
@@ -68,7 +77,8 @@ def robot_table(records: Sequence[RobotRecord]) -> str:
     lines = [f"{'name':<20} {'driver':<6} {'active':>6}  hash          offsets [mrad]"]
     for r in records:
         lines.append(
-            f"{r.name:<20} {r.driver:<6} {r.active.version:>6}  {r.active.hash[:12]}  {_mrad(r.active.offsets)}"
+            f"{r.name:<20} {r.driver:<6} {r.active.version:>6}  "
+            f"{r.active.hash[:12]}  {_mrad(r.active.offsets)}"
         )
     return "\n".join(lines)
 
@@ -114,13 +124,19 @@ def detail_text(detail: RobotDetail) -> str:
     lines = [
         f"robot {r.name}: driver {r.driver}" + (f" at {r.address}" if r.address else ""),
         f"  setup sha256 {r.setup_sha256[:16]}, added {r.created_at.isoformat()}",
-        f"  active version {active.version} (hash {active.hash[:12]}), offsets [mrad] {_mrad(active.offsets)}",
+        f"  active version {active.version} (hash {active.hash[:12]}), "
+        f"offsets [mrad] {_mrad(active.offsets)}",
     ]
     if active.std is not None:
-        lines.append("  std [mrad] " + " ".join("n/a" if not np.isfinite(s) else f"{s * 1e3:.3f}" for s in active.std))
+        lines.append(
+            "  std [mrad] "
+            + " ".join("n/a" if not np.isfinite(s) else f"{s * 1e3:.3f}" for s in active.std)
+        )
     run = detail.last_run
     lines.append(
-        "  last run: none" if run is None else f"  last run {run.id}: {run.kind} {run.state} ({run.state_reason or run.phase})"
+        "  last run: none"
+        if run is None
+        else f"  last run {run.id}: {run.kind} {run.state} ({run.state_reason or run.phase})"
     )
     lock = detail.lock
     lines.append(
@@ -130,11 +146,13 @@ def detail_text(detail: RobotDetail) -> str:
     )
     if detail.arm is not None:
         lines.append(
-            f"  emulated arm: t = {detail.arm.emulated_time_s:.0f} s, true offsets [mrad] {_mrad(detail.arm.true_offsets)}"
+            f"  emulated arm: t = {detail.arm.emulated_time_s:.0f} s, "
+            f"true offsets [mrad] {_mrad(detail.arm.true_offsets)}"
         )
     c = detail.config
     lines.append(
-        f"  settings: check {c.check_contacts} contacts; calibration up to {c.calibration_contacts} contacts in {c.calibration_budget_s:.0f} s"
+        f"  settings: check {c.check_contacts} contacts; calibration up to "
+        f"{c.calibration_contacts} contacts in {c.calibration_budget_s:.0f} s"
     )
     return "\n".join(lines)
 
@@ -144,9 +162,10 @@ def check_text(outcome: CheckOutcome) -> str:
     if not len(outcome.residuals_m):
         return f"run {outcome.run}: no check contact recorded ({outcome.failed_poses} poses failed)"
     return (
-        f"run {outcome.run}: {len(outcome.residuals_m)} check contacts with version {outcome.version}: "
-        f"distance from the plates RMS {outcome.rms_m * 1e3:.4f} mm, largest "
-        f"{np.max(np.abs(outcome.residuals_m)) * 1e3:.4f} mm; {outcome.cell_time_s:.1f} s of cell time"
+        f"run {outcome.run}: {len(outcome.residuals_m)} check contacts with version "
+        f"{outcome.version}: distance from the plates RMS {outcome.rms_m * 1e3:.4f} mm, "
+        f"largest {np.max(np.abs(outcome.residuals_m)) * 1e3:.4f} mm; "
+        f"{outcome.cell_time_s:.1f} s of cell time"
     )
 
 
@@ -155,8 +174,9 @@ def calibration_text(outcome: CalibrationOutcome) -> str:
     v, result = outcome.candidate, outcome.result
     lines = [
         f"run {outcome.run}: {outcome.state.value}: {outcome.reason}",
-        f"  version {v.version} ({v.state.value}, hash {v.hash[:12]}) from {outcome.contacts} contacts "
-        f"({outcome.held_out} held out), {outcome.cell_time_s:.1f} s of cell time",
+        f"  version {v.version} ({v.state.value}, hash {v.hash[:12]}) from "
+        f"{outcome.contacts} contacts ({outcome.held_out} held out), "
+        f"{outcome.cell_time_s:.1f} s of cell time",
     ]
     for j in range(6):
         std = "not identifiable" if not result.identifiable[j] else f"+- {result.std[j] * 1e3:.4f}"
@@ -178,7 +198,9 @@ def version_row(v: VersionRecord) -> dict[str, object]:
         "run": v.run,
     }
     row.update({f"o{j + 1}": float(v.offsets[j]) for j in range(6)})
-    row.update({f"std{j + 1}": None if not np.isfinite(std[j]) else float(std[j]) for j in range(6)})
+    row.update(
+        {f"std{j + 1}": None if not np.isfinite(std[j]) else float(std[j]) for j in range(6)}
+    )
     return row
 
 
@@ -186,7 +208,9 @@ def events_text(events: Sequence[EventRecord]) -> str:
     """Return the audit trail, one event a line."""
     lines = ["events:"]
     for e in events:
-        lines.append(f"  {e.at.isoformat()}  v{e.version:<4} {e.kind.value:<9} by {e.who}: {e.reason}")
+        lines.append(
+            f"  {e.at.isoformat()}  v{e.version:<4} {e.kind.value:<9} by {e.who}: {e.reason}"
+        )
     return "\n".join(lines)
 
 

@@ -59,7 +59,7 @@ from service.run_records import (
     stored_samples,
 )
 from service.store import registry
-from service.store.locks import hold_robot
+from service.store.locks import RobotHold, hold_robot
 from service.store.models import ContactRole, Robot, RunKind, RunState
 from service.store.records import VersionRecord
 from service.version_solve import planes_of, solve_config, version_payload
@@ -175,17 +175,26 @@ class Operations:
         """Touch the robot's check poses (``n``, default from its config); store the contacts."""
         robot_id, setup, config = self._robot(robot)
         n = config.check_contacts if n is None else n
-        with hold_robot(self.engine, robot_id, robot=robot, clock=self.clock, lease_s=self.lease_s) as hold:
+        with hold_robot(
+            self.engine, robot_id, robot=robot, clock=self.clock, lease_s=self.lease_s
+        ) as hold:
             run_id = begin_run(self.sessions, robot_id, RunKind.CHECK, request, clock=self.clock)
             hold.attach(run_id)
             try:
-                return self._check(robot, robot_id, setup, config, n, run_id)
+                return self._check(hold, robot, robot_id, setup, config, n, run_id)
             except BaseException as exc:
                 self._fail(run_id, exc)
                 raise
 
     def _check(
-        self, robot: str, robot_id: int, setup: CellSetup, config: RobotConfig, n: int, run_id: int
+        self,
+        hold: RobotHold,
+        robot: str,
+        robot_id: int,
+        setup: CellSetup,
+        config: RobotConfig,
+        n: int,
+        run_id: int,
     ) -> CheckOutcome:
         with self.sessions() as session:
             active = registry.active_version(session, robot)
@@ -199,7 +208,14 @@ class Operations:
             return value
 
         result = self._probe(
-            run_id, robot_id, setup, poses, active.offsets, lambda _k: ContactRole.CHECK, residual_of
+            hold,
+            run_id,
+            robot_id,
+            setup,
+            poses,
+            active.offsets,
+            lambda _k: ContactRole.CHECK,
+            residual_of,
         )
         cell_time = float(np.nansum(result.cell_time))
         failed = len(result.failures)
@@ -258,23 +274,33 @@ class Operations:
         robot_id, setup, config = self._robot(robot)
         budget_s = config.calibration_budget_s if budget_s is None else budget_s
         contacts = config.calibration_contacts if contacts is None else contacts
-        with hold_robot(self.engine, robot_id, robot=robot, clock=self.clock, lease_s=self.lease_s) as hold:
+        with hold_robot(
+            self.engine, robot_id, robot=robot, clock=self.clock, lease_s=self.lease_s
+        ) as hold:
             with self.sessions() as session:
                 active = registry.active_version(session, robot)
             settings = solve_config(config.noise, active.offsets)
             run_id = begin_run(
-                self.sessions, robot_id, RunKind.CALIBRATION, request, clock=self.clock, solve_config=settings
+                self.sessions,
+                robot_id,
+                RunKind.CALIBRATION,
+                request,
+                clock=self.clock,
+                solve_config=settings,
             )
             hold.attach(run_id)
             self._hook("planning")
             try:
-                return self._calibrate(robot, robot_id, setup, config, active, run_id, budget_s, contacts)
+                return self._calibrate(
+                    hold, robot, robot_id, setup, config, active, run_id, budget_s, contacts
+                )
             except BaseException as exc:
                 self._fail(run_id, exc)
                 raise
 
     def _calibrate(
         self,
+        hold: RobotHold,
         robot: str,
         robot_id: int,
         setup: CellSetup,
@@ -296,18 +322,29 @@ class Operations:
         )
         held = held_out_mask(len(design.poses), config.gates.held_out_every)
         roles = lambda k: ContactRole.HELD_OUT if k < len(held) and held[k] else ContactRole.FIT  # noqa: E731
-        result = self._probe(run_id, robot_id, setup, design.poses, active.offsets, roles, None)
+        result = self._probe(
+            hold, run_id, robot_id, setup, design.poses, active.offsets, roles, None
+        )
         result.raise_for_failure()
         enter_phase(self.sessions, run_id, "solving")
         self._hook("solving")
         with self.sessions() as session:
             fit, _ = stored_samples(session, run_id, _plate_names(setup), [ContactRole.FIT])
-            held_out, _ = stored_samples(session, run_id, _plate_names(setup), [ContactRole.HELD_OUT])
+            held_out, _ = stored_samples(
+                session, run_id, _plate_names(setup), [ContactRole.HELD_OUT]
+            )
         solved = solve(setup, fit, noise=config.noise, prior_offsets=active.offsets)
         enter_phase(self.sessions, run_id, "gating")
         self._hook("gating")
         report = evaluate_gates(
-            setup, solved, held_out, fit, active.offsets, design.identifiable, config.gates, config.noise
+            setup,
+            solved,
+            held_out,
+            fit,
+            active.offsets,
+            design.identifiable,
+            config.gates,
+            config.noise,
         )
         enter_phase(self.sessions, run_id, "writing version")
         self._hook("writing version")
@@ -330,12 +367,22 @@ class Operations:
         )
 
     def _store_version(
-        self, session: Session, robot: str, run_id: int, solved: CalibrationResult, report: GateReport
+        self,
+        session: Session,
+        robot: str,
+        run_id: int,
+        solved: CalibrationResult,
+        report: GateReport,
     ) -> tuple[VersionRecord, RunState, str]:
         """Add the candidate and move it as the gates say; return it, the run's end and why."""
         who = f"run {run_id}"
         candidate = registry.add_candidate(
-            session, robot, **version_payload(solved, report), run_id=run_id, who=who, clock=self.clock
+            session,
+            robot,
+            **version_payload(solved, report),
+            run_id=run_id,
+            who=who,
+            clock=self.clock,
         )
         summary = report.summary()
         if report.outcome == "activate":
@@ -344,19 +391,32 @@ class Operations:
             )
             return moved, RunState.SUCCEEDED, f"version {candidate.version} activated: {summary}"
         if report.outcome == "park":
-            moved = registry.park(session, robot, candidate.version, who=who, reason=summary, clock=self.clock)
-            return moved, RunState.SUCCEEDED, f"version {candidate.version} parked for an operator: {summary}"
-        moved = registry.reject(session, robot, candidate.version, who=who, reason=summary, clock=self.clock)
+            moved = registry.park(
+                session, robot, candidate.version, who=who, reason=summary, clock=self.clock
+            )
+            return (
+                moved,
+                RunState.SUCCEEDED,
+                f"version {candidate.version} parked for an operator: {summary}",
+            )
+        moved = registry.reject(
+            session, robot, candidate.version, who=who, reason=summary, clock=self.clock
+        )
         return moved, RunState.REJECTED, f"version {candidate.version} rejected: {summary}"
 
     # -- shared steps -------------------------------------------------------------
     def _robot(self, robot: str) -> tuple[int, CellSetup, RobotConfig]:
         with self.sessions() as session:
             row = registry.robot_row(session, robot)
-            return row.id, load_stored_setup(row), RobotConfig.from_thresholds(row.thresholds, row.driver)
+            return (
+                row.id,
+                load_stored_setup(row),
+                RobotConfig.from_thresholds(row.thresholds, row.driver),
+            )
 
     def _probe(
         self,
+        hold: RobotHold,
         run_id: int,
         robot_id: int,
         setup: CellSetup,
@@ -374,10 +434,17 @@ class Operations:
         )
 
         def store(progress: ProbingProgress) -> None:
+            hold.check()  # a run that lost its hold stops moving the robot
             if progress.q_read is None or progress.plate_index is None:
                 return
             assert progress.wrench is not None and progress.t is not None
-            writer.add(progress.plate_index, names[progress.plate_index], progress.q_read, progress.wrench, progress.t)
+            writer.add(
+                progress.plate_index,
+                names[progress.plate_index],
+                progress.q_read,
+                progress.wrench,
+                progress.t,
+            )
             self._hook(f"probing: contact {writer.count}")
 
         with connect(self.sessions, robot_id, setup, clock=self.clock) as arm:

@@ -56,7 +56,9 @@ class RobotConfig:
         return math.hypot(self.noise.p_std, LEVER_M * self.noise.q_std)
 
     @classmethod
-    def from_thresholds(cls, thresholds: Mapping[str, Any], source: str = "robot config") -> RobotConfig:
+    def from_thresholds(
+        cls, thresholds: Mapping[str, Any], source: str = "robot config"
+    ) -> RobotConfig:
         """Return the settings from a robot's ``thresholds`` mapping; ConfigError naming the key."""
         if not isinstance(thresholds, Mapping):
             raise ConfigError(source, "must be a table of tables")
@@ -68,7 +70,9 @@ class RobotConfig:
         noise = _table(thresholds, "noise", {"q_std_rad", "p_std_m"}, source)
         defaults = cls()
         return cls(
-            check_contacts=_count(check, "contacts", defaults.check_contacts, f"{source}: check", 1),
+            check_contacts=_count(
+                check, "contacts", defaults.check_contacts, f"{source}: check", 1
+            ),
             calibration_contacts=_count(
                 calibration, "contacts", defaults.calibration_contacts, f"{source}: calibration", 7
             ),
@@ -95,13 +99,17 @@ class RobotConfig:
         }
 
 
-def _table(thresholds: Mapping[str, Any], name: str, keys: set[str], source: str) -> Mapping[str, Any]:
+def _table(
+    thresholds: Mapping[str, Any], name: str, keys: set[str], source: str
+) -> Mapping[str, Any]:
     table = thresholds.get(name, {})
     if not isinstance(table, Mapping):
         raise ConfigError(f"{source}: {name}", "must be a table")
     unknown = sorted(set(table) - keys)
     if unknown:
-        raise ConfigError(f"{source}: {name}", f"unknown key {unknown[0]!r} (known: {', '.join(sorted(keys))})")
+        raise ConfigError(
+            f"{source}: {name}", f"unknown key {unknown[0]!r} (known: {', '.join(sorted(keys))})"
+        )
     return table
 
 
@@ -116,6 +124,11 @@ def _count(table: Mapping[str, Any], key: str, default: int, source: str, least:
 
 def _positive(table: Mapping[str, Any], key: str, default: float, source: str) -> float:
     value = table.get(key, default)
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise ConfigError(f"{source}.{key}", f"must be a positive finite number, got {value!r}")
     return float(value)

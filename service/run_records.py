@@ -24,8 +24,8 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from calibration.samples import ContactSamples
-from service.store.locks import holder_alive
-from service.store.models import Contact, ContactRole, Requester, Robot, Run, RunKind, RunState
+from service.store.locks import holder_alive, lock_status
+from service.store.models import Contact, ContactRole, Requester, Run, RunKind, RunState
 
 Clock = Callable[[], datetime]
 REASON_LENGTH = 2000  # a failure's reason is kept to this many characters
@@ -149,7 +149,10 @@ class ContactWriter:
             role=self._role_of(self.count).value,
             residual_m=None if residual is None else float(residual),
             **{f"q{j + 1}": float(q_read[j]) for j in range(6)},
-            **{name: float(wrench[j]) for j, name in enumerate(("fx", "fy", "fz", "tx", "ty", "tz"))},
+            **{
+                name: float(wrench[j])
+                for j, name in enumerate(("fx", "fy", "fz", "tx", "ty", "tz"))
+            },
         )
         with self._sessions.begin() as session:
             session.add(contact)
@@ -171,9 +174,9 @@ def stored_samples(
     ).all()
     index = {name: k for k, name in enumerate(plate_names)}
     q = np.array([[c.q1, c.q2, c.q3, c.q4, c.q5, c.q6] for c in rows], dtype=float).reshape(-1, 6)
-    wrench = np.array(
-        [[c.fx, c.fy, c.fz, c.tx, c.ty, c.tz] for c in rows], dtype=float
-    ).reshape(-1, 6)
+    wrench = np.array([[c.fx, c.fy, c.fz, c.tx, c.ty, c.tz] for c in rows], dtype=float).reshape(
+        -1, 6
+    )
     times = tuple(c.robot_time for c in rows)
     samples = ContactSamples(
         plate_index=np.array([index[c.plate] for c in rows], dtype=int),
@@ -199,8 +202,10 @@ def abort_interrupted(engine: Engine, *, clock: Clock) -> list[int]:
         ).all()
     aborted: list[int] = []
     for run_id, robot_id in running:
-        if holder_alive(engine, robot_id, clock=clock):
-            continue
+        lock = lock_status(engine, robot_id)
+        held_by_it = lock is not None and lock.run_id in (None, run_id)
+        if held_by_it and holder_alive(engine, robot_id, clock=clock):
+            continue  # alive: its process is running it now
         with sessions.begin() as session:
             run = session.get_one(Run, run_id, with_for_update=True)
             if run.state != RunState.RUNNING.value:

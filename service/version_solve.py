@@ -90,7 +90,9 @@ def planes_of(setup: CellSetup, version: VersionRecord) -> Planes:
     return Planes(normals, heights)
 
 
-def resolve_version(session: Session, setup: CellSetup, version: VersionRecord) -> CalibrationResult:
+def resolve_version(
+    session: Session, setup: CellSetup, version: VersionRecord
+) -> CalibrationResult:
     """Solve ``version`` again from its run's stored fit contacts and solve inputs."""
     if version.run is None:
         raise RegistryError(f"robot {version.robot!r}", f"version {version.version} has no run")

@@ -247,7 +247,9 @@ def robot_force(store: Store, name: str, *, reason: str, who: str) -> RunRecord:
             )
         )
         if waiting is not None:
-            raise InputError(f"robot {name!r}", f"a forced calibration is already planned: run {waiting}")
+            raise InputError(
+                f"robot {name!r}", f"a forced calibration is already planned: run {waiting}"
+            )
         now = store.clock()
         run = Run(
             robot_id=row.id,
@@ -268,16 +270,16 @@ def robot_knock(store: Store, name: str, delta: np.ndarray) -> ArmState:
     with store.sessions.begin() as session:
         row = registry.robot_row(session, name)
         if row.driver != Driver.SIM:
-            raise InputError(f"robot {name!r}", "only an emulated arm (--driver sim) can be knocked")
+            raise InputError(
+                f"robot {name!r}", "only an emulated arm (--driver sim) can be knocked"
+            )
         return knock(session, row, delta, clock=store.clock)
 
 
 def _runs(
     session: Session, robot_id: int, name: str, *, limit: int | None = None, only: int | None = None
 ) -> list[RunRecord]:
-    counts = (
-        select(Contact.run_id, func.count().label("n")).group_by(Contact.run_id).subquery()
-    )
+    counts = select(Contact.run_id, func.count().label("n")).group_by(Contact.run_id).subquery()
     query = (
         select(Run, func.coalesce(counts.c.n, 0))
         .outerjoin(counts, counts.c.run_id == Run.id)
@@ -324,13 +326,25 @@ class HistoryListing:
         """Return the CSV columns of :meth:`rows`."""
         if self.every is None:
             return ("t", "tcp_error_m", "tcp_error_std_m")
-        return ("start", "end", "n", "tcp_error_mean_m", "tcp_error_max_m", "tcp_error_std_m", "last_t")
+        return (
+            "start",
+            "end",
+            "n",
+            "tcp_error_mean_m",
+            "tcp_error_max_m",
+            "tcp_error_std_m",
+            "last_t",
+        )
 
     def rows(self) -> list[dict[str, object]]:
         """Return one flat row per estimate, or per bucket (times ISO 8601 with their zone)."""
         if self.every is None:
             return [
-                {"t": e.t.isoformat(), "tcp_error_m": e.tcp_error_m, "tcp_error_std_m": e.tcp_error_std_m}
+                {
+                    "t": e.t.isoformat(),
+                    "tcp_error_m": e.tcp_error_m,
+                    "tcp_error_std_m": e.tcp_error_std_m,
+                }
                 for e in self.estimates
             ]
         return [
@@ -370,14 +384,22 @@ def robot_history(
         if t is not None and (t.tzinfo is None or t.utcoffset() is None):
             raise InputError(label, f"{t.isoformat()} has no time zone")
     if since is not None and until is not None and until <= since:
-        raise InputError("--since/--until", f"--until {until.isoformat()} is not after --since {since.isoformat()}")
+        raise InputError(
+            "--since/--until",
+            f"--until {until.isoformat()} is not after --since {since.isoformat()}",
+        )
     with store.sessions() as session:
         row = registry.robot_row(session, name)
         if every is None:
             found, buckets = history.estimates(session, row.id, since=since, until=until), []
         else:
-            found, buckets = [], history.downsampled(session, row.id, since=since, until=until, every=every)
-    return HistoryListing(robot=name, since=since, until=until, every=every, estimates=found, buckets=buckets)
+            found, buckets = (
+                [],
+                history.downsampled(session, row.id, since=since, until=until, every=every),
+            )
+    return HistoryListing(
+        robot=name, since=since, until=until, every=every, estimates=found, buckets=buckets
+    )
 
 
 def robot_runs(store: Store, name: str, *, limit: int | None = None) -> list[RunRecord]:

@@ -23,7 +23,11 @@ from service.store.records import EventRecord, RegistryError, VersionRecord
 
 def version_json(version: VersionRecord) -> dict[str, object]:
     """Return a version as the JSON object of ``robot versions --json``."""
-    std = None if version.std is None else [None if not np.isfinite(s) else float(s) for s in version.std]
+    std = (
+        None
+        if version.std is None
+        else [None if not np.isfinite(s) else float(s) for s in version.std]
+    )
     return {
         "robot": version.robot,
         "version": version.version,
@@ -68,7 +72,9 @@ def robot_versions(store: Store, name: str) -> VersionsListing:
         )
 
 
-def robot_activate(store: Store, name: str, version: int, *, reason: str, who: str) -> VersionRecord:
+def robot_activate(
+    store: Store, name: str, version: int, *, reason: str, who: str
+) -> VersionRecord:
     """Make ``version`` the active one (a parked candidate, or an older version)."""
     with store.sessions.begin() as session:
         return registry.activate(session, name, version, who=who, reason=reason, clock=store.clock)
@@ -114,7 +120,9 @@ def robot_export(
         row = registry.robot_row(session, name)
         setup = load_stored_setup(row)
         listed = {v.version: v for v in registry.versions(session, name)}
-    chosen = next(v for v in listed.values() if v.active) if version is None else listed.get(version)
+    chosen = (
+        next(v for v in listed.values() if v.active) if version is None else listed.get(version)
+    )
     if chosen is None:
         raise RegistryError(f"robot {name!r}", f"has no version {version}")
     std = chosen.std if chosen.std is not None else np.full(6, np.nan)

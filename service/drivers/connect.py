@@ -26,7 +26,9 @@ Clock = Callable[[], datetime]
 
 def load_stored_setup(robot: Robot) -> CellSetup:
     """Return the robot's setup parsed from the text the store keeps (checked at ``robot add``)."""
-    return parse_setup(tomllib.loads(robot.setup_toml), f"robot {robot.name!r} setup", robot.setup_toml)
+    return parse_setup(
+        tomllib.loads(robot.setup_toml), f"robot {robot.name!r} setup", robot.setup_toml
+    )
 
 
 @contextmanager
