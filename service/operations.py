@@ -41,6 +41,7 @@ from calibration.probing import probe_contacts
 from calibration.probing_result import ProbingProgress, ProbingResult
 from calibration.problem import Planes, Problem
 from calibration.result import CalibrationResult
+from calibration.robot_protocol import Robot as RobotArm
 from calibration.sampler import ContactPoses, poses_from_joints
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
@@ -152,6 +153,9 @@ class Operations:
         Lease of a robot's lock on SQLite [s] (renewed while the run lives).
     phase_hook : callable, optional
         See the module docstring.
+    arm_hook : callable, optional
+        Called with the arm once it is connected, before it moves: the tests
+        inject faults into the emulated arm there (a plate gone, a spike).
     """
 
     def __init__(
@@ -161,10 +165,12 @@ class Operations:
         clock: Clock,
         lease_s: float = 30.0,
         phase_hook: PhaseHook | None = None,
+        arm_hook: Callable[[RobotArm], None] | None = None,
     ) -> None:
         self.engine, self.clock, self.lease_s = engine, clock, lease_s
         self.sessions = sessionmaker(engine, expire_on_commit=False)
         self._hook = phase_hook or (lambda _phase: None)
+        self._arm_hook = arm_hook
 
     def recover(self) -> list[int]:
         """Mark runs that a dead process left ``running`` as ``aborted``; return their ids."""
@@ -448,6 +454,8 @@ class Operations:
             self._hook(f"probing: contact {writer.count}")
 
         with connect(self.sessions, robot_id, setup, clock=self.clock) as arm:
+            if self._arm_hook is not None:
+                self._arm_hook(arm)
             return probe_contacts(arm, setup, poses, offsets=offsets, progress=store)
 
     def _fail(self, run_id: int, exc: BaseException) -> None:
