@@ -10,7 +10,6 @@ come out the same (the solve is deterministic; the store keeps 64-bit floats).
 
 from __future__ import annotations
 
-from importlib.metadata import version as package_version
 from typing import Any
 
 import numpy as np
@@ -23,15 +22,11 @@ from calibration.setup import CellSetup
 from calibration.solver import solve
 from service.gates import GateReport
 from service.run_records import stored_samples
+from service.store.identity import software_version
 from service.store.models import ContactRole, Run
 from service.store.records import RegistryError, VersionRecord
 
 SOLVE_CONFIG_VERSION = 1
-
-
-def software_version() -> str:
-    """Return the zerocal release that writes a version ("zerocal 0.x.y")."""
-    return f"zerocal {package_version('zerocal')}"
 
 
 def solve_config(noise: NoiseModel, prior_offsets: np.ndarray) -> dict[str, Any]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import tomllib
 from collections.abc import Sequence
+from importlib.metadata import version as package_version
 from pathlib import Path
 
 import numpy as np
@@ -74,3 +75,8 @@ def model_identity(setup_text: str) -> str:
     if "model" in table:
         return str(table["model"])
     return f"urdf {table['urdf']} tip {table.get('tip_frame', 'tool0')}"
+
+
+def software_version() -> str:
+    """Return the zerocal release that writes a version ("zerocal 0.x.y")."""
+    return f"zerocal {package_version('zerocal')}"

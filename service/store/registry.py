@@ -28,7 +28,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from datetime import datetime
-from importlib.metadata import version as package_version
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +41,7 @@ from service.store.identity import (
     identity_hash,
     model_identity,
     setup_sha256,
+    software_version,
 )
 from service.store.models import (
     NAME_LENGTH,
@@ -145,7 +145,7 @@ def add_robot(
         verdict=None,
         residuals=None,
         run_id=None,
-        software_version=_software_version(),
+        software_version=software_version(),
         setup_sha256=robot.setup_sha256,
         identity_sha256=identity_hash(model_identity(setup_text), robot.setup_sha256, offsets),
         created_at=now,
@@ -449,7 +449,3 @@ def _covariance_json(covariance: np.ndarray | None, robot: str) -> list[list[flo
 
 def _json_dict(value: Mapping[str, Any] | None) -> dict[str, Any] | None:
     return None if value is None else dict(value)
-
-
-def _software_version() -> str:
-    return f"zerocal {package_version('zerocal')}"
