@@ -2,7 +2,9 @@
 
 Takes the hold (real clock), attaches ``--run`` if given, writes ``READY`` and
 waits for a line on stdin; then releases, writes ``RELEASED`` and exits 0.
-Refused, it writes ``BUSY <message>`` and exits 3. ``--lease`` sets the lease [s].
+Refused, it writes ``BUSY <message>`` and exits 3. ``--lease`` sets the lease [s];
+``--go`` makes it connect, write ``WAITING`` and wait for a first line on stdin
+before it tries (so that many try at once).
 """
 
 from __future__ import annotations
@@ -25,8 +27,14 @@ def main() -> int:
     parser.add_argument("robot")
     parser.add_argument("--run", type=int)
     parser.add_argument("--lease", type=float, default=30.0)
+    parser.add_argument("--go", action="store_true")
     args = parser.parse_args()
     engine = make_engine(args.url)
+    if args.go:
+        engine.connect().close()  # pooled: the try itself is then a few statements
+        sys.stdout.write("WAITING\n")
+        sys.stdout.flush()
+        sys.stdin.readline()
     try:
         with hold_robot(
             engine,

@@ -183,6 +183,30 @@ def test_a_second_process_is_refused_naming_the_run(migrated: Engine, robot_id: 
         pass
 
 
+N_AT_ONCE = 4
+
+
+def test_processes_trying_at_once_get_one_hold(migrated: Engine, robot_id: int, spawn):
+    # On SQLite a deferred BEGIN lets two takers read the row free, and the
+    # second's write then fails "database is locked": BEGIN IMMEDIATE makes
+    # them queue, so each gets the hold or a refusal, never a store error.
+    takers = [spawn("--go") for _ in range(N_AT_ONCE)]
+    for taker in takers:
+        assert taker.stdout is not None and taker.stdout.readline() == "WAITING\n"
+    for taker in takers:
+        assert taker.stdin is not None
+        taker.stdin.write("\n")
+        taker.stdin.flush()
+    firsts = [taker.stdout.readline() if taker.stdout else "" for taker in takers]
+    assert sorted(line.split(" ")[0] for line in firsts) == ["BUSY"] * (N_AT_ONCE - 1) + [
+        "READY\n"
+    ], [taker.stderr.read() if taker.stderr else "" for taker in takers if taker.poll()]
+    for taker in takers:
+        _out, err = taker.communicate("\n", timeout=GUARD_S)
+        assert taker.returncode in (0, 3), err
+    assert lock_status(migrated, robot_id) is None
+
+
 def test_a_holder_killed_with_sigkill_frees_the_robot(migrated: Engine, robot_id: int, spawn):
     now = Clock(datetime.now(UTC))  # the helper's lease (30 s) runs on the wall clock
     run = _run(migrated, robot_id)
