@@ -38,9 +38,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from pathlib import Path
-from typing import Protocol
 
-from sqlalchemy import Update, delete, insert, select, text, update
+from sqlalchemy import Delete, Update, delete, insert, select, text, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import DBAPIError
@@ -138,13 +137,14 @@ def hold_robot(
     """
     if not lease_s > 0:
         raise ValueError(f"lease_s must be positive, got {lease_s!r}")
-    backend: _Backend
-    if engine.dialect.name == "postgresql":
-        backend = _PostgresLock(engine, robot_id, robot, _holder_text(holder))
-    else:
-        backend = _SqliteLock(engine, robot_id, robot, _holder_text(holder))
+    kind = _PostgresLock if engine.dialect.name == "postgresql" else _SqliteLock
+    backend = kind(engine, robot_id, robot, _holder_text(holder))
+    now = clock()
+    with unavailable_as_store_error(engine):
+        backend.take(now, now + timedelta(seconds=lease_s))
     hold = RobotHold(backend=backend, robot=robot, clock=clock, lease_s=lease_s)
     try:
+        hold._start()
         yield hold
     except BaseException:
         hold._release(quiet=True)  # the body's error is the one to see
@@ -158,7 +158,9 @@ class RobotHold:
     Use it from the thread that took it; its renewal thread is its own.
     """
 
-    def __init__(self, *, backend: _Backend, robot: str, clock: Clock, lease_s: float) -> None:
+    def __init__(
+        self, *, backend: _SqliteLock | _PostgresLock, robot: str, clock: Clock, lease_s: float
+    ) -> None:
         self.robot_id = backend.robot_id
         self.robot = robot
         self.holder = backend.holder
@@ -169,14 +171,9 @@ class RobotHold:
         self._lost = threading.Event()
         self._lost_detail = ""
         self._stop = threading.Event()
-        with unavailable_as_store_error(backend.engine):
-            backend.take(clock(), clock() + self._lease)
-        with _LIVE_GUARD:
-            _LIVE_TOKENS.add(backend.holder)
         self._renewer = threading.Thread(
             target=self._renew_loop, args=(lease_s / 3,), name=f"zerocal-lock-{robot}", daemon=True
         )
-        self._renewer.start()
 
     def attach(self, run_id: int) -> None:
         """Name ``run_id`` (committed, of this robot) as the run holding the robot.
@@ -187,7 +184,7 @@ class RobotHold:
         with unavailable_as_store_error(self._backend.engine):
             ours = self._backend.attach(run_id)
         if not ours:
-            self._mark_lost("the lock row is no longer ours")
+            self._mark_lost(self._backend.lost_detail())
             self.check()
         self.run_id = run_id
 
@@ -209,6 +206,11 @@ class RobotHold:
         """Return whether the renewal thread found the hold lost, waiting up to ``timeout_s``."""
         return self._lost.wait(timeout_s)
 
+    def _start(self) -> None:
+        with _LIVE_GUARD:
+            _LIVE_TOKENS.add(self.holder)
+        self._renewer.start()
+
     def _mark_lost(self, detail: str) -> None:
         if not self._lost.is_set():
             self._lost_detail = detail
@@ -226,7 +228,8 @@ class RobotHold:
 
     def _release(self, *, quiet: bool) -> None:
         self._stop.set()
-        self._renewer.join()
+        if self._renewer.ident is not None:
+            self._renewer.join()
         with _LIVE_GUARD:
             _LIVE_TOKENS.discard(self.holder)
         try:
@@ -238,29 +241,28 @@ class RobotHold:
             logger.exception("robot %r: releasing the lock failed", self.robot)
 
 
-class _Backend(Protocol):
-    """How one backend takes, renews, checks and releases a robot's lock."""
-
-    engine: Engine
-    robot_id: int
-    holder: str
-
-    def take(self, now: datetime, lease_until: datetime) -> None: ...
-    def renew(self, lease_until: datetime) -> bool: ...
-    def owned(self) -> bool: ...
-    def attach(self, run_id: int) -> bool: ...
-    def lost_detail(self) -> str: ...
-    def release(self) -> None: ...
-
-
-class _SqliteLock:
-    """The row is the lock: taken under SQLite's writer lock, kept by renewing its lease."""
+class _Lock:
+    """What both backends' locks know: the robot, the holder, and how to name their own row."""
 
     def __init__(self, engine: Engine, robot_id: int, robot: str, holder: str) -> None:
         self.engine = engine
         self.robot_id = robot_id
         self.robot = robot
         self.holder = holder
+
+    def _ours(self) -> Update:
+        return update(RobotLock).where(
+            RobotLock.robot_id == self.robot_id, RobotLock.holder == self.holder
+        )
+
+    def _delete_ours(self) -> Delete:
+        return delete(RobotLock).where(
+            RobotLock.robot_id == self.robot_id, RobotLock.holder == self.holder
+        )
+
+
+class _SqliteLock(_Lock):
+    """The row is the lock: taken under SQLite's writer lock, kept by renewing its lease."""
 
     def take(self, now: datetime, lease_until: datetime) -> None:
         with self.engine.connect() as connection:
@@ -279,7 +281,8 @@ class _SqliteLock:
                     "robot %r: taking over from %s (run %s): %s",
                     *(self.robot, info.shown_holder, info.run_id, reason),
                 )
-                connection.execute(self._mine().values(run_id=None, **row))
+                mine = update(RobotLock).where(RobotLock.robot_id == self.robot_id)
+                connection.execute(mine.values(run_id=None, **row))
 
     def renew(self, lease_until: datetime) -> bool:
         with self.engine.begin() as connection:
@@ -300,17 +303,7 @@ class _SqliteLock:
 
     def release(self) -> None:
         with self.engine.begin() as connection:
-            connection.execute(
-                delete(RobotLock).where(
-                    RobotLock.robot_id == self.robot_id, RobotLock.holder == self.holder
-                )
-            )
-
-    def _mine(self) -> Update:
-        return update(RobotLock).where(RobotLock.robot_id == self.robot_id)
-
-    def _ours(self) -> Update:
-        return self._mine().where(RobotLock.holder == self.holder)
+            connection.execute(self._delete_ours())
 
 
 # Whether a session of this database holds the robot's advisory lock (two-key form: objsubid 2).
@@ -332,7 +325,7 @@ def _pg_keys(robot_id: int) -> dict[str, int]:
     return {"namespace": LOCK_NAMESPACE, "robot_id": robot_id}
 
 
-class _PostgresLock:
+class _PostgresLock(_Lock):
     """A session advisory lock on a connection of its own; the row only names the holder.
 
     That connection is in autocommit mode: each statement is its own short
@@ -341,10 +334,7 @@ class _PostgresLock:
     """
 
     def __init__(self, engine: Engine, robot_id: int, robot: str, holder: str) -> None:
-        self.engine = engine
-        self.robot_id = robot_id
-        self.robot = robot
-        self.holder = holder
+        super().__init__(engine, robot_id, robot, holder)
         self._connection: Connection | None = None
         self._backend_pid = 0
         self._mutex = threading.Lock()
@@ -352,49 +342,40 @@ class _PostgresLock:
 
     def take(self, now: datetime, lease_until: datetime) -> None:
         connection = self.engine.connect().execution_options(isolation_level="AUTOCOMMIT")
+        locked = False
         try:
             _require_robot(connection, self.robot_id, self.robot)
-            if not connection.execute(_PG_TRY, _pg_keys(self.robot_id)).scalar():
+            locked = bool(connection.execute(_PG_TRY, _pg_keys(self.robot_id)).scalar())
+            if not locked:
                 # The row may lag the lock by the new holder's upsert: absent, it
                 # says "not named yet"; a row left by a killed holder would name
                 # that one for those few milliseconds.
-                info = _read(connection, self.robot_id)
-                raise (
-                    RobotBusy(self.robot, None, None, None)
-                    if info is None
-                    else _busy(self.robot, info)
-                )
-            self._backend_pid = int(
-                connection.execute(text("SELECT pg_backend_pid()")).scalar_one()
-            )
-            row = {
-                "run_id": None,
-                "holder": self.holder,
-                "taken_at": now,
-                "lease_until": lease_until,
-            }
+                raise _busy(self.robot, _read(connection, self.robot_id))
+            self._backend_pid = connection.execute(text("SELECT pg_backend_pid()")).scalar_one()
+            row = dict(run_id=None, holder=self.holder, taken_at=now, lease_until=lease_until)
             upsert = pg_insert(RobotLock).values(robot_id=self.robot_id, **row)
             connection.execute(upsert.on_conflict_do_update(index_elements=["robot_id"], set_=row))
         except BaseException:
-            connection.invalidate()  # closed, not pooled: no advisory lock may stay behind
+            if locked:  # closed, not pooled: the advisory lock must not stay behind
+                connection.invalidate()
             connection.close()
             raise
         self._connection = connection
 
     def renew(self, lease_until: datetime) -> bool:
         with self._mutex:
-            if not self._owned_unlocked():
+            if not self._still_ours():
                 return False
             self._live().execute(self._ours().values(lease_until=lease_until))
             return True
 
     def owned(self) -> bool:
         with self._mutex:
-            return self._owned_unlocked()
+            return self._still_ours()
 
     def attach(self, run_id: int) -> bool:
         with self._mutex:
-            if not self._owned_unlocked():
+            if not self._still_ours():
                 return False
             connection = self._live()
             _require_run(connection, run_id, self.robot_id, self.robot)
@@ -408,9 +389,8 @@ class _PostgresLock:
             connection, self._connection = self._live(), None
             pooled = False
             try:
-                if self._owned_unlocked(connection):
-                    mine = RobotLock.robot_id == self.robot_id, RobotLock.holder == self.holder
-                    connection.execute(delete(RobotLock).where(*mine))
+                if self._still_ours(connection):
+                    connection.execute(self._delete_ours())
                     pooled = bool(connection.execute(_PG_UNLOCK, _pg_keys(self.robot_id)).scalar())
             finally:
                 if not pooled:  # closed, not pooled: whatever it still holds ends with it
@@ -422,8 +402,8 @@ class _PostgresLock:
             raise RuntimeError(f"robot {self.robot!r}: the hold was already released")
         return self._connection
 
-    def _owned_unlocked(self, connection: Connection | None = None) -> bool:
-        """Return whether our session still holds the lock (callers hold the mutex)."""
+    def _still_ours(self, connection: Connection | None = None) -> bool:
+        """Return whether our session still holds the lock (the caller has the mutex)."""
         keys = {**_pg_keys(self.robot_id), "backend_pid": self._backend_pid}
         connection = connection or self._live()
         if connection.invalidated:  # a failure seen before, by us or by the renewal thread
@@ -435,33 +415,20 @@ class _PostgresLock:
             self._failure = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
             return False
 
-    def _ours(self) -> Update:
-        return update(RobotLock).where(
-            RobotLock.robot_id == self.robot_id, RobotLock.holder == self.holder
-        )
-
 
 def _read(connection: Session | Connection, robot_id: int) -> LockInfo | None:
+    columns = RobotLock.run_id, RobotLock.holder, RobotLock.taken_at, RobotLock.lease_until
     row = connection.execute(
-        select(
-            RobotLock.run_id, RobotLock.holder, RobotLock.taken_at, RobotLock.lease_until, Run.kind
-        )
+        select(*columns, Run.kind.label("run_kind"))
         .outerjoin(Run, Run.id == RobotLock.run_id)
         .where(RobotLock.robot_id == robot_id)
     ).first()
-    if row is None:
-        return None
-    return LockInfo(
-        robot_id=robot_id,
-        run_id=row.run_id,
-        run_kind=row.kind,
-        holder=row.holder,
-        taken_at=row.taken_at,
-        lease_until=row.lease_until,
-    )
+    return None if row is None else LockInfo(robot_id=robot_id, **row._asdict())
 
 
-def _busy(robot: str, info: LockInfo) -> RobotBusy:
+def _busy(robot: str, info: LockInfo | None) -> RobotBusy:
+    if info is None:  # PostgreSQL: locked, its row not written yet
+        return RobotBusy(robot, None, None, None)
     return RobotBusy(robot, info.run_id, info.shown_holder, info.taken_at, run_kind=info.run_kind)
 
 
@@ -512,7 +479,7 @@ def _process_gone(pid: int) -> bool:
 
 
 def _host() -> str:
-    return socket.gethostname().split()[0][:100] if socket.gethostname().strip() else "unknown"
+    return (socket.gethostname() or "unknown")[:100]  # a host name has no spaces
 
 
 def _holder_text(label: str | None) -> str:

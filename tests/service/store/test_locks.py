@@ -389,6 +389,11 @@ def test_bad_requests_are_refused_with_what_was_wrong(migrated: Engine, robot_id
     ):
         pytest.fail("held a robot that is not in the store")
     with (
+        pytest.raises(ValueError, match=f"robot id {robot_id} is 'arm', not 'other'"),
+        hold_robot(migrated, robot_id, robot="other", clock=clock),
+    ):
+        pytest.fail("held a robot by the wrong name")
+    with (
         pytest.raises(ValueError, match="lease_s must be positive"),
         hold_robot(migrated, robot_id, robot="arm", clock=clock, lease_s=0),
     ):
