@@ -1,10 +1,8 @@
 """One run per robot at a time, across processes: the robot's run lock, kept in the database.
 
-A run takes its robot with :func:`hold_robot` and keeps the hold for as long
-as it moves the arm; a second taker gets :class:`~service.store.errors.RobotBusy`
-naming the run that holds it. The ``robot_locks`` row names the holder (its
-label, pid, host and a random token) and the run once :meth:`RobotHold.attach`
-names it.
+A run holds its robot with :func:`hold_robot` while it moves the arm; a second
+taker gets :class:`~service.store.errors.RobotBusy` naming the run. The
+``robot_locks`` row names the holder (label, pid, host, a random token) and the run.
 
 - PostgreSQL: the lock is a session advisory lock (key ``LOCK_NAMESPACE``,
   robot id) on a connection kept open for the whole hold, so a holder that
@@ -17,12 +15,11 @@ names it.
   process of this host that is gone; a holder on another host is only
   replaced after its lease.
 
-On both, a daemon thread renews the lease every ``lease_s / 3`` and checks
-the hold is still ours; :meth:`RobotHold.check` raises
-:class:`~service.store.errors.LockLost` once it is not. A lease cannot stop a
-holder that stalled past it from moving on after a successor took over:
-holders call :meth:`RobotHold.check` before each motion. Lease times come from
-the injected clock (aware UTC); the renewal period is wall time.
+On both, a daemon thread renews the lease every ``lease_s / 3`` and checks the
+hold is still ours; :meth:`RobotHold.check` raises :class:`~service.store.errors.LockLost`
+once it is not. A lease cannot stop a holder that stalled past it from moving
+after a successor took over: holders call :meth:`RobotHold.check` before each
+motion. Lease times come from the injected clock (aware UTC); the period is wall time.
 """
 
 from __future__ import annotations
@@ -131,9 +128,11 @@ def hold_robot(
     4242 on cell-pc"). ``lease_s`` [s] is how long the hold outlives a holder
     that stops renewing it (SQLite; on PostgreSQL the row's lease is only
     informative). On exit the hold is released (row deleted if still ours,
-    advisory lock unlocked). Raises :class:`~service.store.errors.RobotBusy`,
-    :class:`~service.store.records.UnknownRobot`, or
-    :class:`~service.store.errors.StoreError` when the database is unusable.
+    advisory lock unlocked); a block that ends normally after a loss that
+    :meth:`RobotHold.check` never raised gets :class:`~service.store.errors.LockLost`
+    then, so that no loss goes unnoticed. Raises
+    :class:`~service.store.errors.RobotBusy`, :class:`~service.store.records.UnknownRobot`,
+    or :class:`~service.store.errors.StoreError` when the database is unusable.
     """
     if not lease_s > 0:
         raise ValueError(f"lease_s must be positive, got {lease_s!r}")
@@ -169,7 +168,9 @@ class RobotHold:
         self._clock = clock
         self._lease = timedelta(seconds=lease_s)
         self._lost = threading.Event()
+        self._lost_guard = threading.Lock()
         self._lost_detail = ""
+        self._lost_seen = False  # whether check() or attach() has raised it to the holder
         self._stop = threading.Event()
         self._renewer = threading.Thread(
             target=self._renew_loop, args=(lease_s / 3,), name=f"zerocal-lock-{robot}", daemon=True
@@ -200,6 +201,7 @@ class RobotHold:
             if not ours:
                 self._mark_lost(self._backend.lost_detail())
         if self._lost.is_set():
+            self._lost_seen = True
             raise LockLost(self.robot, self._lost_detail)
 
     def wait_lost(self, timeout_s: float) -> bool:
@@ -212,10 +214,12 @@ class RobotHold:
         self._renewer.start()
 
     def _mark_lost(self, detail: str) -> None:
-        if not self._lost.is_set():
+        with self._lost_guard:  # the owner and the renewal thread may both find it
+            if self._lost.is_set():
+                return
             self._lost_detail = detail
             self._lost.set()
-            logger.warning("robot %r: lock lost: %s", self.robot, detail)
+        logger.warning("robot %r: lock lost: %s", self.robot, detail)
 
     def _renew_loop(self, period_s: float) -> None:
         while not self._stop.wait(period_s):
@@ -239,6 +243,8 @@ class RobotHold:
             if not quiet and not self._lost.is_set():
                 raise
             logger.exception("robot %r: releasing the lock failed", self.robot)
+        if not quiet and self._lost.is_set() and not self._lost_seen:
+            raise LockLost(self.robot, self._lost_detail)
 
 
 class _Lock:

@@ -352,6 +352,17 @@ def test_the_renewal_thread_finds_a_lost_hold(migrated: Engine, robot_id: int):
     assert third.holder != first.holder
 
 
+def test_a_loss_the_holder_never_checked_is_raised_when_its_block_ends(
+    migrated: Engine, robot_id: int
+):
+    with pytest.raises(LockLost, match="lock on robot 'arm' lost"):
+        with hold_robot(migrated, robot_id, robot="arm", clock=Clock(), lease_s=0.3) as first:
+            later = _lose(migrated, robot_id)
+            with hold_robot(migrated, robot_id, robot="arm", clock=later):
+                assert first.wait_lost(GUARD_S)
+    assert lock_status(migrated, robot_id) is None
+
+
 def test_a_failed_renewal_is_logged_and_retried(
     migrated: Engine, robot_id: int, caplog: pytest.LogCaptureFixture
 ):
