@@ -193,7 +193,9 @@ class RobotHold:
         """Raise :class:`~service.store.errors.LockLost` unless the hold is still ours.
 
         Asks the database each time (the row's holder on SQLite, the advisory
-        lock on this hold's connection on PostgreSQL).
+        lock on this hold's connection on PostgreSQL, where any failure of that
+        connection counts as lost). A SQLite database that cannot be read is a
+        :class:`~service.store.errors.StoreError`.
         """
         if not self._lost.is_set():
             with unavailable_as_store_error(self._backend.engine):
