@@ -354,6 +354,7 @@ class Operations:
         )
         enter_phase(self.sessions, run_id, "writing version")
         self._hook("writing version")
+        hold.check()  # a run that lost the robot writes no version
         cell_time = float(np.nansum(result.cell_time))
         with self.sessions.begin() as session:
             candidate, state, reason = self._store_version(session, robot, run_id, solved, report)
