@@ -304,6 +304,9 @@ def _terminate_holders_session(engine: Engine, robot_id: int) -> None:
                     "SELECT pg_terminate_backend(pid) FROM pg_locks WHERE locktype = 'advisory'"
                     " AND classid = CAST(:namespace AS oid) AND objid = CAST(:robot_id AS oid)"
                     " AND objsubid = 2"
+                    # advisory locks are per database: only this test's
+                    " AND database = (SELECT oid FROM pg_database"
+                    " WHERE datname = current_database())"
                 ),
                 {"namespace": LOCK_NAMESPACE, "robot_id": robot_id},
             )
