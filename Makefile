@@ -12,9 +12,24 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[test,ur]'
 	touch $(STAMP)
 
+DEMO_DB := demo/zerocal.db
+DEMO := ZEROCAL_DATABASE_URL=sqlite:///$(CURDIR)/$(DEMO_DB) $(BIN)/zerocal
+
 demo: $(STAMP)
 	$(BIN)/zerocal solve examples/cell.toml examples/samples.csv --q-noise 0.0005 --p-noise 0.001
 	$(BIN)/zerocal calibrate examples/cell.toml
+	@echo "--- the service's memory: a robot in the store ($(DEMO_DB), made afresh)"
+	rm -rf demo && mkdir demo
+	$(DEMO) robot add cell1 --setup examples/cell.toml --driver sim
+	$(DEMO) robot check cell1
+	$(DEMO) robot calibrate cell1 --reason "first calibration"
+	$(DEMO) robot check cell1
+	$(DEMO) robot knock cell1 --delta 0,0,0,0,0,0.05
+	$(DEMO) robot calibrate cell1 --reason "accuracy alarm"; test $$? -eq 9  # parked: exit 9
+	$(DEMO) robot activate cell1 2 --reason "tool remounted after the crash, inspected"
+	$(DEMO) robot rollback cell1 --reason "back to the first calibration"
+	$(DEMO) robot versions cell1
+	$(DEMO) robot export cell1 --urdf demo/cell1.urdf
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -28,4 +43,4 @@ bench: $(STAMP)
 	$(BIN)/python bench/solve.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) demo build *.egg-info .pytest_cache .mypy_cache .ruff_cache
