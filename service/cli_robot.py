@@ -17,6 +17,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from calibration.errors import InputError
 from service import cli_robot_format as fmt
 from service.cli_console import Console
 from service.cli_options import Formatter, count, database_url_option, in_range, six_offsets
@@ -25,6 +26,11 @@ from service.commands import robot_versions as versions
 from service.store.history import parse_every
 
 Handler = Callable[[argparse.Namespace, Console], int]
+
+
+def _negative_first(option: str) -> str:
+    """Return the help note for six values: argparse takes ``-0.01,0,...`` for an option."""
+    return f"; a negative first value needs '=': {option}=-0.01,..."
 
 
 def aware_time(text: str) -> datetime:
@@ -43,7 +49,7 @@ def aware_time(text: str) -> datetime:
 def _every(text: str) -> Any:
     try:
         return parse_every(text)
-    except ValueError as exc:
+    except InputError as exc:  # HistoryError: an argparse error (exit 2), not a traceback
         raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
@@ -123,14 +129,14 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
         "--prior-offsets",
         type=six_offsets,
         metavar="O1,...,O6",
-        help="version 0's offsets [rad] (default 0)",
+        help="version 0's offsets [rad] (default 0)" + _negative_first("--prior-offsets"),
     )
     new.add_argument(
         "--true-offsets",
         type=six_offsets,
         metavar="O1,...,O6",
         help="the emulated arm's hidden offsets at time 0 [rad] (--driver sim; "
-        "default: the demo's few mrad)",
+        "default: the demo's few mrad)" + _negative_first("--true-offsets"),
     )
     add("list", "list the robots with their active versions", _parent())
     add("show", "show a robot: settings, active version, last run, lock", _name(), _parent())
@@ -226,7 +232,11 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
         "knock", "knock a sim robot's emulated arm (its true offsets step)", _name(), _parent()
     )
     knock.add_argument(
-        "--delta", type=six_offsets, required=True, metavar="D1,...,D6", help="the step [rad]"
+        "--delta",
+        type=six_offsets,
+        required=True,
+        metavar="D1,...,D6",
+        help="the step [rad]" + _negative_first("--delta"),
     )
 
 
@@ -277,7 +287,10 @@ def _calibrate(store: commands.Store, args: argparse.Namespace, console: Console
         store, args.name, reason=args.reason, who=args.who, budget_s=args.budget
     )
     console.show(args.json, outcome.to_json(), fmt.calibration_text(outcome))
-    return 0 if outcome.activated else 9  # Exit.NOT_TRUSTWORTHY: parked or rejected, see the gates
+    if outcome.activated:
+        return 0
+    console.error("not activated", fmt.not_activated(outcome))
+    return 9  # Exit.NOT_TRUSTWORTHY: parked or rejected, see the gates
 
 
 def _force(store: commands.Store, args: argparse.Namespace, console: Console) -> int:

@@ -16,6 +16,7 @@ from service.commands.robot import RobotDetail
 from service.commands.robot_versions import version_json
 from service.emulated_arm import ArmState
 from service.operations import CalibrationOutcome, CheckOutcome
+from service.store.models import VersionState
 from service.store.records import EventRecord, RobotRecord, VersionRecord
 
 RUN_COLUMNS = (
@@ -186,6 +187,16 @@ def calibration_text(outcome: CalibrationOutcome) -> str:
     return "\n".join(lines)
 
 
+def not_activated(outcome: CalibrationOutcome) -> str:
+    """Return the stderr line of a calibration whose candidate was parked or rejected."""
+    v, gate = outcome.candidate, outcome.gates.deciding
+    by = "" if gate is None else f" by the {gate.name} gate"
+    line = f"version {v.version} {v.state.value}{by}; the active version stays as it was"
+    if v.state == VersionState.PARKED:
+        line += f"; to use it: zerocal robot activate {outcome.robot} {v.version} --reason TEXT"
+    return line
+
+
 def version_row(v: VersionRecord) -> dict[str, object]:
     """Return a version as a flat row (the CSV of ``robot versions``)."""
     std = v.std if v.std is not None else np.full(6, np.nan)
@@ -214,11 +225,12 @@ def events_text(events: Sequence[EventRecord]) -> str:
     return "\n".join(lines)
 
 
-def _cell(value: Any) -> str:
+def _cell(value: Any, *, exact: bool = True) -> str:
+    """Return a table cell: floats exact (``repr``, for CSV) or to 6 digits (text tables)."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return ""
     if isinstance(value, float):
-        return repr(value)
+        return repr(value) if exact else f"{value:.6g}"
     return str(value)
 
 
@@ -244,7 +256,7 @@ def show_table(
     if not rows:
         console.result("(none)")
         return
-    cells = [[_cell(row.get(c)) for c in columns] for row in rows]
+    cells = [[_cell(row.get(c), exact=False) for c in columns] for row in rows]
     widths = [max(len(c), *(len(r[k]) for r in cells)) for k, c in enumerate(columns)]
     lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)).rstrip()]
     lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in cells]
