@@ -99,7 +99,12 @@ def _reason(required: bool) -> argparse.ArgumentParser:
 def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
     """Add ``zerocal robot`` and its subcommands."""
     robot = command("robot", "the store's robots: add, check, calibrate, versions, history")
-    sub = robot.add_subparsers(dest="robot_command", required=True, metavar="SUBCOMMAND")
+    sub = robot.add_subparsers(
+        dest="robot_command",
+        required=True,
+        metavar="SUBCOMMAND",
+        help="what to do with a robot; zerocal robot SUBCOMMAND --help for its options",
+    )
 
     def add(name: str, summary: str, *parents: argparse.ArgumentParser) -> argparse.ArgumentParser:
         return sub.add_parser(
@@ -330,11 +335,12 @@ def _versions(store: commands.Store, args: argparse.Namespace, console: Console)
             }
         )
         return 0
-    fmt.show_table(
-        console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
-    )
-    if not args.csv:
-        console.result(fmt.events_text(listing.events))
+    if args.csv:
+        fmt.show_table(
+            console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
+        )
+        return 0
+    console.result(fmt.versions_text(listing.versions) + "\n" + fmt.events_text(listing.events))
     return 0
 
 

@@ -129,10 +129,7 @@ def detail_text(detail: RobotDetail) -> str:
         f"offsets [mrad] {_mrad(active.offsets)}",
     ]
     if active.std is not None:
-        lines.append(
-            "  std [mrad] "
-            + " ".join("n/a" if not np.isfinite(s) else f"{s * 1e3:.3f}" for s in active.std)
-        )
+        lines.append("  std [mrad] " + _std_mrad(active.std))
     run = detail.last_run
     lines.append(
         "  last run: none"
@@ -213,6 +210,27 @@ def version_row(v: VersionRecord) -> dict[str, object]:
         {f"std{j + 1}": None if not np.isfinite(std[j]) else float(std[j]) for j in range(6)}
     )
     return row
+
+
+def versions_text(listed: Sequence[VersionRecord]) -> str:
+    """Return one line per version: state, short hash, run, offsets and std in mrad."""
+    lines = [
+        f"{'version':>7}  {'state':<10}  {'hash':<12}  {'run':>5}  "
+        f"{'created_at':<32}  offsets [mrad]  (std)"
+    ]
+    for v in listed:
+        std = "" if v.std is None else "  (" + _std_mrad(v.std) + ")"
+        marker = "*" if v.active else " "
+        lines.append(
+            f"{v.version:>6}{marker}  {v.state.value:<10}  {v.hash[:12]}  "
+            f"{'' if v.run is None else v.run:>5}  {v.created_at.isoformat():<32}  "
+            f"{_mrad(v.offsets)}{std}"
+        )
+    return "\n".join(lines)
+
+
+def _std_mrad(std: np.ndarray) -> str:
+    return " ".join("n/a" if not np.isfinite(s) else f"{s * 1e3:.3f}" for s in std)
 
 
 def events_text(events: Sequence[EventRecord]) -> str:

@@ -325,6 +325,9 @@ def test_versions_csv_has_one_row_per_version_with_the_offsets(calibrated: Cli) 
     assert [float(rows[1][f"o{j}"]) for j in range(1, 7)] == active["offsets"]
     assert [rows[0][f"std{j}"] for j in range(1, 7)] == [""] * 6  # version 0 has no std
     assert "events:" not in shown.out  # the CSV is the table alone
+    text = calibrated("versions", "arm").out.splitlines()
+    mrad = " ".join(f"{v * 1e3:+.3f}" for v in active["offsets"])
+    assert text[2].startswith("     1*  active") and mrad in text[2] and text[3] == "events:"
 
 
 # A knock, parked by the jump gate ------------------------------------------------------
@@ -377,13 +380,8 @@ def _insert_estimates(url: str) -> None:
 
 def test_history_is_empty_before_any_estimate(calibrated: Cli) -> None:
     assert calibrated("history", "arm").out == "(none)\n"
-    assert calibrated("history", "arm", "--json").json() == {
-        "robot": "arm",
-        "since": None,
-        "until": None,
-        "every_s": None,
-        "rows": [],
-    }
+    empty = {"robot": "arm", "since": None, "until": None, "every_s": None, "rows": []}
+    assert calibrated("history", "arm", "--json").json() == empty
     assert calibrated("history", "arm", "--csv").out == "t,tcp_error_m,tcp_error_std_m\n"
     hourly = calibrated("history", "arm", "--every", "1h", "--json").json()
     assert (hourly["every_s"], hourly["rows"]) == (3600.0, [])
