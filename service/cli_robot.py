@@ -34,14 +34,26 @@ def _negative_first(option: str) -> str:
 
 
 def aware_time(text: str) -> datetime:
-    """Return the ISO 8601 time ``text``; a time without a zone is refused (argparse error)."""
+    """Return the ISO 8601 time ``text``; a time without a zone is refused (argparse error).
+
+    ``Z`` (or RFC 3339's ``z``) is UTC. A date alone is refused too: Python
+    3.11 reads ``2026-12-15+01:00`` as 01:00 without a zone.
+    """
+    iso = text[:-1] + "+00:00" if text[-1:] in ("Z", "z") else text
     try:
-        value = datetime.fromisoformat(text.replace("Z", "+00:00") if text.endswith("Z") else text)
+        value = datetime.fromisoformat(iso)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"not an ISO 8601 time: {text!r}") from exc
+    example = value.replace(tzinfo=None).isoformat()
+    if "T" not in iso and " " not in iso:
+        example = f"{value.date().isoformat()}T00:00:00"
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is a date alone, without a time zone: give a time and a zone, "
+            f"e.g. {example}Z or {example}+01:00"
+        )
     if value.tzinfo is None or value.utcoffset() is None:
         raise argparse.ArgumentTypeError(
-            f"{text!r} has no time zone: give one, e.g. {text}Z or {text}+01:00"
+            f"{text!r} has no time zone: give one, e.g. {example}Z or {example}+01:00"
         )
     return value
 

@@ -218,6 +218,18 @@ def test_history_refuses_a_time_without_a_zone(cli: Cli, option: str) -> None:
     refused(ran, option, "'2026-12-15T10:00:00' has no time zone", "2026-12-15T10:00:00Z")
 
 
+@pytest.mark.parametrize("since", ["2026-12-15", "2026-12-15Z", "2026-12-15+01:00"])
+def test_history_refuses_a_date_alone(cli: Cli, since: str) -> None:
+    # Python 3.11 reads "2026-12-15+01:00" as 01:00 without a zone: the zone would be lost.
+    refused(cli("history", "arm", "--since", since), "a date alone", "2026-12-15T00:00:00Z")
+
+
+def test_history_takes_a_lower_case_z_and_a_space_for_the_t(cli: Cli) -> None:
+    for since in ("2026-12-15T10:30:00z", "2026-12-15 10:30:00+00:00"):
+        doc = cli("history", "arm", "--since", since, "--json").json()
+        assert doc["since"] == "2026-12-15T10:30:00+00:00"
+
+
 @pytest.mark.parametrize(
     ("every", "words"),
     [
