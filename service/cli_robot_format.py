@@ -140,7 +140,9 @@ def detail_text(detail: RobotDetail) -> str:
     lines.append(
         "  lock: free"
         if lock is None
-        else f"  lock: {lock.shown_holder}, run {lock.run_id}, since {lock.taken_at.isoformat()}"
+        else f"  lock: {lock.shown_holder}"
+        + ("" if lock.run_id is None else f", run {lock.run_id} ({lock.run_kind})")
+        + f", since {lock.taken_at.isoformat()}"
     )
     if detail.arm is not None:
         lines.append(

@@ -9,12 +9,17 @@ from __future__ import annotations
 
 import os
 import shutil
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
+from sqlalchemy.orm import Session
 from test_cli_robot import CELL, Cli, Ran, script, strict_json
 
 from service.cli import run
+from service.store import registry
+from service.store.engine import make_engine
+from service.store.locks import hold_robot
 
 ZERO = "0,0,0,0,0,0"
 
@@ -198,6 +203,25 @@ def test_an_unusable_store_exits_10_naming_the_database(
     ran = Cli(url, capsys)("list")
     refused(ran, "database ", code=10)
     assert ran.err.count("\n") == 1
+
+
+def test_a_robot_held_by_another_run_is_busy_naming_the_holder(cli: Cli) -> None:
+    engine = make_engine(cli.url)
+    try:
+        with engine.connect() as connection:
+            robot_id = registry.robot_row(Session(connection), "arm").id
+        clock = lambda: datetime.now(UTC)  # noqa: E731
+        with hold_robot(engine, robot_id, robot="arm", clock=clock, holder="the test"):
+            refused(cli("check", "arm"), "robot 'arm'", "the test", code=11)
+            refused(cli("calibrate", "arm", "--reason", "x"), "the test", code=11)
+            lock = cli("show", "arm", "--json").json()["lock"]
+            assert lock["holder"].startswith("the test") and lock["run"] is None
+            shown = cli("show", "arm").out
+            assert "lock: the test: pid " in shown and ", run " not in shown
+            assert cli("runs", "arm", "--json").json()["runs"] == []  # nothing started
+    finally:
+        engine.dispose()
+    assert cli("show", "arm", "--json").json()["lock"] is None
 
 
 def test_export_needs_a_file(cli: Cli, tmp_path: Path) -> None:
