@@ -17,6 +17,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from calibration.errors import InputError
 from service import cli_robot_format as fmt
 from service.cli_console import Console
 from service.cli_options import Formatter, count, database_url_option, in_range, six_offsets
@@ -27,15 +28,32 @@ from service.store.history import parse_every
 Handler = Callable[[argparse.Namespace, Console], int]
 
 
+def _negative_first(option: str) -> str:
+    """Return the help note for six values: argparse takes ``-0.01,0,...`` for an option."""
+    return f"; a negative first value needs '=': {option}=-0.01,..."
+
+
 def aware_time(text: str) -> datetime:
-    """Return the ISO 8601 time ``text``; a time without a zone is refused (argparse error)."""
+    """Return the ISO 8601 time ``text``; a time without a zone is refused (argparse error).
+
+    ``Z`` (or RFC 3339's ``z``) is UTC. A date alone is refused too: Python
+    3.11 reads ``2026-12-15+01:00`` as 01:00 without a zone.
+    """
+    iso = text[:-1] + "+00:00" if text[-1:] in ("Z", "z") else text
     try:
-        value = datetime.fromisoformat(text.replace("Z", "+00:00") if text.endswith("Z") else text)
+        value = datetime.fromisoformat(iso)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"not an ISO 8601 time: {text!r}") from exc
+    example = value.replace(tzinfo=None).isoformat()
+    if "T" not in iso and " " not in iso:
+        example = f"{value.date().isoformat()}T00:00:00"
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is a date alone, without a time zone: give a time and a zone, "
+            f"e.g. {example}Z or {example}+01:00"
+        )
     if value.tzinfo is None or value.utcoffset() is None:
         raise argparse.ArgumentTypeError(
-            f"{text!r} has no time zone: give one, e.g. {text}Z or {text}+01:00"
+            f"{text!r} has no time zone: give one, e.g. {example}Z or {example}+01:00"
         )
     return value
 
@@ -43,7 +61,7 @@ def aware_time(text: str) -> datetime:
 def _every(text: str) -> Any:
     try:
         return parse_every(text)
-    except ValueError as exc:
+    except InputError as exc:  # HistoryError: an argparse error (exit 2), not a traceback
         raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
@@ -93,7 +111,12 @@ def _reason(required: bool) -> argparse.ArgumentParser:
 def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
     """Add ``zerocal robot`` and its subcommands."""
     robot = command("robot", "the store's robots: add, check, calibrate, versions, history")
-    sub = robot.add_subparsers(dest="robot_command", required=True, metavar="SUBCOMMAND")
+    sub = robot.add_subparsers(
+        dest="robot_command",
+        required=True,
+        metavar="SUBCOMMAND",
+        help="what to do with a robot; zerocal robot SUBCOMMAND --help for its options",
+    )
 
     def add(name: str, summary: str, *parents: argparse.ArgumentParser) -> argparse.ArgumentParser:
         return sub.add_parser(
@@ -123,14 +146,14 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
         "--prior-offsets",
         type=six_offsets,
         metavar="O1,...,O6",
-        help="version 0's offsets [rad] (default 0)",
+        help="version 0's offsets [rad] (default 0)" + _negative_first("--prior-offsets"),
     )
     new.add_argument(
         "--true-offsets",
         type=six_offsets,
         metavar="O1,...,O6",
         help="the emulated arm's hidden offsets at time 0 [rad] (--driver sim; "
-        "default: the demo's few mrad)",
+        "default: the demo's few mrad)" + _negative_first("--true-offsets"),
     )
     add("list", "list the robots with their active versions", _parent())
     add("show", "show a robot: settings, active version, last run, lock", _name(), _parent())
@@ -226,7 +249,11 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
         "knock", "knock a sim robot's emulated arm (its true offsets step)", _name(), _parent()
     )
     knock.add_argument(
-        "--delta", type=six_offsets, required=True, metavar="D1,...,D6", help="the step [rad]"
+        "--delta",
+        type=six_offsets,
+        required=True,
+        metavar="D1,...,D6",
+        help="the step [rad]" + _negative_first("--delta"),
     )
 
 
@@ -277,7 +304,10 @@ def _calibrate(store: commands.Store, args: argparse.Namespace, console: Console
         store, args.name, reason=args.reason, who=args.who, budget_s=args.budget
     )
     console.show(args.json, outcome.to_json(), fmt.calibration_text(outcome))
-    return 0 if outcome.activated else 9  # Exit.NOT_TRUSTWORTHY: parked or rejected, see the gates
+    if outcome.activated:
+        return 0
+    console.error("not activated", fmt.not_activated(outcome))
+    return 9  # Exit.NOT_TRUSTWORTHY: parked or rejected, see the gates
 
 
 def _force(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
@@ -317,11 +347,12 @@ def _versions(store: commands.Store, args: argparse.Namespace, console: Console)
             }
         )
         return 0
-    fmt.show_table(
-        console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
-    )
-    if not args.csv:
-        console.result(fmt.events_text(listing.events))
+    if args.csv:
+        fmt.show_table(
+            console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
+        )
+        return 0
+    console.result(fmt.versions_text(listing.versions) + "\n" + fmt.events_text(listing.events))
     return 0
 
 

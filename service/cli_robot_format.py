@@ -16,6 +16,7 @@ from service.commands.robot import RobotDetail
 from service.commands.robot_versions import version_json
 from service.emulated_arm import ArmState
 from service.operations import CalibrationOutcome, CheckOutcome
+from service.store.models import VersionState
 from service.store.records import EventRecord, RobotRecord, VersionRecord
 
 RUN_COLUMNS = (
@@ -128,10 +129,7 @@ def detail_text(detail: RobotDetail) -> str:
         f"offsets [mrad] {_mrad(active.offsets)}",
     ]
     if active.std is not None:
-        lines.append(
-            "  std [mrad] "
-            + " ".join("n/a" if not np.isfinite(s) else f"{s * 1e3:.3f}" for s in active.std)
-        )
+        lines.append("  std [mrad] " + _std_mrad(active.std))
     run = detail.last_run
     lines.append(
         "  last run: none"
@@ -142,7 +140,9 @@ def detail_text(detail: RobotDetail) -> str:
     lines.append(
         "  lock: free"
         if lock is None
-        else f"  lock: {lock.shown_holder}, run {lock.run_id}, since {lock.taken_at.isoformat()}"
+        else f"  lock: {lock.shown_holder}"
+        + ("" if lock.run_id is None else f", run {lock.run_id} ({lock.run_kind})")
+        + f", since {lock.taken_at.isoformat()}"
     )
     if detail.arm is not None:
         lines.append(
@@ -186,6 +186,16 @@ def calibration_text(outcome: CalibrationOutcome) -> str:
     return "\n".join(lines)
 
 
+def not_activated(outcome: CalibrationOutcome) -> str:
+    """Return the stderr line of a calibration whose candidate was parked or rejected."""
+    v, gate = outcome.candidate, outcome.gates.deciding
+    by = "" if gate is None else f" by the {gate.name} gate"
+    line = f"version {v.version} {v.state.value}{by}; the active version stays as it was"
+    if v.state == VersionState.PARKED:
+        line += f"; to use it: zerocal robot activate {outcome.robot} {v.version} --reason TEXT"
+    return line
+
+
 def version_row(v: VersionRecord) -> dict[str, object]:
     """Return a version as a flat row (the CSV of ``robot versions``)."""
     std = v.std if v.std is not None else np.full(6, np.nan)
@@ -204,6 +214,27 @@ def version_row(v: VersionRecord) -> dict[str, object]:
     return row
 
 
+def versions_text(listed: Sequence[VersionRecord]) -> str:
+    """Return one line per version: state, short hash, run, offsets and std in mrad."""
+    lines = [
+        f"{'version':>7}  {'state':<10}  {'hash':<12}  {'run':>5}  "
+        f"{'created_at':<32}  offsets [mrad]  (std)"
+    ]
+    for v in listed:
+        std = "" if v.std is None else "  (" + _std_mrad(v.std) + ")"
+        marker = "*" if v.active else " "
+        lines.append(
+            f"{v.version:>6}{marker}  {v.state.value:<10}  {v.hash[:12]}  "
+            f"{'' if v.run is None else v.run:>5}  {v.created_at.isoformat():<32}  "
+            f"{_mrad(v.offsets)}{std}"
+        )
+    return "\n".join(lines)
+
+
+def _std_mrad(std: np.ndarray) -> str:
+    return " ".join("n/a" if not np.isfinite(s) else f"{s * 1e3:.3f}" for s in std)
+
+
 def events_text(events: Sequence[EventRecord]) -> str:
     """Return the audit trail, one event a line."""
     lines = ["events:"]
@@ -214,11 +245,12 @@ def events_text(events: Sequence[EventRecord]) -> str:
     return "\n".join(lines)
 
 
-def _cell(value: Any) -> str:
+def _cell(value: Any, *, exact: bool = True) -> str:
+    """Return a table cell: floats exact (``repr``, for CSV) or to 6 digits (text tables)."""
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
         return ""
     if isinstance(value, float):
-        return repr(value)
+        return repr(value) if exact else f"{value:.6g}"
     return str(value)
 
 
@@ -244,7 +276,7 @@ def show_table(
     if not rows:
         console.result("(none)")
         return
-    cells = [[_cell(row.get(c)) for c in columns] for row in rows]
+    cells = [[_cell(row.get(c), exact=False) for c in columns] for row in rows]
     widths = [max(len(c), *(len(r[k]) for r in cells)) for k, c in enumerate(columns)]
     lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)).rstrip()]
     lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in cells]
