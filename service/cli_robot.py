@@ -181,7 +181,7 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
     )
     cal.add_argument(
         "--budget",
-        type=in_range(10.0, 36000.0, "s"),
+        type=in_range(60.0, 36000.0, "s"),
         default=None,
         metavar="S",
         help="cell time the run may take [s] (default: the robot's config)",

@@ -418,7 +418,7 @@ class Operations:
             return (
                 row.id,
                 load_stored_setup(row),
-                RobotConfig.from_thresholds(row.thresholds, row.driver),
+                RobotConfig.from_thresholds(row.thresholds, f"robot {row.name!r} config"),
             )
 
     def _probe(

@@ -69,6 +69,10 @@ class RobotConfig:
         calibration = _table(thresholds, "calibration", {"contacts", "budget_s"}, source)
         noise = _table(thresholds, "noise", {"q_std_rad", "p_std_m"}, source)
         defaults = cls()
+        try:
+            gates = GateConfig.from_thresholds(thresholds)
+        except InputError as exc:  # name the file (or robot) as the other keys do
+            raise ConfigError(f"{source}: {exc.source}", exc.problem) from exc
         return cls(
             check_contacts=_count(
                 check, "contacts", defaults.check_contacts, f"{source}: check", 1
@@ -83,7 +87,7 @@ class RobotConfig:
                 q_std=_positive(noise, "q_std_rad", defaults.noise.q_std, f"{source}: noise"),
                 p_std=_positive(noise, "p_std_m", defaults.noise.p_std, f"{source}: noise"),
             ),
-            gates=GateConfig.from_thresholds(thresholds.get("gates", {})),
+            gates=gates,
         )
 
     def to_json(self) -> dict[str, Any]:

@@ -26,6 +26,7 @@ Times come from the injected ``clock`` (aware UTC), never from the wall clock he
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Mapping, Sequence
 from datetime import datetime
 from pathlib import Path
@@ -80,6 +81,7 @@ __all__ = [
 ]
 
 Clock = Callable[[], datetime]
+ROBOT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 # (from state, event kind) -> new state.
 _MOVES: dict[tuple[VersionState, EventKind], VersionState] = {
@@ -117,6 +119,12 @@ def add_robot(
     who = _text(who, "who", f"robot {name!r}")
     if len(name) > NAME_LENGTH:
         raise RegistryError(f"robot {name[:40]!r}...", f"name longer than {NAME_LENGTH} characters")
+    if not ROBOT_NAME.fullmatch(name):
+        raise RegistryError(
+            f"robot {name!r}",
+            "a name is letters, digits, '.', '_' and '-', starting with a letter or digit "
+            "(it appears in commands, file names and URLs)",
+        )
     setup_text = checked_setup_text(setup_path_or_text)
     if driver not in {d.value for d in Driver}:
         raise RegistryError(f"robot {name!r}", f"unknown driver {driver!r} (use sim or ur)")

@@ -14,7 +14,18 @@ from service.cli import build_parser, run
 
 ROOT = Path(__file__).resolve().parents[2]
 CELL = ROOT / "examples" / "cell.toml"
-COMMANDS = ("solve", "synth", "plan", "probe", "calibrate", "study", "advise", "ur-model", "db")
+COMMANDS = (
+    "solve",
+    "synth",
+    "plan",
+    "probe",
+    "calibrate",
+    "study",
+    "advise",
+    "ur-model",
+    "db",
+    "robot",
+)
 
 
 def subparsers() -> dict[str, argparse.ArgumentParser]:

@@ -116,20 +116,8 @@ def test_only_an_emulated_arm_can_be_knocked(cli: Cli) -> None:
         ("[check]\ncontacts = 2.5\n", ("check.contacts", "whole number")),
         ("[calibrations]\n", ("unknown table 'calibrations'",)),
         ("[check\n", ("not valid TOML",)),
-        pytest.param(
-            "[gates]\nmax_jump = 0.1\n",
-            ("gates.max_jump",),
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="service/robot_config.py passes the [gates] table to "
-                "GateConfig.from_thresholds, which wants the whole thresholds: gates ignored",
-            ),
-        ),
-        pytest.param(
-            '[gates]\nmax_jump_rad = "big"\n',
-            ("gates.max_jump_rad",),
-            marks=pytest.mark.xfail(strict=True, reason="as above: [gates] is not read"),
-        ),
+        ("[gates]\nmax_jump = 0.1\n", ("gates.max_jump",)),
+        ('[gates]\nmax_jump_rad = "big"\n', ("gates.max_jump_rad",)),
     ],
 )
 def test_a_bad_config_file_is_refused_naming_the_key(
@@ -151,9 +139,6 @@ def test_a_good_config_file_is_kept(cli: Cli, tmp_path: Path) -> None:
     assert (settings["check"]["contacts"], settings["calibration"]["budget_s"]) == (7, 900.0)
 
 
-@pytest.mark.xfail(
-    strict=True, reason="service/robot_config.py does not read [gates] (see the bad-config test)"
-)
 def test_the_gate_settings_of_a_config_file_are_kept(cli: Cli, tmp_path: Path) -> None:
     config = tmp_path / "robot.toml"
     config.write_text("[gates]\nmax_jump_rad = 0.05\n", encoding="utf-8")

@@ -154,8 +154,8 @@ def _documented_codes(tmp_path: Path) -> dict[int, str]:
     return {int(c): m for c, m in re.findall(r"^\s+(\d+)\s+(.+)$", epilog, re.M)}
 
 
-def test_the_documented_exit_codes_are_0_to_10_and_130(tmp_path):
-    assert sorted(_documented_codes(tmp_path)) == [*range(11), 130]
+def test_the_documented_exit_codes_are_0_to_11_and_130(tmp_path):
+    assert sorted(_documented_codes(tmp_path)) == [*range(12), 130]
 
 
 @pytest.mark.parametrize(

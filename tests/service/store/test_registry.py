@@ -250,6 +250,9 @@ def test_a_bad_setup_driver_or_prior_is_refused_and_nothing_is_stored(session: S
         _add(session, prior_offsets=[0.0] * 5)
     with pytest.raises(RegistryError, match="name longer than 200"):
         _add(session, name="a" * 201)
+    for bad in ("a b", "../arm", "arm/1", "-arm", "arm?", "ärm"):
+        with pytest.raises(RegistryError, match="a name is letters, digits"):
+            _add(session, name=bad)
     with pytest.raises(UnknownRobot):
         registry.versions(session, "arm")
 
