@@ -83,7 +83,7 @@ def count(high: int, *, low: int = 1) -> Callable[[str], int]:
 def six_offsets(text: str) -> np.ndarray:
     """Return six comma-separated offsets [rad] (an argparse type)."""
     try:
-        values = np.array([float(v) for v in text.replace(" ", "").split(",") if v])
+        values = np.array([float(v) for v in text.replace(" ", "").split(",")])
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"not a list of numbers: {text!r}") from exc
     if values.shape != (6,) or not np.all(np.isfinite(values)):

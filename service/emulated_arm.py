@@ -129,6 +129,8 @@ def knock(session: Session, robot: Robot, delta: np.ndarray, *, clock: Clock) ->
     values = np.asarray(delta, dtype=float)
     if values.shape != (N_JOINTS,) or not np.all(np.isfinite(values)):
         raise InputError("--delta", f"needs 6 finite numbers [rad], got {values.tolist()}")
+    if not np.any(values):
+        raise InputError("--delta", "a knock of zero on every joint changes nothing")
     row = _arm_row(session, robot)
     now = clock()
     t = emulated_now(row, now)

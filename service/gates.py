@@ -439,10 +439,8 @@ def jump_gate(result: CalibrationResult, active_offsets: np.ndarray, config: Gat
     if over.any():
         order = sorted(np.flatnonzero(over), key=lambda j: -jump[j])
         moved = ", ".join(f"{JOINT_COLUMNS[j]} by {jump[j] * 1e3:.3g} mrad" for j in order)
-        reason = f"offsets moved from the active version beyond {bound_text}: {moved}; a jump "
-        reason += (
-            "that large is a crash, a swapped motor or a bad plate, not drift: for an operator"
-        )
+        reason = f"offsets moved from the active version beyond {bound_text}: {moved} "
+        reason += "(a crash, a swapped motor or a bad plate, not drift: an operator decides)"
     return Gate(name="jump", passed=not over.any(), reason=reason, figures=figures)
 
 
