@@ -103,18 +103,28 @@ class RunnerProcess:
         Where to stop (a phase-hook name, e.g. ``"probing: contact 3"``).
     stderr : Path
         File the process's stderr goes to (shown when it says something unexpected).
+    contacts : int
+        The most contacts the calibration plans.
     lease_s : float
         The lock's lease [s]: long, so that only a dead holder can explain a takeover.
     """
 
     def __init__(
-        self, url: str, robot: str, phase: str, *, stderr: Path, lease_s: float = 3600.0
+        self,
+        url: str,
+        robot: str,
+        phase: str,
+        *,
+        stderr: Path,
+        contacts: int = 20,
+        lease_s: float = 3600.0,
     ) -> None:
         self.phase = phase
         self._stderr_path = stderr
         self._stderr = stderr.open("w")
+        options = ["--contacts", str(contacts), "--lease", str(lease_s)]
         self.process = subprocess.Popen(
-            [sys.executable, str(SCRIPT), url, robot, phase, "--lease", str(lease_s)],
+            [sys.executable, str(SCRIPT), url, robot, phase, *options],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=self._stderr,
@@ -188,11 +198,17 @@ def runners(tmp_path: Path) -> Iterator[list[RunnerProcess]]:
 
 
 def start_runner(
-    runners: list[RunnerProcess], url: str, robot: str, phase: str, tmp_path: Path
+    runners: list[RunnerProcess],
+    url: str,
+    robot: str,
+    phase: str,
+    tmp_path: Path,
+    *,
+    contacts: int = 20,
 ) -> RunnerProcess:
     """Start a runner (kept in ``runners`` for the fixture to end) and return it."""
     stderr = tmp_path / f"runner-{len(runners)}.stderr"
-    runner = RunnerProcess(url, robot, phase, stderr=stderr)
+    runner = RunnerProcess(url, robot, phase, stderr=stderr, contacts=contacts)
     runners.append(runner)
     return runner
 

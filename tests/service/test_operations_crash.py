@@ -9,6 +9,10 @@ trace of a version it did not commit, the active version unchanged, and the
 robot free for the next calibration: on SQLite because the lock row's holder
 is a pid of this host that is gone (its lease, an hour, has not passed), on
 PostgreSQL because the advisory lock ended with the killed connection.
+
+One test a backend walks the steps in turn on one robot (version 1 active
+first): each killed run's recovery is checked before the next calibration
+starts, and that one is the first one's successor.
 """
 
 from __future__ import annotations
@@ -95,56 +99,76 @@ def _assert_version_write_pending(url: str, engine: Engine, committed: History) 
                 text(
                     "SELECT count(*) FROM pg_locks l JOIN pg_class c ON c.oid = l.relation "
                     "WHERE c.relname = 'offset_versions' AND l.mode = 'RowExclusiveLock' "
-                    "AND l.granted AND l.pid <> pg_backend_pid()"
+                    "AND l.granted AND l.pid <> pg_backend_pid() AND l.database = "
+                    "(SELECT oid FROM pg_database WHERE datname = current_database())"
                 )
             ).scalar_one()
         assert writers == 1
     assert _history(engine) == committed
 
 
-CASES = [
-    pytest.param("probing: contact 3", "probing", False, id="probing"),
-    pytest.param("solving", "solving", False, id="solving"),
-    pytest.param("writing version: in transaction", "writing version", True, id="in-transaction"),
-]
+@dataclass(frozen=True)
+class Step:
+    """Where a calibration is killed: the hook's name, the run's phase, contacts planned."""
+
+    stop_at: str
+    phase: str
+    contacts: int
+    committed: int  # contacts the run has committed when it is killed
 
 
-@pytest.mark.parametrize(("stop_at", "phase", "calibrated_before"), CASES)
-def test_a_calibration_killed_at_a_step_is_aborted_and_leaves_the_versions_as_they_were(
-    database_url: str,
-    tmp_path: Path,
-    runners: list[RunnerProcess],
-    stop_at: str,
-    phase: str,
-    calibrated_before: bool,
+STEPS = (
+    Step("probing: contact 3", "probing", CONTACTS, 3),
+    # It is killed before the solve: fewer contacts than a solve needs would do, 10 are quick.
+    Step("solving", "solving", 10, 10),
+    Step("writing version: in transaction", "writing version", CONTACTS, CONTACTS),
+)
+
+
+def test_a_calibration_killed_at_any_step_is_aborted_and_the_versions_stay_as_they_were(
+    database_url: str, tmp_path: Path, runners: list[RunnerProcess]
 ):
-    runner = start_runner(runners, database_url, "arm", stop_at, tmp_path)
+    """Version 1 active; three calibrations killed one after the other; then one that ends.
+
+    Each killed run's successor is the next one: it must take the robot over
+    from the killed holder (whose lease has not passed) to get to its own
+    step; the last calibration ends and writes version 2.
+    """
+    killed = [
+        start_runner(runners, database_url, "arm", s.stop_at, tmp_path, contacts=s.contacts)
+        for s in STEPS
+    ]  # their imports run while this process calibrates
     with open_store(database_url, environ={}, config={}) as store:
         robot_add(store, "arm", setup=CELL, driver="sim", who="test")
-        if calibrated_before:
-            first = store.operations.run_calibration("arm", request=REQUEST, contacts=CONTACTS)
-            assert first.activated and first.candidate.version == 1, first.reason
+        first = store.operations.run_calibration("arm", request=REQUEST, contacts=CONTACTS)
+        assert first.activated and first.candidate.version == 1, first.reason
         before = _history(store.engine)
-    assert before.active == (1 if calibrated_before else 0)
-    runner.go()
-    committed = runner.reached()
-    engine = make_engine(database_url)
+    assert before.active == 1
+    for step, runner in zip(STEPS, killed, strict=True):
+        runner.go()
+        assert runner.reached() == step.committed, step
+        run_id = _kill(database_url, runner, step, before)
+        with open_store(database_url, environ={}, config={}) as store:
+            _assert_recovered(store.engine, run_id, step, before)
+    with open_store(database_url, environ={}, config={}) as store:
+        last = store.operations.run_calibration("arm", request=REQUEST, contacts=CONTACTS)
+        assert last.state in (RunState.SUCCEEDED, RunState.REJECTED), last.reason
+        assert last.candidate.version == 2  # no number taken by a killed run
+        assert lock_status(store.engine, _robot_id(store.engine)) is None  # released
+
+
+def _kill(url: str, runner: RunnerProcess, step: Step, before: History) -> int:
+    """Kill the runner at its step; check what it left; return its run's id."""
+    engine = make_engine(url)
     try:
         run_id = running_run(engine, "arm")
-        if stop_at.endswith("in transaction"):
-            _assert_version_write_pending(database_url, engine, before)
+        if step.stop_at.endswith("in transaction"):
+            _assert_version_write_pending(url, engine, before)
         runner.kill()
-        _assert_left_as_the_crash_left_it(engine, run_id, phase, runner.pid)
+        _assert_left_as_the_crash_left_it(engine, run_id, step.phase, runner.pid)
     finally:
         engine.dispose()
-
-    with open_store(database_url, environ={}, config={}) as store:
-        _assert_recovered(store.engine, run_id, phase, committed, before)
-        successor = store.operations.run_calibration("arm", request=REQUEST, contacts=CONTACTS)
-        assert successor.run != run_id
-        assert successor.state in (RunState.SUCCEEDED, RunState.REJECTED), successor.reason
-        assert successor.candidate.version == before.versions[-1][1] + 1  # no number lost
-        assert lock_status(store.engine, _robot_id(store.engine)) is None  # released
+    return run_id
 
 
 def _robot_id(engine: Engine) -> int:
@@ -166,20 +190,17 @@ def _assert_left_as_the_crash_left_it(engine: Engine, run_id: int, phase: str, p
     wait_until_unheld(engine, robot_id)
 
 
-def _assert_recovered(
-    engine: Engine, run_id: int, phase: str, committed: int, before: History
-) -> None:
+def _assert_recovered(engine: Engine, run_id: int, step: Step, before: History) -> None:
     """Check the store after the recovery: run aborted, contacts kept, no version of the run."""
     with Session(engine) as session:
         run = session.get_one(Run, run_id)
         assert run.state == RunState.ABORTED.value
-        assert run.state_reason == f"process ended during {phase}"
-        assert run.ended_at is not None and run.phase == phase
+        assert run.state_reason == f"process ended during {step.phase}"
+        assert run.ended_at is not None and run.phase == step.phase
         assert session.scalar(select(func.count()).where(OffsetVersion.run_id == run_id)) == 0
     contacts = _contacts(engine, run_id)
-    assert committed == (3 if phase == "probing" else CONTACTS)
-    assert [index for index, _ in contacts] == list(range(committed))
-    if phase != "probing":
+    assert [index for index, _ in contacts] == list(range(step.committed))
+    if step.phase != "probing":
         assert {role for _, role in contacts} == {"fit", "held_out"}
     after = _history(engine)
     assert after == before  # no version, no event, no state moved
