@@ -234,7 +234,9 @@ def wait_until_unheld(engine: Engine, robot_id: int) -> None:
     """
     now = datetime.now(UTC)
     if engine.dialect.name == "sqlite":
-        assert not holder_alive(engine, robot_id, clock=lambda: now)
+        assert not holder_alive(engine, robot_id, clock=lambda: now), (
+            "a dead holder counts as alive"
+        )
         return
     deadline = time.monotonic() + GUARD_S
     while holder_alive(engine, robot_id, clock=lambda: now):

@@ -21,6 +21,7 @@ import sqlite3
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
+from typing import Any
 
 import pytest
 from operation_runner import RunnerProcess, running_run, start_runner, wait_until_unheld
@@ -44,8 +45,8 @@ REQUEST = Request(Requester.OPERATOR, "test", "crash test")
 class History:
     """The robot's versions and their events as committed: what a crash must not change."""
 
-    versions: list[tuple[int, int, str, int | None]]  # (id, version, state, run id)
-    events: list[tuple[int, int, str, str]]  # (id, version id, kind, who)
+    versions: list[tuple[Any, ...]]  # (id, version, state, run id)
+    events: list[tuple[Any, ...]]  # (id, version id, kind, who)
 
     @property
     def active(self) -> int:
@@ -76,7 +77,7 @@ def _contacts(engine: Engine, run_id: int) -> list[tuple[int, str]]:
             .where(Contact.run_id == run_id)
             .order_by(Contact.index_in_run)
         ).all()
-    return [tuple(r) for r in rows]
+    return [(r.index_in_run, r.role) for r in rows]
 
 
 def _assert_version_write_pending(url: str, engine: Engine, committed: History) -> None:
