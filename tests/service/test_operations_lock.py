@@ -158,6 +158,9 @@ def _refused(operations: Operations, run_id: int) -> None:
 def test_a_holder_on_another_host_keeps_the_robot_while_it_holds(database_url: str):
     """SQLite: until its lease ends. PostgreSQL: while its session holds the advisory lock.
 
+    On PostgreSQL the row's lease does not count either way: refused past it
+    while the session lives, let in within it once the session has ended.
+
     Fault injection (see the module docstring): the other host is a row written
     by hand, and on PostgreSQL a connection of this test holding the lock.
     """
@@ -184,8 +187,10 @@ def test_a_holder_on_another_host_keeps_the_robot_while_it_holds(database_url: s
         with Session(engine) as session:
             assert session.scalar(select(func.count()).select_from(Run)) == 1  # none added
         wait_until_unheld(engine, robot_id)
-        assert after.recover() == [run_id]
-        outcome = after.run_calibration("arm", request=REQUEST, contacts=20)
+        # On PostgreSQL the lease is a label: its holder gone, a successor need not wait for it.
+        successor = during if engine.dialect.name == "postgresql" else after
+        assert successor.recover() == [run_id]
+        outcome = successor.run_calibration("arm", request=REQUEST, contacts=20)
         assert outcome.state == RunState.SUCCEEDED and outcome.activated, outcome.reason
         ended = _run(engine, run_id)
         assert (ended.state, ended.state_reason) == ("aborted", "process ended during probing")
