@@ -185,8 +185,8 @@ class Operations:
             self.engine, robot_id, robot=robot, clock=self.clock, lease_s=self.lease_s
         ) as hold:
             run_id = begin_run(self.sessions, robot_id, RunKind.CHECK, request, clock=self.clock)
-            hold.attach(run_id)
             try:
+                hold.attach(run_id)
                 return self._check(hold, robot, robot_id, setup, config, n, run_id)
             except BaseException as exc:
                 self._fail(run_id, exc)
@@ -294,9 +294,9 @@ class Operations:
                 clock=self.clock,
                 solve_config=settings,
             )
-            hold.attach(run_id)
-            self._hook("planning")
             try:
+                hold.attach(run_id)
+                self._hook("planning")
                 return self._calibrate(
                     hold, robot, robot_id, setup, config, active, run_id, budget_s, contacts
                 )
