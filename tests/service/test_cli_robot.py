@@ -455,7 +455,7 @@ READS: list[tuple[str, ...]] = [
     ("history", "arm", "--every", "1h"),
     ("check", "arm", "-n", "2"),
     ("force", "arm", "--reason", "json"),
-    ("knock", "arm", "--delta", "0,0,0,0,0,0"),
+    ("knock", "arm", "--delta", "0,0,0,0,0,0.001"),
 ]
 
 

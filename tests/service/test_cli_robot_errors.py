@@ -108,6 +108,10 @@ def test_only_an_emulated_arm_can_be_knocked(cli: Cli) -> None:
     refused(cli("knock", "cell7", "--delta", ZERO), "robot 'cell7'", "only an emulated arm")
 
 
+def test_a_knock_of_zero_is_refused(cli: Cli) -> None:
+    refused(cli("knock", "arm", "--delta", ZERO), "--delta", "changes nothing")
+
+
 @pytest.mark.parametrize(
     ("toml", "words"),
     [
