@@ -24,15 +24,17 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, Select, func, insert, literal_column, select
+from sqlalchemy import ColumnElement, Select, bindparam, func, insert, literal_column, select, text
 from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
 from service.store.models import AccuracyEstimate, Robot
+from service.store.types import UTCDateTime
 
 __all__ = [
     "CHUNK_ROWS",
     "MAX_EVERY",
+    "MAX_PROBES",
     "EstimateBucket",
     "EstimateRecord",
     "HistoryError",
@@ -46,6 +48,7 @@ __all__ = [
 CHUNK_ROWS = 5_000  # rows per INSERT statement: bounded memory for any length of input
 MAX_EVERY = timedelta(days=366)  # one bucket a year at the coarsest
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+MAX_PROBES = 200_000  # SQLite: calendar intervals probed at most, else one GROUP BY
 _UNITS = {"s": 1, "m": 60, "min": 60, "h": 3600, "d": 86400}
 _EVERY = re.compile(r"\s*(\d+)\s*(s|min|m|h|d)\s*")
 
@@ -281,12 +284,49 @@ def downsampled(
     :func:`estimates` does, or for an ``every`` that :func:`parse_every`
     would refuse.
     """
-    seconds = int(_checked_every(every, "every").total_seconds())
+    step = int(_checked_every(every, "every").total_seconds())
     e = AccuracyEstimate
-    bucket = _bucket_seconds(session, seconds).label("bucket")
+    first = session.scalar(_in_range(select(e.t), robot_id, since, until).order_by(e.t).limit(1))
+    if first is None:
+        return []
+    if session.get_bind().dialect.name == "sqlite":
+        last = session.scalar(
+            _in_range(select(e.t), robot_id, since, until).order_by(e.t.desc()).limit(1)
+        )
+        assert last is not None  # there is a first
+        first_s = _floor(first, step)
+        if (_floor(last, step) - first_s) // step < MAX_PROBES:
+            return _probed(session, robot_id, since or first, until, first_s, last, step)
+    return _grouped(session, robot_id, since, until, step)
+
+
+def _floor(t: datetime, step: int) -> int:
+    """Return the start [s after the epoch] of the bucket of ``step`` seconds that holds ``t``."""
+    return int((t - EPOCH).total_seconds() // step) * step
+
+
+def _bucket(row: Any, step: int) -> EstimateBucket:
+    start = EPOCH + timedelta(seconds=int(row.start_s))
+    return EstimateBucket(
+        start=start,
+        end=start + timedelta(seconds=step),
+        n=int(row.n),
+        tcp_error_mean_m=float(row.mean),
+        tcp_error_max_m=float(row.max),
+        tcp_error_std_m=float(row.std),
+        last_t=row.last_t,
+    )
+
+
+def _grouped(
+    session: Session, robot_id: int, since: datetime | None, until: datetime | None, step: int
+) -> list[EstimateBucket]:
+    """Return the buckets by one GROUP BY over the rows (PostgreSQL; SQLite for fine ``every``)."""
+    e = AccuracyEstimate
+    key, start_s = _bucket_key(session.get_bind().dialect.name, step)
     groups = _in_range(
         select(
-            bucket,
+            start_s.label("start_s"),
             func.count().label("n"),
             func.avg(e.tcp_error_m).label("mean"),
             func.max(e.tcp_error_m).label("max"),
@@ -295,7 +335,7 @@ def downsampled(
         robot_id,
         since,
         until,
-    ).group_by(bucket)
+    ).group_by(key)
     grouped = groups.subquery()
     # The last estimate's std: one index lookup per bucket, not a second pass over the rows.
     last_std = (
@@ -305,36 +345,91 @@ def downsampled(
         .limit(1)
         .scalar_subquery()
     )
-    query = select(grouped, last_std.label("std")).order_by(grouped.c.bucket)
-    return [
-        EstimateBucket(
-            start=(start := EPOCH + timedelta(seconds=int(row.bucket))),
-            end=start + every,
-            n=row.n,
-            tcp_error_mean_m=float(row.mean),
-            tcp_error_max_m=row.max,
-            tcp_error_std_m=row.std,
-            last_t=row.last_t,
-        )
-        for row in session.execute(query)
-    ]
+    query = select(grouped, last_std.label("std")).order_by(grouped.c.start_s)
+    return [_bucket(row, step) for row in session.execute(query)]
 
 
-def _bucket_seconds(session: Session, seconds: int) -> ColumnElement[Any]:
-    """Return the SQL for a row's bucket start in whole seconds after the epoch.
+def _bucket_key(dialect: str, step: int) -> tuple[ColumnElement[Any], ColumnElement[Any]]:
+    """Return the SQL of a row's bucket (to group by) and of its start [s after the epoch].
 
-    ``seconds`` is written into the SQL as a number (it is an int we checked):
-    as a bound parameter the GROUP BY would not be the SELECT's expression
-    for PostgreSQL.
+    ``step`` is written into the SQL as a number (an int we checked): as a
+    bound parameter, PostgreSQL would not see the GROUP BY in the SELECT.
     """
     e = AccuracyEstimate
-    step: ColumnElement[int] = literal_column(str(int(seconds)))
-    if session.get_bind().dialect.name == "sqlite":
-        # unixepoch() drops the fraction (the stored text is naive UTC); floor
-        # with a modulo that stays right for times before 1970.
+    if dialect == "sqlite":
+        # unixepoch() drops the fraction (the stored text is naive UTC); the
+        # floor by modulo stays right for times before 1970.
         epoch = func.unixepoch(e.t)
-        return epoch - (epoch % step + step) % step
-    # date_bin bins a timestamptz in C; the origin is the epoch, so bins align to it.
-    interval: ColumnElement[Any] = literal_column(f"INTERVAL '{int(seconds)} seconds'")
+        n: ColumnElement[int] = literal_column(str(int(step)))
+        key = epoch - (epoch % n + n) % n
+        return key, key
+    # date_bin bins a timestamptz in C (extract(epoch) per row would be numeric
+    # arithmetic); the origin is the epoch, so the bins align to it.
+    interval: ColumnElement[Any] = literal_column(f"INTERVAL '{int(step)} seconds'")
     origin: ColumnElement[Any] = literal_column("TIMESTAMPTZ '1970-01-01 00:00:00+00'")
-    return func.extract("epoch", func.date_bin(interval, e.t, origin))
+    key = func.date_bin(interval, e.t, origin)
+    return key, func.extract("epoch", key)
+
+
+# SQLite sorts all the rows for a GROUP BY (a year of one robot: ~0.3 s). Instead,
+# for each interval of the calendar between the first and last estimate, two
+# seeks into the covering index: the count, mean and max of its rows, and its
+# last row. The reals go through printf('%!.17g'), which gives them back exactly.
+_PROBES = text(
+    """
+WITH RECURSIVE calendar(s) AS (
+    SELECT :first_s UNION ALL SELECT s + :step FROM calendar WHERE s + :step <= :last_s
+), bounds(s, lo, hi) AS (
+    SELECT s, max(datetime(s, 'unixepoch'), :lo), min(datetime(s + :step, 'unixepoch'), :hi)
+    FROM calendar
+)
+SELECT s,
+    (SELECT printf('%d %!.17g %!.17g', count(*), avg(e.tcp_error_m), max(e.tcp_error_m))
+     FROM accuracy_estimates e
+     WHERE e.robot_id = :robot_id AND e.t >= lo AND e.t < hi) AS aggregates,
+    (SELECT printf('%!.17g %s', e.tcp_error_std_m, e.t)
+     FROM accuracy_estimates e
+     WHERE e.robot_id = :robot_id AND e.t >= lo AND e.t < hi
+     ORDER BY e.t DESC, e.id DESC LIMIT 1) AS last
+FROM bounds
+"""
+).bindparams(bindparam("lo", type_=UTCDateTime()), bindparam("hi", type_=UTCDateTime()))
+
+
+def _probed(
+    session: Session,
+    robot_id: int,
+    lo: datetime,
+    until: datetime | None,
+    first_s: int,
+    last: datetime,
+    step: int,
+) -> list[EstimateBucket]:
+    """Return the buckets by probing each interval of the calendar in the index (SQLite)."""
+    hi = until if until is not None else last + timedelta(microseconds=1)
+    parameters = {
+        "robot_id": robot_id,
+        "first_s": first_s,
+        "last_s": _floor(last, step),
+        "step": step,
+        "lo": lo,
+        "hi": hi,
+    }
+    buckets = []
+    for start_s, aggregates, last_row in session.execute(_PROBES, parameters):
+        if last_row is None:  # an interval without estimates
+            continue
+        n, mean, largest = aggregates.split()
+        std, last_t = last_row.split(" ", 1)
+        buckets.append(
+            EstimateBucket(
+                start=EPOCH + timedelta(seconds=start_s),
+                end=EPOCH + timedelta(seconds=start_s + step),
+                n=int(n),
+                tcp_error_mean_m=float(mean),
+                tcp_error_max_m=float(largest),
+                tcp_error_std_m=float(std),
+                last_t=datetime.fromisoformat(last_t).replace(tzinfo=UTC),
+            )
+        )
+    return buckets

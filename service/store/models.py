@@ -207,7 +207,17 @@ class AccuracyEstimate(Base):
     """The predicted TCP error of a robot at time ``t`` [m], and the filter state behind it."""
 
     __tablename__ = "accuracy_estimates"
-    __table_args__ = (Index("ix_accuracy_estimates_robot_id_t", "robot_id", "t"),)
+    # Covering: the history's reads (a range, a downsampled year) come from the
+    # index alone, without visiting the rows and their filter states (0004).
+    __table_args__ = (
+        Index(
+            "ix_accuracy_estimates_robot_id_t_errors",
+            "robot_id",
+            "t",
+            "tcp_error_m",
+            "tcp_error_std_m",
+        ),
+    )
 
     id: Mapped[int] = mapped_column(_BIG_ID, primary_key=True)
     robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="RESTRICT"))
