@@ -18,7 +18,8 @@ over ``--repeats`` runs (after one warm-up) of, each in a new session:
 - day: ``estimates`` over one day in the middle of the range; target < 20 ms;
 - downsampled: ``downsampled`` over the whole range, every 1 h; target < 200 ms.
 
-PASS/MISS is the median against the target; the p95 is shown beside it.
+PASS/MISS is the median against the target; the p95 is shown beside it. The
+machine's load average is printed with the figures: they are wall times.
 
     .venv/bin/python bench/store.py [--robots 10] [--days 365] [--repeats 30]
         [--backend sqlite|postgresql|both] [--postgres URL]
@@ -27,6 +28,7 @@ PASS/MISS is the median against the target; the p95 is shown beside it.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
 import time
@@ -188,7 +190,8 @@ def run(backend: str, url: str, args: argparse.Namespace) -> None:
         analyze(engine)
         robot_id = robot_ids[len(robot_ids) // 2]
         n_rows = args.robots * args.days * MINUTES_PER_DAY
-        print(f"\n{backend}: {n_rows:,} rows, insert {rate:,.0f} rows/s")
+        load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
+        print(f"\n{backend}: {n_rows:,} rows, insert {rate:,.0f} rows/s (load average {load})")
         print("  " + check_answers(engine, robot_id, args.days))
         print(f"  {'query':16s} {'median ms':>10s} {'p95 ms':>8s} {'target':>8s}")
         for name, query in queries(robot_id, args.days).items():

@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
 from service.store.models import AccuracyEstimate, Robot
+from service.store.records import UnknownRobot
 from service.store.types import UTCDateTime
 
 __all__ = [
@@ -43,6 +44,7 @@ __all__ = [
     "estimates",
     "latest_estimate",
     "parse_every",
+    "robot_id",
 ]
 
 CHUNK_ROWS = 5_000  # rows per INSERT statement: bounded memory for any length of input
@@ -207,6 +209,14 @@ def _check_aware(t: Any, source: str) -> None:
         raise HistoryError(source, f"naive time {t.isoformat()} refused: give it a time zone")
 
 
+def robot_id(session: Session, name: str) -> int:
+    """Return the id of the robot named ``name`` (the command line's NAME); UnknownRobot if none."""
+    found = session.scalar(select(Robot.id).where(Robot.name == name))
+    if found is None:
+        raise UnknownRobot(name)
+    return found
+
+
 def latest_estimate(session: Session, robot_id: int) -> EstimateRecord | None:
     """Return the newest estimate of robot ``robot_id`` with its filter state; None if none."""
     e = AccuracyEstimate
@@ -246,7 +256,18 @@ def estimates(
     query = _in_range(select(*columns), robot_id, since, until).order_by(e.t, e.id)
     if limit is not None:
         query = query.limit(limit)
-    return [EstimateRecord(**row._asdict()) for row in session.execute(query)]
+    # Plain tuples: building a dict of each Row would take most of a day's read time.
+    if with_state:
+        return [
+            EstimateRecord(
+                t=t, tcp_error_m=error, tcp_error_std_m=std, filter_state=state, state_version=v
+            )
+            for t, error, std, state, v in session.execute(query)
+        ]
+    return [
+        EstimateRecord(t=t, tcp_error_m=error, tcp_error_std_m=std)
+        for t, error, std in session.execute(query)
+    ]
 
 
 def _in_range(
@@ -357,9 +378,11 @@ def _bucket_key(dialect: str, step: int) -> tuple[ColumnElement[Any], ColumnElem
     """
     e = AccuracyEstimate
     if dialect == "sqlite":
-        # unixepoch() drops the fraction (the stored text is naive UTC); the
-        # floor by modulo stays right for times before 1970.
-        epoch = func.unixepoch(e.t)
+        # The stored text is naive UTC with microseconds; its first 19 characters
+        # are the whole second (unixepoch() of the full text rounds to the
+        # millisecond: 23:59:59.9999 would land in the next day). The floor by
+        # modulo stays right for times before 1970.
+        epoch = func.unixepoch(func.substr(e.t, 1, 19))
         n: ColumnElement[int] = literal_column(str(int(step)))
         key = epoch - (epoch % n + n) % n
         return key, key
@@ -416,6 +439,7 @@ def _probed(
         "hi": hi,
     }
     buckets = []
+    fromtimestamp = datetime.fromtimestamp  # a year of hours is 8,760 buckets: keep the loop lean
     for start_s, aggregates, last_row in session.execute(_PROBES, parameters):
         if last_row is None:  # an interval without estimates
             continue
@@ -423,13 +447,13 @@ def _probed(
         std, last_t = last_row.split(" ", 1)
         buckets.append(
             EstimateBucket(
-                start=EPOCH + timedelta(seconds=start_s),
-                end=EPOCH + timedelta(seconds=start_s + step),
+                start=fromtimestamp(start_s, UTC),
+                end=fromtimestamp(start_s + step, UTC),
                 n=int(n),
                 tcp_error_mean_m=float(mean),
                 tcp_error_max_m=float(largest),
                 tcp_error_std_m=float(std),
-                last_t=datetime.fromisoformat(last_t).replace(tzinfo=UTC),
+                last_t=datetime.fromisoformat(last_t + "+00:00"),
             )
         )
     return buckets
