@@ -5,7 +5,12 @@ An estimate is the drift filter's predicted TCP error of a robot at time
 of one-minute estimates is half a million rows per robot, so reads ask the
 database for what they show: the latest row by the ``(robot_id, t)`` index,
 a time range by the same index, and a downsampled history aggregated in SQL
-(one row per interval that has data), never the rows themselves.
+(one row per interval that has data), never the rows themselves. The index on
+``(robot_id, t, tcp_error_m, tcp_error_std_m)`` covers these reads (revision
+0004). PostgreSQL groups the rows by ``date_bin``; SQLite would sort them all
+for a GROUP BY, so there each interval of the calendar is looked up in the
+index instead (see ``_PROBES``), unless there are more than :data:`MAX_PROBES`
+intervals, when it groups too.
 
 Buckets are aligned to the Unix epoch (UTC) in whole multiples of ``every``:
 with ``every`` = 1 h a bucket starts on the hour, with 1 d at midnight UTC.
@@ -19,7 +24,8 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -97,9 +103,10 @@ class EstimateBucket:
     tcp_error_mean_m, tcp_error_max_m : float
         Mean and largest predicted TCP error over them [m].
     tcp_error_std_m : float
-        The standard deviation of the *last* estimate in the interval [m]:
-        the filter's uncertainty where the interval ends, not a spread of the
-        interval's errors (those are ``mean`` and ``max``).
+        The standard deviation of the *last* estimate in the interval [m]
+        (of several at that same last time, the largest): the filter's
+        uncertainty where the interval ends, not a spread of the interval's
+        errors (those are ``mean`` and ``max``).
     last_t : datetime
         Time of the last estimate in the interval (aware UTC).
     """
@@ -257,17 +264,16 @@ def estimates(
     if limit is not None:
         query = query.limit(limit)
     # Plain tuples: building a dict of each Row would take most of a day's read time.
+    with _postgres_reads(session):
+        rows = session.execute(query).all()
     if with_state:
         return [
             EstimateRecord(
                 t=t, tcp_error_m=error, tcp_error_std_m=std, filter_state=state, state_version=v
             )
-            for t, error, std, state, v in session.execute(query)
+            for t, error, std, state, v in rows
         ]
-    return [
-        EstimateRecord(t=t, tcp_error_m=error, tcp_error_std_m=std)
-        for t, error, std in session.execute(query)
-    ]
+    return [EstimateRecord(t=t, tcp_error_m=error, tcp_error_std_m=std) for t, error, std in rows]
 
 
 def _in_range(
@@ -314,29 +320,18 @@ def downsampled(
         last = session.scalar(
             _in_range(select(e.t), robot_id, since, until).order_by(e.t.desc()).limit(1)
         )
-        assert last is not None  # there is a first
+        if last is None:  # only if the rows went away between the two reads
+            return []
         first_s = _floor(first, step)
         if (_floor(last, step) - first_s) // step < MAX_PROBES:
-            return _probed(session, robot_id, since or first, until, first_s, last, step)
+            lo = since if since is not None else first
+            return _probed(session, robot_id, lo, until, first_s, last, step)
     return _grouped(session, robot_id, since, until, step)
 
 
 def _floor(t: datetime, step: int) -> int:
     """Return the start [s after the epoch] of the bucket of ``step`` seconds that holds ``t``."""
-    return int((t - EPOCH).total_seconds() // step) * step
-
-
-def _bucket(row: Any, step: int) -> EstimateBucket:
-    start = EPOCH + timedelta(seconds=int(row.start_s))
-    return EstimateBucket(
-        start=start,
-        end=start + timedelta(seconds=step),
-        n=int(row.n),
-        tcp_error_mean_m=float(row.mean),
-        tcp_error_max_m=float(row.max),
-        tcp_error_std_m=float(row.std),
-        last_t=row.last_t,
-    )
+    return (t - EPOCH) // timedelta(seconds=step) * step  # exact: timedelta // is integer
 
 
 def _grouped(
@@ -358,16 +353,54 @@ def _grouped(
         until,
     ).group_by(key)
     grouped = groups.subquery()
-    # The last estimate's std: one index lookup per bucket, not a second pass over the rows.
+    # The last estimate's std: one index-only lookup per bucket, not a second pass over the rows.
     last_std = (
-        select(e.tcp_error_std_m)
+        select(func.max(e.tcp_error_std_m))
         .where(e.robot_id == robot_id, e.t == grouped.c.last_t)
-        .order_by(e.id.desc())
-        .limit(1)
         .scalar_subquery()
     )
     query = select(grouped, last_std.label("std")).order_by(grouped.c.start_s)
-    return [_bucket(row, step) for row in session.execute(query)]
+    fromtimestamp = datetime.fromtimestamp  # a year of hours is 8,760 buckets: keep the loop lean
+    with _postgres_reads(session):
+        return [
+            EstimateBucket(
+                start=fromtimestamp(int(start_s), UTC),
+                end=fromtimestamp(int(start_s) + step, UTC),
+                n=n,
+                tcp_error_mean_m=float(mean),
+                tcp_error_max_m=largest,
+                tcp_error_std_m=std,
+                last_t=last_t,
+            )
+            for start_s, n, mean, largest, last_t, std in session.execute(query)
+        ]
+
+
+@contextmanager
+def _postgres_reads(session: Session) -> Iterator[None]:
+    """Run a large read on PostgreSQL with JIT off and times in UTC, then as they were.
+
+    JIT: the planner costs the per-bucket lookup as if there were a group per
+    few rows, so a year of one robot passes ``jit_above_cost``, and compiling
+    the plan (~0.2 s) would cost more than running it (~0.1 s). TimeZone: in
+    UTC psycopg hands back times in ``datetime.UTC``; in a named zone (the
+    server's ``Etc/UTC``) each one is a ZoneInfo time whose conversion to UTC
+    costs ~5 us, most of the time of a day's read. On SQLite: nothing.
+    """
+    if session.get_bind().dialect.name != "postgresql":
+        yield
+        return
+    was = session.execute(text("SELECT current_setting('jit'), current_setting('TimeZone')")).one()
+    session.execute(
+        text("SELECT set_config('jit', 'off', true), set_config('TimeZone', 'UTC', true)")
+    )
+    try:
+        yield
+    finally:
+        session.execute(
+            text("SELECT set_config('jit', :jit, true), set_config('TimeZone', :zone, true)"),
+            {"jit": was[0], "zone": was[1]},
+        )
 
 
 def _bucket_key(dialect: str, step: int) -> tuple[ColumnElement[Any], ColumnElement[Any]]:
@@ -413,7 +446,7 @@ SELECT s,
     (SELECT printf('%!.17g %s', e.tcp_error_std_m, e.t)
      FROM accuracy_estimates e
      WHERE e.robot_id = :robot_id AND e.t >= lo AND e.t < hi
-     ORDER BY e.t DESC, e.id DESC LIMIT 1) AS last
+     ORDER BY e.t DESC, e.tcp_error_std_m DESC LIMIT 1) AS last
 FROM bounds
 """
 ).bindparams(bindparam("lo", type_=UTCDateTime()), bindparam("hi", type_=UTCDateTime()))

@@ -144,7 +144,7 @@ def _expected(rows, every: timedelta, since=None, until=None) -> list[EstimateBu
     buckets = []
     for k in sorted(groups):
         members = groups[k]
-        last = max(range(len(members)), key=lambda i: (members[i][0], i))
+        last = max(range(len(members)), key=lambda i: (members[i][0], members[i][2]))
         start = history.EPOCH + k * every
         buckets.append(
             EstimateBucket(
