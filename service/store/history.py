@@ -50,7 +50,7 @@ __all__ = [
     "estimates",
     "latest_estimate",
     "parse_every",
-    "robot_id",
+    "robot_id_of",
 ]
 
 CHUNK_ROWS = 5_000  # rows per INSERT statement: bounded memory for any length of input
@@ -167,7 +167,7 @@ def add_estimates(
     """
     if isinstance(state_version, bool) or not isinstance(state_version, int) or state_version < 0:
         raise HistoryError("state_version", f"expected an int >= 0, got {state_version!r}")
-    if session.get(Robot, robot_id) is None:
+    if session.scalar(select(Robot.id).where(Robot.id == robot_id)) is None:
         raise HistoryError(f"robot id {robot_id!r}", "no robot with this id in the store")
     statement = insert(AccuracyEstimate)
     count = 0
@@ -216,7 +216,7 @@ def _check_aware(t: Any, source: str) -> None:
         raise HistoryError(source, f"naive time {t.isoformat()} refused: give it a time zone")
 
 
-def robot_id(session: Session, name: str) -> int:
+def robot_id_of(session: Session, name: str) -> int:
     """Return the id of the robot named ``name`` (the command line's NAME); UnknownRobot if none."""
     found = session.scalar(select(Robot.id).where(Robot.name == name))
     if found is None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import func, select, text
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
@@ -307,6 +307,21 @@ def test_parse_every_refuses_a_bad_value_and_names_it(text):
 
 def test_a_robot_is_found_by_its_name(migrated, robot):
     with Session(migrated) as session:
-        assert history.robot_id(session, "r1") == robot
+        assert history.robot_id_of(session, "r1") == robot
         with pytest.raises(UnknownRobot):
-            history.robot_id(session, "nobody")
+            history.robot_id_of(session, "nobody")
+
+
+def test_postgresql_settings_changed_for_the_reads_are_put_back(migrated, robot):
+    if migrated.dialect.name != "postgresql":
+        pytest.skip("only PostgreSQL reads change settings (JIT, TimeZone)")
+    _add(migrated, robot, _minutes(5))
+    with Session(migrated) as session:
+        session.execute(text("SET TimeZone = 'Europe/Berlin'"))
+        before = session.execute(text("SELECT current_setting('jit'), current_setting('TimeZone')"))
+        before_row = before.one()
+        got = estimates(session, robot, since=None, until=None)
+        downsampled(session, robot, since=None, until=None, every=timedelta(minutes=2))
+        after = session.execute(text("SELECT current_setting('jit'), current_setting('TimeZone')"))
+        assert after.one() == before_row == ("on", "Europe/Berlin")
+    assert all(r.t.tzinfo is UTC for r in got)
