@@ -5,7 +5,12 @@ An estimate is the drift filter's predicted TCP error of a robot at time
 of one-minute estimates is half a million rows per robot, so reads ask the
 database for what they show: the latest row by the ``(robot_id, t)`` index,
 a time range by the same index, and a downsampled history aggregated in SQL
-(one row per interval that has data), never the rows themselves.
+(one row per interval that has data), never the rows themselves. The index on
+``(robot_id, t, tcp_error_m, tcp_error_std_m)`` covers these reads (revision
+0004). PostgreSQL groups the rows by ``date_bin``; SQLite would sort them all
+for a GROUP BY, so there each interval of the calendar is looked up in the
+index instead (see ``_PROBES``), unless there are more than :data:`MAX_PROBES`
+intervals, when it groups too.
 
 Buckets are aligned to the Unix epoch (UTC) in whole multiples of ``every``:
 with ``every`` = 1 h a bucket starts on the hour, with 1 d at midnight UTC.
@@ -19,20 +24,24 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import ColumnElement, Select, func, insert, literal_column, select
+from sqlalchemy import ColumnElement, Select, bindparam, func, insert, literal_column, select, text
 from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
 from service.store.models import AccuracyEstimate, Robot
+from service.store.records import UnknownRobot
+from service.store.types import UTCDateTime
 
 __all__ = [
     "CHUNK_ROWS",
     "MAX_EVERY",
+    "MAX_PROBES",
     "EstimateBucket",
     "EstimateRecord",
     "HistoryError",
@@ -41,11 +50,13 @@ __all__ = [
     "estimates",
     "latest_estimate",
     "parse_every",
+    "robot_id_of",
 ]
 
 CHUNK_ROWS = 5_000  # rows per INSERT statement: bounded memory for any length of input
 MAX_EVERY = timedelta(days=366)  # one bucket a year at the coarsest
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
+MAX_PROBES = 200_000  # SQLite: calendar intervals probed at most, else one GROUP BY
 _UNITS = {"s": 1, "m": 60, "min": 60, "h": 3600, "d": 86400}
 _EVERY = re.compile(r"\s*(\d+)\s*(s|min|m|h|d)\s*")
 
@@ -92,9 +103,10 @@ class EstimateBucket:
     tcp_error_mean_m, tcp_error_max_m : float
         Mean and largest predicted TCP error over them [m].
     tcp_error_std_m : float
-        The standard deviation of the *last* estimate in the interval [m]:
-        the filter's uncertainty where the interval ends, not a spread of the
-        interval's errors (those are ``mean`` and ``max``).
+        The standard deviation of the *last* estimate in the interval [m]
+        (of several at that same last time, the largest): the filter's
+        uncertainty where the interval ends, not a spread of the interval's
+        errors (those are ``mean`` and ``max``).
     last_t : datetime
         Time of the last estimate in the interval (aware UTC).
     """
@@ -155,7 +167,7 @@ def add_estimates(
     """
     if isinstance(state_version, bool) or not isinstance(state_version, int) or state_version < 0:
         raise HistoryError("state_version", f"expected an int >= 0, got {state_version!r}")
-    if session.get(Robot, robot_id) is None:
+    if session.scalar(select(Robot.id).where(Robot.id == robot_id)) is None:
         raise HistoryError(f"robot id {robot_id!r}", "no robot with this id in the store")
     statement = insert(AccuracyEstimate)
     count = 0
@@ -204,6 +216,14 @@ def _check_aware(t: Any, source: str) -> None:
         raise HistoryError(source, f"naive time {t.isoformat()} refused: give it a time zone")
 
 
+def robot_id_of(session: Session, name: str) -> int:
+    """Return the id of the robot named ``name`` (the command line's NAME); UnknownRobot if none."""
+    found = session.scalar(select(Robot.id).where(Robot.name == name))
+    if found is None:
+        raise UnknownRobot(name)
+    return found
+
+
 def latest_estimate(session: Session, robot_id: int) -> EstimateRecord | None:
     """Return the newest estimate of robot ``robot_id`` with its filter state; None if none."""
     e = AccuracyEstimate
@@ -243,7 +263,17 @@ def estimates(
     query = _in_range(select(*columns), robot_id, since, until).order_by(e.t, e.id)
     if limit is not None:
         query = query.limit(limit)
-    return [EstimateRecord(**row._asdict()) for row in session.execute(query)]
+    # Plain tuples: building a dict of each Row would take most of a day's read time.
+    with _postgres_reads(session):
+        rows = session.execute(query).all()
+    if with_state:
+        return [
+            EstimateRecord(
+                t=t, tcp_error_m=error, tcp_error_std_m=std, filter_state=state, state_version=v
+            )
+            for t, error, std, state, v in rows
+        ]
+    return [EstimateRecord(t=t, tcp_error_m=error, tcp_error_std_m=std) for t, error, std in rows]
 
 
 def _in_range(
@@ -281,12 +311,38 @@ def downsampled(
     :func:`estimates` does, or for an ``every`` that :func:`parse_every`
     would refuse.
     """
-    seconds = int(_checked_every(every, "every").total_seconds())
+    step = int(_checked_every(every, "every").total_seconds())
     e = AccuracyEstimate
-    bucket = _bucket_seconds(session, seconds).label("bucket")
+    first = session.scalar(_in_range(select(e.t), robot_id, since, until).order_by(e.t).limit(1))
+    if first is None:
+        return []
+    if session.get_bind().dialect.name == "sqlite":
+        last = session.scalar(
+            _in_range(select(e.t), robot_id, since, until).order_by(e.t.desc()).limit(1)
+        )
+        if last is None:  # only if the rows went away between the two reads
+            return []
+        first_s = _floor(first, step)
+        if (_floor(last, step) - first_s) // step < MAX_PROBES:
+            lo = since if since is not None else first
+            return _probed(session, robot_id, lo, until, first_s, last, step)
+    return _grouped(session, robot_id, since, until, step)
+
+
+def _floor(t: datetime, step: int) -> int:
+    """Return the start [s after the epoch] of the bucket of ``step`` seconds that holds ``t``."""
+    return (t - EPOCH) // timedelta(seconds=step) * step  # exact: timedelta // is integer
+
+
+def _grouped(
+    session: Session, robot_id: int, since: datetime | None, until: datetime | None, step: int
+) -> list[EstimateBucket]:
+    """Return the buckets by one GROUP BY over the rows (PostgreSQL; SQLite for fine ``every``)."""
+    e = AccuracyEstimate
+    key, start_s = _bucket_key(session.get_bind().dialect.name, step)
     groups = _in_range(
         select(
-            bucket,
+            start_s.label("start_s"),
             func.count().label("n"),
             func.avg(e.tcp_error_m).label("mean"),
             func.max(e.tcp_error_m).label("max"),
@@ -295,46 +351,142 @@ def downsampled(
         robot_id,
         since,
         until,
-    ).group_by(bucket)
+    ).group_by(key)
     grouped = groups.subquery()
-    # The last estimate's std: one index lookup per bucket, not a second pass over the rows.
+    # The last estimate's std: one index-only lookup per bucket, not a second pass over the rows.
     last_std = (
-        select(e.tcp_error_std_m)
+        select(func.max(e.tcp_error_std_m))
         .where(e.robot_id == robot_id, e.t == grouped.c.last_t)
-        .order_by(e.id.desc())
-        .limit(1)
         .scalar_subquery()
     )
-    query = select(grouped, last_std.label("std")).order_by(grouped.c.bucket)
-    return [
-        EstimateBucket(
-            start=(start := EPOCH + timedelta(seconds=int(row.bucket))),
-            end=start + every,
-            n=row.n,
-            tcp_error_mean_m=float(row.mean),
-            tcp_error_max_m=row.max,
-            tcp_error_std_m=row.std,
-            last_t=row.last_t,
+    query = select(grouped, last_std.label("std")).order_by(grouped.c.start_s)
+    fromtimestamp = datetime.fromtimestamp  # a year of hours is 8,760 buckets: keep the loop lean
+    with _postgres_reads(session):
+        return [
+            EstimateBucket(
+                start=fromtimestamp(int(start_s), UTC),
+                end=fromtimestamp(int(start_s) + step, UTC),
+                n=n,
+                tcp_error_mean_m=float(mean),
+                tcp_error_max_m=largest,
+                tcp_error_std_m=std,
+                last_t=last_t,
+            )
+            for start_s, n, mean, largest, last_t, std in session.execute(query)
+        ]
+
+
+@contextmanager
+def _postgres_reads(session: Session) -> Iterator[None]:
+    """Run a large read on PostgreSQL with JIT off and times in UTC, then as they were.
+
+    JIT: the planner costs the per-bucket lookup as if there were a group per
+    few rows, so a year of one robot passes ``jit_above_cost``, and compiling
+    the plan (~0.2 s) would cost more than running it (~0.1 s). TimeZone: in
+    UTC psycopg hands back times in ``datetime.UTC``; in a named zone (the
+    server's ``Etc/UTC``) each one is a ZoneInfo time whose conversion to UTC
+    costs ~5 us, most of the time of a day's read. On SQLite: nothing.
+    """
+    if session.get_bind().dialect.name != "postgresql":
+        yield
+        return
+    was = session.execute(text("SELECT current_setting('jit'), current_setting('TimeZone')")).one()
+    session.execute(
+        text("SELECT set_config('jit', 'off', true), set_config('TimeZone', 'UTC', true)")
+    )
+    try:
+        yield
+    finally:
+        session.execute(
+            text("SELECT set_config('jit', :jit, true), set_config('TimeZone', :zone, true)"),
+            {"jit": was[0], "zone": was[1]},
         )
-        for row in session.execute(query)
-    ]
 
 
-def _bucket_seconds(session: Session, seconds: int) -> ColumnElement[Any]:
-    """Return the SQL for a row's bucket start in whole seconds after the epoch.
+def _bucket_key(dialect: str, step: int) -> tuple[ColumnElement[Any], ColumnElement[Any]]:
+    """Return the SQL of a row's bucket (to group by) and of its start [s after the epoch].
 
-    ``seconds`` is written into the SQL as a number (it is an int we checked):
-    as a bound parameter the GROUP BY would not be the SELECT's expression
-    for PostgreSQL.
+    ``step`` is written into the SQL as a number (an int we checked): as a
+    bound parameter, PostgreSQL would not see the GROUP BY in the SELECT.
     """
     e = AccuracyEstimate
-    step: ColumnElement[int] = literal_column(str(int(seconds)))
-    if session.get_bind().dialect.name == "sqlite":
-        # unixepoch() drops the fraction (the stored text is naive UTC); floor
-        # with a modulo that stays right for times before 1970.
-        epoch = func.unixepoch(e.t)
-        return epoch - (epoch % step + step) % step
-    # date_bin bins a timestamptz in C; the origin is the epoch, so bins align to it.
-    interval: ColumnElement[Any] = literal_column(f"INTERVAL '{int(seconds)} seconds'")
+    if dialect == "sqlite":
+        # The stored text is naive UTC with microseconds; its first 19 characters
+        # are the whole second (unixepoch() of the full text rounds to the
+        # millisecond: 23:59:59.9999 would land in the next day). The floor by
+        # modulo stays right for times before 1970.
+        epoch = func.unixepoch(func.substr(e.t, 1, 19))
+        n: ColumnElement[int] = literal_column(str(int(step)))
+        key = epoch - (epoch % n + n) % n
+        return key, key
+    # date_bin bins a timestamptz in C (extract(epoch) per row would be numeric
+    # arithmetic); the origin is the epoch, so the bins align to it.
+    interval: ColumnElement[Any] = literal_column(f"INTERVAL '{int(step)} seconds'")
     origin: ColumnElement[Any] = literal_column("TIMESTAMPTZ '1970-01-01 00:00:00+00'")
-    return func.extract("epoch", func.date_bin(interval, e.t, origin))
+    key = func.date_bin(interval, e.t, origin)
+    return key, func.extract("epoch", key)
+
+
+# SQLite sorts all the rows for a GROUP BY (a year of one robot: ~0.3 s). Instead,
+# for each interval of the calendar between the first and last estimate, two
+# seeks into the covering index: the count, mean and max of its rows, and its
+# last row. The reals go through printf('%!.17g'), which gives them back exactly.
+_PROBES = text(
+    """
+WITH RECURSIVE calendar(s) AS (
+    SELECT :first_s UNION ALL SELECT s + :step FROM calendar WHERE s + :step <= :last_s
+), bounds(s, lo, hi) AS (
+    SELECT s, max(datetime(s, 'unixepoch'), :lo), min(datetime(s + :step, 'unixepoch'), :hi)
+    FROM calendar
+)
+SELECT s,
+    (SELECT printf('%d %!.17g %!.17g', count(*), avg(e.tcp_error_m), max(e.tcp_error_m))
+     FROM accuracy_estimates e
+     WHERE e.robot_id = :robot_id AND e.t >= lo AND e.t < hi) AS aggregates,
+    (SELECT printf('%!.17g %s', e.tcp_error_std_m, e.t)
+     FROM accuracy_estimates e
+     WHERE e.robot_id = :robot_id AND e.t >= lo AND e.t < hi
+     ORDER BY e.t DESC, e.tcp_error_std_m DESC LIMIT 1) AS last
+FROM bounds
+"""
+).bindparams(bindparam("lo", type_=UTCDateTime()), bindparam("hi", type_=UTCDateTime()))
+
+
+def _probed(
+    session: Session,
+    robot_id: int,
+    lo: datetime,
+    until: datetime | None,
+    first_s: int,
+    last: datetime,
+    step: int,
+) -> list[EstimateBucket]:
+    """Return the buckets by probing each interval of the calendar in the index (SQLite)."""
+    hi = until if until is not None else last + timedelta(microseconds=1)
+    parameters = {
+        "robot_id": robot_id,
+        "first_s": first_s,
+        "last_s": _floor(last, step),
+        "step": step,
+        "lo": lo,
+        "hi": hi,
+    }
+    buckets = []
+    fromtimestamp = datetime.fromtimestamp  # a year of hours is 8,760 buckets: keep the loop lean
+    for start_s, aggregates, last_row in session.execute(_PROBES, parameters):
+        if last_row is None:  # an interval without estimates
+            continue
+        n, mean, largest = aggregates.split()
+        std, last_t = last_row.split(" ", 1)
+        buckets.append(
+            EstimateBucket(
+                start=fromtimestamp(start_s, UTC),
+                end=fromtimestamp(start_s + step, UTC),
+                n=int(n),
+                tcp_error_mean_m=float(mean),
+                tcp_error_max_m=float(largest),
+                tcp_error_std_m=float(std),
+                last_t=datetime.fromisoformat(last_t + "+00:00"),
+            )
+        )
+    return buckets
