@@ -78,7 +78,7 @@ class Console:
         except BrokenPipeError:
             _discard_stdout()
 
-    def json(self, doc: dict[str, object]) -> None:
+    def json(self, doc: dict[str, object] | list[dict[str, object]]) -> None:
         """Print ``doc`` as one line of strict JSON (no NaN or Infinity)."""
         self.result(json.dumps(doc, allow_nan=False))
 

@@ -338,21 +338,14 @@ def _runs(store: commands.Store, args: argparse.Namespace, console: Console) -> 
 
 def _versions(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
     listing = versions.robot_versions(store, args.name)
-    if args.json:
-        console.json(
-            {
-                "robot": args.name,
-                "versions": [versions.version_json(v) for v in listing.versions],
-                "events": [versions.event_json(e) for e in listing.events],
-            }
-        )
+    if args.json:  # a list of versions, each with its events
+        console.json(versions.versions_json(listing))
         return 0
-    if args.csv:
-        fmt.show_table(
-            console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
-        )
-        return 0
-    console.result(fmt.versions_text(listing.versions) + "\n" + fmt.events_text(listing.events))
+    fmt.show_table(
+        console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
+    )
+    if not args.csv:
+        console.result(fmt.events_text(listing.events))
     return 0
 
 

@@ -46,7 +46,8 @@ from calibration.sampler import ContactPoses, poses_from_joints
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 from calibration.solver import solve
-from service.drivers.connect import connect, load_stored_setup
+from service.drivers.connect import UrFactory, connect, load_stored_setup
+from service.drivers.ur import UrRobot
 from service.gates import GateReport, evaluate_gates, held_out_mask
 from service.robot_config import RobotConfig
 from service.run_records import (
@@ -156,6 +157,9 @@ class Operations:
     arm_hook : callable, optional
         Called with the arm once it is connected, before it moves: the tests
         inject faults into the emulated arm there (a plate gone, a spike).
+    ur_factory : callable
+        Connects a ``--driver ur`` robot at its address (default: ur-rtde's
+        interfaces, :class:`service.drivers.ur.UrRobot`).
     """
 
     def __init__(
@@ -166,11 +170,13 @@ class Operations:
         lease_s: float = 30.0,
         phase_hook: PhaseHook | None = None,
         arm_hook: Callable[[RobotArm], None] | None = None,
+        ur_factory: UrFactory = UrRobot,
     ) -> None:
         self.engine, self.clock, self.lease_s = engine, clock, lease_s
         self.sessions = sessionmaker(engine, expire_on_commit=False)
         self._hook = phase_hook or (lambda _phase: None)
         self._arm_hook = arm_hook
+        self._ur_factory = ur_factory
 
     def recover(self) -> list[int]:
         """Mark runs that a dead process left ``running`` as ``aborted``; return their ids."""
@@ -454,7 +460,9 @@ class Operations:
             )
             self._hook(f"probing: contact {writer.count}")
 
-        with connect(self.sessions, robot_id, setup, clock=self.clock) as arm:
+        with connect(
+            self.sessions, robot_id, setup, clock=self.clock, ur_factory=self._ur_factory
+        ) as arm:
             if self._arm_hook is not None:
                 self._arm_hook(arm)
             return probe_contacts(arm, setup, poses, offsets=offsets, progress=store)

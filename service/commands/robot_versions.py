@@ -64,6 +64,16 @@ class VersionsListing:
     events: list[EventRecord]
 
 
+def versions_json(listing: VersionsListing) -> list[dict[str, object]]:
+    """Return ``robot versions --json``: a list of versions, each with its own events."""
+    out = []
+    for version in listing.versions:
+        doc = version_json(version)
+        doc["events"] = [event_json(e) for e in listing.events if e.version == version.version]
+        out.append(doc)
+    return out
+
+
 def robot_versions(store: Store, name: str) -> VersionsListing:
     """Return every version of the robot and every event, oldest first."""
     with store.sessions() as session:

@@ -31,11 +31,23 @@ def load_stored_setup(robot: Robot) -> CellSetup:
     )
 
 
+UrFactory = Callable[[str], UrRobot]
+
+
 @contextmanager
 def connect(
-    sessions: sessionmaker[Session], robot_id: int, setup: CellSetup, *, clock: Clock
+    sessions: sessionmaker[Session],
+    robot_id: int,
+    setup: CellSetup,
+    *,
+    clock: Clock,
+    ur_factory: UrFactory = UrRobot,
 ) -> Iterator[RobotArm]:
-    """Yield the arm of stored robot ``robot_id``, released when the block ends."""
+    """Yield the arm of stored robot ``robot_id``, released when the block ends.
+
+    ``ur_factory(address)`` connects a UR robot (the tests connect one to the
+    emulated controller over loopback: no arm is here).
+    """
     with sessions() as session:
         robot = session.get_one(Robot, robot_id)
         driver, address = robot.driver, robot.address
@@ -43,7 +55,7 @@ def connect(
         with open_arm(sessions, robot_id, setup, clock=clock) as emulator:
             yield emulator
         return
-    arm = UrRobot(str(address))
+    arm = ur_factory(str(address))
     try:
         yield arm
     finally:

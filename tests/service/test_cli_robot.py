@@ -149,14 +149,18 @@ def check_version_contract(version: dict[str, Any]) -> None:
 
 
 def versions_of(cli: Cli) -> dict[str, Any]:
-    """Return ``robot versions arm --json``, every version checked against the contract."""
-    doc = cli("versions", "arm", "--json").json()
-    assert set(doc) == {"robot", "versions", "events"}
-    for version in doc["versions"]:
+    """Return ``robot versions arm --json`` (a list), every version checked against the contract.
+
+    As ``{"versions": the list, "events": every version's events, oldest first}``.
+    """
+    listed = cli("versions", "arm", "--json").json()
+    assert isinstance(listed, list)
+    for version in listed:
         check_version_contract(version)
-    assert [v["version"] for v in doc["versions"]] == list(range(len(doc["versions"])))
-    assert sum(v["active"] for v in doc["versions"]) == 1
-    return doc
+    assert [v["version"] for v in listed] == list(range(len(listed)))
+    assert sum(v["active"] for v in listed) == 1
+    events = sorted((e for v in listed for e in v["events"]), key=lambda e: e["at"])
+    return {"versions": listed, "events": events}
 
 
 def active_of(cli: Cli) -> dict[str, Any]:

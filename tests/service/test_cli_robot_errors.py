@@ -159,8 +159,8 @@ def test_activating_an_unknown_version_is_refused(cli: Cli) -> None:
 
 def test_a_rollback_needs_an_earlier_active_version(cli: Cli) -> None:
     refused(cli("rollback", "arm", "--reason", "x"), "robot 'arm'", "no earlier active version")
-    events = cli("versions", "arm", "--json").json()["events"]
-    assert [e["kind"] for e in events] == ["create", "activate"]  # nothing written
+    (version_0,) = cli("versions", "arm", "--json").json()
+    assert [e["kind"] for e in version_0["events"]] == ["create", "activate"]  # nothing written
 
 
 def test_a_second_forced_calibration_is_refused_naming_the_planned_run(cli: Cli) -> None:
