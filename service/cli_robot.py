@@ -341,11 +341,12 @@ def _versions(store: commands.Store, args: argparse.Namespace, console: Console)
     if args.json:  # a list of versions, each with its events
         console.json(versions.versions_json(listing))
         return 0
-    fmt.show_table(
-        console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
-    )
-    if not args.csv:
-        console.result(fmt.events_text(listing.events))
+    if args.csv:
+        fmt.show_table(
+            console, args, {}, [fmt.version_row(v) for v in listing.versions], fmt.VERSION_COLUMNS
+        )
+        return 0
+    console.result(fmt.versions_text(listing.versions) + "\n" + fmt.events_text(listing.events))
     return 0
 
 

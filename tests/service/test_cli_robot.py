@@ -467,7 +467,8 @@ def test_json_outputs_are_strict_json(calibrated: Cli) -> None:
     _insert_estimates(calibrated.url)
     for argv in READS:
         doc = calibrated(*argv, "--json").json()  # one line, no NaN or Infinity
-        assert isinstance(doc, dict), argv
+        # one object; versions: a list of objects (the contract)
+        assert isinstance(doc, list if argv[0] == "versions" else dict), argv
     shown = calibrated("show", "arm", "--json").json()
     assert shown["last_run"]["kind"] == "calibration" and shown["last_run"]["state"] == "planned"
     version_0 = versions_of(calibrated)["versions"][0]
