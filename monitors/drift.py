@@ -1,0 +1,482 @@
+"""The drift filter: a Kalman filter of a robot's offset error relative to its active version.
+
+State ``x`` (12,): the offset error ``e = true offsets - active offsets`` [rad]
+(6) and its rate ``r`` [rad/s] (6). The process model follows the emulator's
+(and a real arm's) three drift sources (sim/drift.py, ARCHITECTURE.md "Known
+facts about drift"):
+
+- thermal warm-up towards a plateau, ``plateau (1 - exp(-t / tau))``: its rate
+  obeys ``dr/dt = -r / tau`` exactly, so the rate is a first-order
+  Gauss-Markov state with the thermal time constant ``tau`` (an hour for a UR
+  arm's gearboxes). Its size is set by the rate prior (``rate_std``, plateau /
+  tau with a 1 mrad plateau: 1 mm at 1 m) at start and at a power cycle, and
+  decays with the warm-up; its own intensity ``rate_intensity`` is 0 by
+  default, since a warm-up is a transient, not a stationary wander (a
+  stationary one would claim a new warm-up every hour for ever);
+- the slow random walk of the offsets, intensity ``q_e`` [rad^2/s] on ``e``
+  (the emulator's ``walk_std^2``), learned per robot (monitors.noise_learning);
+- knocks: not modelled as noise; a check whose normalised innovation squared
+  fails the chi-square test at ``knock_level`` is flagged, the offset
+  covariance widened by ``knock_std^2`` and the check applied again.
+
+Irregular time steps: ``F`` and ``Q`` are the exact discretisation of the
+continuous model over the elapsed time (Van Loan), so one 10 h step and ten
+1 h steps give the same covariance.
+
+Measurements: a contact's residual ``y = n . tcp(q_read + active) - h`` [m]
+under the active version is ``-row . e + noise`` to first order (``row`` its
+offset row of :meth:`calibration.problem.Problem.evaluate`, the noise variance
+:meth:`calibration.noise.NoiseModel.variances`). Offsets the setup cannot
+identify have zero variance and no process noise: never moved, reported as
+not monitored.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+
+import numpy as np
+from filterpy.kalman import predict as kalman_predict
+from filterpy.kalman import update as kalman_update
+from scipy.linalg import expm
+from scipy.stats import chi2
+
+from calibration.errors import InputError
+from calibration.noise import NoiseModel
+from calibration.problem import N_OFFSETS, Planes, Problem
+from calibration.samples import ContactSamples
+from calibration.setup import CellSetup
+from monitors import noise_learning
+from monitors.noise_learning import CheckTerms
+
+N_STATE = 2 * N_OFFSETS
+SOURCE = "drift filter"
+# Default walk: a small arm drifted under 0.2 mm in 24 h (ARCHITECTURE.md);
+# 0.2 mm at ~1 m of reach is 2e-4 rad, as a walk over a day 2e-4 / sqrt(86400 s).
+DEFAULT_WALK_STD = 2e-4 / math.sqrt(86400.0)  # 6.8e-7 rad/sqrt(s)
+# Thermal: ~1 mm plateau (1 mrad at 1 m) reached with an hour's time constant.
+THERMAL_TIME_CONSTANT = 3600.0  # [s]
+DEFAULT_RATE_STD = 1e-3 / THERMAL_TIME_CONSTANT  # 2.8e-7 rad/s
+# Offsets of a version without a covariance: a few mrad (the nominal model's error).
+DEFAULT_OFFSET_STD = 5e-3  # [rad]
+# A knock widens the offsets by 10 mrad (beyond the 5 mrad knock of the tests
+# and any encoder slip short of a crash, which the jump gate catches).
+KNOCK_STD = 0.01  # [rad]
+EVENTS = {"collision": "calibration", "joint_replaced": "calibration"}
+EVENTS |= {"protective_stop": "check", "power_cycle": "check"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class DriftModel:
+    """The filter's fixed parameters (SI); the walk intensity starts at ``walk_std^2``."""
+
+    walk_std: float = DEFAULT_WALK_STD  # [rad/sqrt(s)], default of the learned walk
+    rate_time_constant: float = THERMAL_TIME_CONSTANT  # [s]
+    rate_std: float = DEFAULT_RATE_STD  # [rad/s], prior std of the warm-up rate
+    rate_intensity: float = 0.0  # [rad^2/s^3]
+    offset_std: float = DEFAULT_OFFSET_STD  # [rad], prior of a version without covariance
+    knock_level: float = 0.999  # chi-square level of the knock test
+    knock_std: float = KNOCK_STD  # [rad], added to the offsets on a knock or a collision
+    window: int = 200  # checks kept for learning the walk
+    learn: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("walk_std", "rate_time_constant", "rate_std", "offset_std", "knock_std"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError(SOURCE, f"{name} must be a positive number, got {value!r}")
+        if not (math.isfinite(self.rate_intensity) and self.rate_intensity >= 0):
+            raise InputError(SOURCE, f"rate_intensity must be >= 0, got {self.rate_intensity!r}")
+        if not 0.5 < self.knock_level < 1:
+            raise InputError(SOURCE, f"knock_level must be in (0.5, 1), got {self.knock_level}")
+        if self.window < 1:
+            raise InputError(SOURCE, f"window must be at least 1, got {self.window}")
+
+
+@dataclass(frozen=True, eq=False)
+class Measurement:
+    """Contacts as filter measurements.
+
+    ``residuals`` (m,) [m], ``rows`` (m, 6) [m/rad], ``variances`` (m,) [m^2].
+    """
+
+    residuals: np.ndarray
+    rows: np.ndarray
+    variances: np.ndarray
+
+
+def check_measurement(
+    setup: CellSetup,
+    samples: ContactSamples,
+    offsets: np.ndarray,
+    noise: NoiseModel,
+    planes: Planes | None = None,
+) -> Measurement:
+    """Return contacts' residuals under the active offsets, their offset rows and variances.
+
+    Parameters
+    ----------
+    offsets : ndarray, shape (6,)
+        The active version's offsets [rad].
+    planes : Planes, optional
+        The active version's planes; the setup's by default.
+    """
+    offsets = np.asarray(offsets, dtype=float)
+    if offsets.shape != (N_OFFSETS,) or not np.all(np.isfinite(offsets)):
+        raise InputError(SOURCE, f"offsets must be 6 finite values, got shape {offsets.shape}")
+    if len(samples) == 0:
+        raise InputError(SOURCE, "a check needs at least one contact, got none")
+    problem = Problem.build(setup, samples)
+    residuals, jac, _ = problem.evaluate(offsets, planes or Planes.from_setup(setup))
+    rows = jac[:, :N_OFFSETS]
+    return Measurement(residuals, rows, noise.variances(rows))
+
+
+@dataclass(frozen=True, kw_only=True)
+class UpdateResult:
+    """What one measurement or event did to the filter.
+
+    ``nis``: normalised innovation squared, ``dof`` its degrees of freedom,
+    ``limit`` the chi-square quantile it was tested against (``None`` for an
+    event). ``request``: ``"calibration"``, ``"check"`` or ``None``.
+    """
+
+    kind: str
+    nis: float | None = None
+    dof: int = 0
+    limit: float | None = None
+    knock_suspected: bool = False
+    request: str | None = None
+
+
+def _aware(t: datetime, what: str = "t") -> float:
+    """Return ``t`` as POSIX seconds, refusing a naive datetime."""
+    if not isinstance(t, datetime) or t.tzinfo is None or t.utcoffset() is None:
+        raise InputError(SOURCE, f"{what} must be an aware UTC datetime, got {t!r}")
+    return t.timestamp()
+
+
+def transition(model: DriftModel, dt: float, walk_intensity: float, monitored: np.ndarray):
+    """Return ``F`` (12, 12), ``Q`` (12, 12) and the walk's share of ``Q`` per unit intensity.
+
+    Exact discretisation (Van Loan) of ``de = r dt + dW_e``, ``dr = -r/tau dt + dW_r``
+    per monitored joint; unmonitored joints keep ``F = I`` and no noise.
+    """
+    tau = model.rate_time_constant
+    a = np.array([[0.0, 1.0], [0.0, -1.0 / tau]])
+
+    def discrete(qe: float, qr: float) -> tuple[np.ndarray, np.ndarray]:
+        block = np.zeros((4, 4))
+        block[:2, :2] = -a * dt
+        block[:2, 2:] = np.diag([qe, qr]) * dt
+        block[2:, 2:] = a.T * dt
+        big = expm(block)
+        f2 = big[2:, 2:].T
+        return f2, f2 @ big[:2, 2:]
+
+    f2, q2 = discrete(walk_intensity, model.rate_intensity)
+    _, unit = discrete(1.0, 0.0)
+    f = np.eye(N_STATE)
+    q = np.zeros((N_STATE, N_STATE))
+    walk = np.zeros((N_STATE, N_STATE))
+    for j in np.flatnonzero(monitored):
+        idx = np.ix_([j, j + N_OFFSETS], [j, j + N_OFFSETS])
+        f[idx], q[idx], walk[idx] = f2, 0.5 * (q2 + q2.T), 0.5 * (unit + unit.T)
+    return f, q, walk
+
+
+@dataclass
+class _Learning:
+    """The learned walk: ``scale`` times the default intensity, and its window of checks."""
+
+    scale: float = 1.0
+    window: list[CheckTerms] = field(default_factory=list)
+
+
+class DriftFilter:
+    """The drift filter of one robot (see the module docstring).
+
+    Parameters
+    ----------
+    identifiable : ndarray, shape (6,), bool
+        Offsets the robot's setup can identify: the monitored ones.
+    t : datetime
+        Time of the state (aware UTC), normally the active version's activation.
+    model : DriftModel, optional
+    version_id : int, optional
+        The active version the error is relative to.
+    covariance : ndarray, shape (6, 6), optional
+        The active version's offset covariance [rad^2]; NaN or None on a
+        monitored joint means ``model.offset_std``.
+
+    Attributes
+    ----------
+    x_ : ndarray, shape (12,)
+        Offset error [rad] then its rate [rad/s].
+    P_ : ndarray, shape (12, 12)
+    t_ : float
+        POSIX time of the state [s].
+    walk_intensity_ : float
+        Learned random-walk intensity [rad^2/s].
+    """
+
+    def __init__(
+        self,
+        identifiable: np.ndarray,
+        t: datetime,
+        *,
+        model: DriftModel | None = None,
+        version_id: int | None = None,
+        covariance: np.ndarray | None = None,
+    ) -> None:
+        mask = np.asarray(identifiable)
+        if mask.shape != (N_OFFSETS,) or mask.dtype != bool:
+            raise InputError(SOURCE, f"identifiable must be 6 booleans, got {mask!r}")
+        self.monitored = mask.copy()
+        self.model = model or DriftModel()
+        self.t_ = _aware(t)
+        self.version_id = version_id
+        self._learning = _Learning()
+        self.x_ = np.zeros(N_STATE)
+        self.P_ = np.zeros((N_STATE, N_STATE))
+        rates = np.flatnonzero(self.monitored) + N_OFFSETS
+        self.P_[rates, rates] = self.model.rate_std**2
+        self._set_offsets(covariance)
+
+    # -- what the state says ----------------------------------------------
+    @property
+    def walk_intensity_(self) -> float:
+        """The learned random-walk intensity [rad^2/s] (``walk_std^2`` before learning)."""
+        return self._learning.scale * self.model.walk_std**2
+
+    @property
+    def time(self) -> datetime:
+        """The time of the state (aware UTC)."""
+        return datetime.fromtimestamp(self.t_, UTC)
+
+    @property
+    def walk_std_(self) -> float:
+        """The learned random-walk intensity as a std [rad/sqrt(s)]."""
+        return math.sqrt(self.walk_intensity_)
+
+    def predicted(self, t: datetime) -> tuple[np.ndarray, np.ndarray]:
+        """Return the state mean (12,) and covariance (12, 12) at ``t`` (no update)."""
+        return self._predicted(self._at(t))[:2]
+
+    def offset_error(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return the current offset error mean (6,) [rad] and covariance (6, 6) [rad^2]."""
+        return self.x_[:N_OFFSETS].copy(), self.P_[:N_OFFSETS, :N_OFFSETS].copy()
+
+    # -- what changes it ----------------------------------------------------
+    def restart(self, t: datetime, version_id: int | None, covariance: np.ndarray | None) -> None:
+        """Start again from a newly activated version: error 0 with its covariance.
+
+        The rates keep their estimate and variance (the arm is as warm as it
+        was); their correlation with the old error is dropped.
+        """
+        self._advance(self._at(t))
+        self.version_id = version_id
+        self.x_[:N_OFFSETS] = 0.0
+        self.P_[:N_OFFSETS, :] = 0.0
+        self.P_[:, :N_OFFSETS] = 0.0
+        self._set_offsets(covariance)
+
+    def update_contacts(self, t: datetime, measurement: Measurement) -> UpdateResult:
+        """Return the outcome of a check's (or a calibration's) contacts at ``t``.
+
+        All contacts form one update. Their normalised innovation squared is
+        tested against chi-square(m) at ``model.knock_level``; a failed test
+        flags a knock, widens the offsets by ``model.knock_std`` and applies
+        the contacts again, and requests a calibration. An accepted check joins
+        the window the walk is learned from.
+        """
+        y, rows, var = _checked_measurement(measurement)
+        at = self._at(t)
+        x, p, walk_share = self._predicted(at)
+        h = np.zeros((len(y), N_STATE))
+        h[:, :N_OFFSETS] = -rows * self.monitored  # y = -row . e (+ the unmonitored, unknown)
+        r = np.diag(var)
+        innovation = y - h @ x
+        s = h @ p @ h.T + r
+        nis = float(innovation @ np.linalg.solve(s, innovation))
+        limit = float(chi2.ppf(self.model.knock_level, len(y)))
+        knock = nis > limit
+        if knock:
+            p = p + self._widening()
+        elif self.model.learn:
+            rest = s - self._learning.scale * h @ walk_share @ h.T
+            self._learn(noise_learning.check_terms(rest, h @ walk_share @ h.T, innovation))
+        self.x_, self.P_ = kalman_update(x, p, y, r, h)
+        self.P_ = 0.5 * (self.P_ + self.P_.T)
+        self.t_ = at
+        return UpdateResult(
+            kind="contacts",
+            nis=nis,
+            dof=len(y),
+            limit=limit,
+            knock_suspected=bool(knock),
+            request="calibration" if knock else None,
+        )
+
+    def event(self, t: datetime, kind: str) -> UpdateResult:
+        """Return the request an event of the cell controller makes, widening where it must.
+
+        ``kind``: ``collision`` or ``joint_replaced`` (the offsets may have
+        jumped: widened by ``model.knock_std``, a calibration is requested),
+        ``protective_stop`` (a check), ``power_cycle`` (a check; the arm cools,
+        so the warm-up rate's prior variance is restored).
+        """
+        if kind not in EVENTS:
+            raise InputError(SOURCE, f"unknown event {kind!r}; expected one of {sorted(EVENTS)}")
+        self._advance(self._at(t))
+        if EVENTS[kind] == "calibration":
+            self.P_ = self.P_ + self._widening()
+        if kind == "power_cycle":
+            rates = np.flatnonzero(self.monitored) + N_OFFSETS
+            self.P_[rates, rates] = np.maximum(self.P_[rates, rates], self.model.rate_std**2)
+        return UpdateResult(kind=kind, request=EVENTS[kind])
+
+    def observe(
+        self, t: datetime, value: float, gradient: np.ndarray, predicted: float, variance: float
+    ) -> UpdateResult:
+        """Return the outcome of a scalar observation ``value ~ predicted + gradient . de``.
+
+        The generic linearised measurement behind the cell controller's
+        observed TCP error (:func:`monitors.accuracy.observe_position_error`).
+        A failed chi-square(1) test at ``model.knock_level`` widens the
+        offsets and requests a calibration, as a knock.
+        """
+        at = self._at(t)
+        x, p, _ = self._predicted(at)
+        h = np.zeros((1, N_STATE))
+        h[0, :N_OFFSETS] = np.asarray(gradient, dtype=float) * self.monitored
+        s = float(h @ p @ h.T) + variance
+        nis = (value - predicted) ** 2 / s
+        limit = float(chi2.ppf(self.model.knock_level, 1))
+        knock = nis > limit
+        if knock:
+            p = p + self._widening()
+        z = np.array([value - predicted + float(h @ x)])
+        self.x_, self.P_ = kalman_update(x, p, z, np.array([[variance]]), h)
+        self.P_ = 0.5 * (self.P_ + self.P_.T)
+        self.t_ = at
+        return UpdateResult(
+            kind="observation",
+            nis=float(nis),
+            dof=1,
+            limit=limit,
+            knock_suspected=bool(knock),
+            request="calibration" if knock else None,
+        )
+
+    # -- persistence ----------------------------------------------------------
+    def state_dict(self) -> dict[str, object]:
+        """Return the whole filter as a JSON-ready dict (``format`` checked on load)."""
+        return {
+            "format": FORMAT,
+            "t": self.t_,
+            "version_id": self.version_id,
+            "monitored": self.monitored.tolist(),
+            "x": self.x_.tolist(),
+            "P": self.P_.tolist(),
+            "model": {k: getattr(self.model, k) for k in _MODEL_KEYS},
+            "walk_scale": self._learning.scale,
+            "window": [terms.to_json() for terms in self._learning.window],
+        }
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, object]) -> DriftFilter:
+        """Return the filter :meth:`state_dict` saved; refuses another format."""
+        return _from_state(cls, state)
+
+    # -- inside -------------------------------------------------------------
+    def _at(self, t: datetime) -> float:
+        """Return ``t`` in POSIX seconds, refusing a time before the state's."""
+        at = _aware(t)
+        if at < self.t_:
+            raise InputError(SOURCE, f"time {t.isoformat()} is before the filter's state")
+        return at
+
+    def _predicted(self, at: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return mean, covariance and the walk's per-unit-scale share of Q at POSIX ``at``."""
+        dt = at - self.t_
+        f, q, walk = transition(self.model, dt, self.walk_intensity_, self.monitored)
+        x, p = kalman_predict(self.x_, self.P_, f, q)
+        return x, 0.5 * (p + p.T), walk * self.model.walk_std**2
+
+    def _advance(self, at: float) -> None:
+        """Move the state to POSIX time ``at`` without a measurement."""
+        self.x_, self.P_, _ = self._predicted(at)
+        self.t_ = at
+
+    def _widening(self) -> np.ndarray:
+        """Return the covariance a knock adds: ``knock_std^2`` on each monitored offset."""
+        add = np.zeros((N_STATE, N_STATE))
+        idx = np.flatnonzero(self.monitored)
+        add[idx, idx] = self.model.knock_std**2
+        return add
+
+    def _set_offsets(self, covariance: np.ndarray | None) -> None:
+        """Set the monitored offsets' covariance from a version's (NaN -> the prior)."""
+        idx = np.flatnonzero(self.monitored)
+        prior = np.eye(N_OFFSETS) * self.model.offset_std**2
+        if covariance is not None:
+            cov = np.asarray(covariance, dtype=float)
+            if cov.shape != (N_OFFSETS, N_OFFSETS):
+                raise InputError(SOURCE, f"covariance must be (6, 6), got {cov.shape}")
+            if np.all(np.isfinite(cov[np.ix_(idx, idx)])):
+                prior = cov
+        self.P_[np.ix_(idx, idx)] = prior[np.ix_(idx, idx)]
+
+    def _learn(self, terms: CheckTerms) -> None:
+        """Add a check's terms to the window and learn the walk again."""
+        window = [*self._learning.window, terms][-self.model.window :]
+        scale = noise_learning.learned_scale(window, self._learning.scale)
+        self._learning = _Learning(scale, window)
+
+
+FORMAT = 1
+_MODEL_KEYS = tuple(DriftModel.__dataclass_fields__)
+
+
+def _checked_measurement(m: Measurement) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the measurement's arrays after checking their shapes and values."""
+    y = np.asarray(m.residuals, dtype=float)
+    rows = np.asarray(m.rows, dtype=float)
+    var = np.asarray(m.variances, dtype=float)
+    n = len(y)
+    if n == 0 or y.shape != (n,) or rows.shape != (n, N_OFFSETS) or var.shape != (n,):
+        raise InputError(
+            SOURCE,
+            f"a measurement needs residuals (m,), rows (m, 6), variances (m,) with m >= 1, "
+            f"got {y.shape}, {rows.shape}, {var.shape}",
+        )
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(rows)) and np.all(var > 0)):
+        raise InputError(SOURCE, "residuals and rows must be finite and variances positive")
+    return y, rows, var
+
+
+def _from_state(cls: type[DriftFilter], state: dict[str, object]) -> DriftFilter:
+    """Return the filter of a :meth:`DriftFilter.state_dict`."""
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        found = state.get("format") if isinstance(state, dict) else state
+        raise InputError(SOURCE, f"filter state format {found!r} is not {FORMAT}")
+    try:
+        model = DriftModel(**state["model"])  # type: ignore[arg-type]
+        t = float(state["t"])  # type: ignore[arg-type]
+        filt = cls.__new__(cls)
+        filt.monitored = np.asarray(state["monitored"], dtype=bool)
+        filt.model = model
+        filt.t_ = t
+        filt.version_id = state["version_id"]  # type: ignore[assignment]
+        filt.x_ = np.asarray(state["x"], dtype=float)
+        filt.P_ = np.asarray(state["P"], dtype=float)
+        window = [CheckTerms.from_json(v) for v in state["window"]]  # type: ignore[attr-defined]
+        filt._learning = _Learning(float(state["walk_scale"]), window)  # type: ignore[arg-type]
+    except (KeyError, TypeError, ValueError) as error:
+        raise InputError(SOURCE, f"filter state is incomplete or malformed: {error}") from error
+    if filt.x_.shape != (N_STATE,) or filt.P_.shape != (N_STATE, N_STATE):
+        raise InputError(SOURCE, f"filter state has x {filt.x_.shape} and P {filt.P_.shape}")
+    return filt
