@@ -193,6 +193,7 @@ class _Learning:
 
     scale: float = 1.0
     window: list[CheckTerms] = field(default_factory=list)
+    pending: CheckTerms | None = None  # a flagged check, kept until the next one says why
 
 
 class DriftFilter:
@@ -303,11 +304,14 @@ class DriftFilter:
         nis = float(innovation @ np.linalg.solve(s, innovation))
         limit = float(chi2.ppf(self.model.knock_level, len(y)))
         knock = nis > limit
+        if self.model.learn:
+            walk = h @ walk_share @ h.T
+            terms = noise_learning.check_terms(
+                rest=s - self._learning.scale * walk, walk=walk, innovation=innovation
+            )
+            self._learn(terms, knock)
         if knock:
             p = p + self._widening()
-        elif self.model.learn:
-            rest = s - self._learning.scale * h @ walk_share @ h.T
-            self._learn(noise_learning.check_terms(rest, h @ walk_share @ h.T, innovation))
         self.x_, self.P_ = kalman_update(x, p, y, r, h)
         self.P_ = 0.5 * (self.P_ + self.P_.T)
         self.t_ = at
@@ -384,6 +388,7 @@ class DriftFilter:
             "model": {k: getattr(self.model, k) for k in _MODEL_KEYS},
             "walk_scale": self._learning.scale,
             "window": [terms.to_json() for terms in self._learning.window],
+            "pending": None if self._learning.pending is None else self._learning.pending.to_json(),
         }
 
     @classmethod
@@ -430,10 +435,20 @@ class DriftFilter:
                 prior = cov
         self.P_[np.ix_(idx, idx)] = prior[np.ix_(idx, idx)]
 
-    def _learn(self, terms: CheckTerms) -> None:
-        """Add a check's terms to the window and learn the walk again."""
-        window = [*self._learning.window, terms][-self.model.window :]
-        scale = noise_learning.learned_scale(window, self._learning.scale)
+    def _learn(self, terms: CheckTerms, knock: bool) -> None:
+        """Add a check's terms to the window and learn the walk again.
+
+        A flagged check is held back: a knock is not walk. When the next check
+        is flagged too, the walk is faster than learned (a knock's widening
+        would have made the next check consistent), and both join the window.
+        """
+        learning = self._learning
+        if knock and learning.pending is None:
+            self._learning = _Learning(learning.scale, learning.window, terms)
+            return
+        new = [terms] if learning.pending is None or not knock else [learning.pending, terms]
+        window = [*learning.window, *new][-self.model.window :]
+        scale = noise_learning.learned_scale(window, learning.scale)
         self._learning = _Learning(scale, window)
 
 
@@ -474,7 +489,8 @@ def _from_state(cls: type[DriftFilter], state: dict[str, object]) -> DriftFilter
         filt.x_ = np.asarray(state["x"], dtype=float)
         filt.P_ = np.asarray(state["P"], dtype=float)
         window = [CheckTerms.from_json(v) for v in state["window"]]  # type: ignore[attr-defined]
-        filt._learning = _Learning(float(state["walk_scale"]), window)  # type: ignore[arg-type]
+        pending = None if state["pending"] is None else CheckTerms.from_json(state["pending"])  # type: ignore[arg-type]
+        filt._learning = _Learning(float(state["walk_scale"]), window, pending)  # type: ignore[arg-type]
     except (KeyError, TypeError, ValueError) as error:
         raise InputError(SOURCE, f"filter state is incomplete or malformed: {error}") from error
     if filt.x_.shape != (N_STATE,) or filt.P_.shape != (N_STATE, N_STATE):
