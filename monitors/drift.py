@@ -20,8 +20,8 @@ facts about drift"):
   covariance widened by ``knock_std^2`` and the check applied again.
 
 Irregular time steps: ``F`` and ``Q`` are the exact discretisation of the
-continuous model over the elapsed time (Van Loan), so one 10 h step and ten
-1 h steps give the same covariance.
+continuous model over the elapsed time (closed form), so one 10 h step and
+ten 1 h steps give the same covariance.
 
 Measurements: a contact's residual ``y = n . tcp(q_read + active) - h`` [m]
 under the active version is ``-row . e + noise`` to first order (``row`` its
@@ -40,7 +40,6 @@ from datetime import UTC, datetime
 import numpy as np
 from filterpy.kalman import predict as kalman_predict
 from filterpy.kalman import update as kalman_update
-from scipy.linalg import expm
 from scipy.stats import chi2
 
 from calibration.errors import InputError
@@ -161,29 +160,36 @@ def _aware(t: datetime, what: str = "t") -> float:
 def transition(model: DriftModel, dt: float, walk_intensity: float, monitored: np.ndarray):
     """Return ``F`` (12, 12), ``Q`` (12, 12) and the walk's share of ``Q`` per unit intensity.
 
-    Exact discretisation (Van Loan) of ``de = r dt + dW_e``, ``dr = -r/tau dt + dW_r``
-    per monitored joint; unmonitored joints keep ``F = I`` and no noise.
+    The exact discretisation over ``dt`` [s] of ``de = r dt + dW_e``,
+    ``dr = -r / tau dt + dW_r`` per monitored joint (the integrated
+    Ornstein-Uhlenbeck closed form, stable for any ``dt``); unmonitored joints
+    keep ``F = I`` and no noise.
     """
     tau = model.rate_time_constant
-    a = np.array([[0.0, 1.0], [0.0, -1.0 / tau]])
-
-    def discrete(qe: float, qr: float) -> tuple[np.ndarray, np.ndarray]:
-        block = np.zeros((4, 4))
-        block[:2, :2] = -a * dt
-        block[:2, 2:] = np.diag([qe, qr]) * dt
-        block[2:, 2:] = a.T * dt
-        big = expm(block)
-        f2 = big[2:, 2:].T
-        return f2, f2 @ big[:2, 2:]
-
-    f2, q2 = discrete(walk_intensity, model.rate_intensity)
-    _, unit = discrete(1.0, 0.0)
+    x = dt / tau
+    decay = math.exp(-x)
+    one_minus = -math.expm1(-x)  # 1 - exp(-x), exact for small x
+    if x < 1e-3:  # the closed form below cancels to x^3 / 3: use its series
+        integrated = x**3 / 3.0 - x**4 / 4.0 + 7.0 * x**5 / 60.0
+    else:
+        integrated = x - 2.0 * one_minus + 0.5 * one_minus * (1.0 + decay)
+    qr = model.rate_intensity
+    f2 = np.array([[1.0, tau * one_minus], [0.0, decay]])
+    q_rate = qr * np.array(
+        [
+            [tau**3 * integrated, 0.5 * tau**2 * one_minus**2],
+            [0.5 * tau**2 * one_minus**2, 0.5 * tau * one_minus * (1.0 + decay)],
+        ]
+    )
     f = np.eye(N_STATE)
     q = np.zeros((N_STATE, N_STATE))
     walk = np.zeros((N_STATE, N_STATE))
     for j in np.flatnonzero(monitored):
         idx = np.ix_([j, j + N_OFFSETS], [j, j + N_OFFSETS])
-        f[idx], q[idx], walk[idx] = f2, 0.5 * (q2 + q2.T), 0.5 * (unit + unit.T)
+        f[idx] = f2
+        q[idx] = q_rate
+        q[j, j] += walk_intensity * dt
+        walk[j, j] = dt
     return f, q, walk
 
 
@@ -356,13 +362,13 @@ class DriftFilter:
         x, p, _ = self._predicted(at)
         h = np.zeros((1, N_STATE))
         h[0, :N_OFFSETS] = np.asarray(gradient, dtype=float) * self.monitored
-        s = float(h @ p @ h.T) + variance
+        s = float((h @ p @ h.T)[0, 0]) + variance
         nis = (value - predicted) ** 2 / s
         limit = float(chi2.ppf(self.model.knock_level, 1))
         knock = nis > limit
         if knock:
             p = p + self._widening()
-        z = np.array([value - predicted + float(h @ x)])
+        z = np.array([value - predicted + float((h @ x)[0])])
         self.x_, self.P_ = kalman_update(x, p, z, np.array([[variance]]), h)
         self.P_ = 0.5 * (self.P_ + self.P_.T)
         self.t_ = at

@@ -27,16 +27,23 @@ ALL = np.ones(6, dtype=bool)
 VERSION_COV = np.eye(6) * (1e-4) ** 2
 
 
-def test_one_long_step_equals_many_short_ones():
-    """Irregular checks: ten 1 h steps give the mean and covariance of one 10 h step."""
+@pytest.mark.parametrize("short", [3600.0, 1.0])
+def test_one_long_step_equals_many_short_ones(short):
+    """Irregular checks: ten short steps give the mean and covariance of one ten times longer.
+
+    The 1 s steps use the small-step series of the rate's noise, the 10 s step
+    the closed form: both agree.
+    """
     model = DriftModel(rate_intensity=1e-18)
-    f10, q10, _ = transition(model, 36000.0, 4e-12, ALL)
-    f1, q1, _ = transition(model, 3600.0, 4e-12, ALL)
+    f10, q10, _ = transition(model, 10 * short, 4e-12, ALL)
+    f1, q1, _ = transition(model, short, 4e-12, ALL)
     f, q = np.eye(12), np.zeros((12, 12))
     for _ in range(10):
         f, q = f1 @ f, f1 @ q @ f1.T + q1
     np.testing.assert_allclose(f, f10, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(q, q10, rtol=1e-8, atol=1e-30)
+    rate_part = q10 - np.diag([4e-12 * 10 * short] * 6 + [0.0] * 6)
+    assert rate_part[0, 0] > 0  # the rate's own noise is in it, not lost to rounding
 
 
 def test_the_rate_state_follows_the_emulators_warm_up():
