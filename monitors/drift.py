@@ -79,9 +79,13 @@ class DriftModel:
     knock_level: float = 0.999  # chi-square level of the knock test
     knock_std: float = KNOCK_STD  # [rad], added to the offsets on a knock or a collision
     window: int = 200  # checks kept for learning the walk
+    learn_after: int = 3  # checks in the window before the walk is learned (one says little)
+    walk_doubt: float = 10.0  # how far the default walk may be off, before learning
     learn: bool = True
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.walk_doubt) and self.walk_doubt >= 1):
+            raise InputError(SOURCE, f"walk_doubt must be >= 1, got {self.walk_doubt!r}")
         for name in ("walk_std", "rate_time_constant", "rate_std", "offset_std", "knock_std"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -90,8 +94,10 @@ class DriftModel:
             raise InputError(SOURCE, f"rate_intensity must be >= 0, got {self.rate_intensity!r}")
         if not 0.5 < self.knock_level < 1:
             raise InputError(SOURCE, f"knock_level must be in (0.5, 1), got {self.knock_level}")
-        if self.window < 1:
-            raise InputError(SOURCE, f"window must be at least 1, got {self.window}")
+        if not 1 <= self.learn_after <= self.window:
+            raise InputError(
+                SOURCE, f"need 1 <= learn_after <= window, got {self.learn_after}, {self.window}"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -307,11 +313,13 @@ class DriftFilter:
         r = np.diag(var)
         innovation = y - h @ x
         s = h @ p @ h.T + r
-        nis = float(innovation @ np.linalg.solve(s, innovation))
+        walk = h @ walk_share @ h.T
+        # The knock test allows for the walk being larger than learned so far.
+        plausible = s + (self._walk_doubt() - 1.0) * self._learning.scale * walk
+        nis = float(innovation @ np.linalg.solve(plausible, innovation))
         limit = float(chi2.ppf(self.model.knock_level, len(y)))
         knock = nis > limit
         if self.model.learn:
-            walk = h @ walk_share @ h.T
             terms = noise_learning.check_terms(
                 rest=s - self._learning.scale * walk, walk=walk, innovation=innovation
             )
@@ -422,6 +430,16 @@ class DriftFilter:
         self.x_, self.P_, _ = self._predicted(at)
         self.t_ = at
 
+    def _walk_doubt(self) -> float:
+        """Return the factor the walk may still exceed its learned intensity by.
+
+        ``walk_doubt`` (10) before any check, its ``1 / sqrt(1 + n)`` power after
+        n checks in the window (3.2 after 3, 1.4 after a day of 48): the
+        spread of an intensity learned from n checks shrinks as ``1 / sqrt(n)``.
+        """
+        n = len(self._learning.window) if self.model.learn else 0
+        return float(self.model.walk_doubt ** (1.0 / math.sqrt(1.0 + n)))
+
     def _widening(self) -> np.ndarray:
         """Return the covariance a knock adds: ``knock_std^2`` on each monitored offset."""
         add = np.zeros((N_STATE, N_STATE))
@@ -454,7 +472,9 @@ class DriftFilter:
             return
         new = [terms] if learning.pending is None or not knock else [learning.pending, terms]
         window = [*learning.window, *new][-self.model.window :]
-        scale = noise_learning.learned_scale(window, learning.scale)
+        scale = learning.scale
+        if len(window) >= self.model.learn_after:
+            scale = noise_learning.learned_scale(window, learning.scale)
         self._learning = _Learning(scale, window)
 
 
