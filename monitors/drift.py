@@ -48,9 +48,8 @@ from calibration.problem import N_OFFSETS, Planes, Problem
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 from monitors import noise_learning
-from monitors.noise_learning import CheckTerms
+from monitors.noise_learning import N_STATE, CheckTerms, transition
 
-N_STATE = 2 * N_OFFSETS
 SOURCE = "drift filter"
 # Default walk: a small arm drifted under 0.2 mm in 24 h (ARCHITECTURE.md);
 # 0.2 mm at ~1 m of reach is 2e-4 rad, as a walk over a day 2e-4 / sqrt(86400 s).
@@ -161,42 +160,6 @@ def _aware(t: datetime, what: str = "t") -> float:
     if not isinstance(t, datetime) or t.tzinfo is None or t.utcoffset() is None:
         raise InputError(SOURCE, f"{what} must be an aware UTC datetime, got {t!r}")
     return t.timestamp()
-
-
-def transition(model: DriftModel, dt: float, walk_intensity: float, monitored: np.ndarray):
-    """Return ``F`` (12, 12), ``Q`` (12, 12) and the walk's share of ``Q`` per unit intensity.
-
-    The exact discretisation over ``dt`` [s] of ``de = r dt + dW_e``,
-    ``dr = -r / tau dt + dW_r`` per monitored joint (the integrated
-    Ornstein-Uhlenbeck closed form, stable for any ``dt``); unmonitored joints
-    keep ``F = I`` and no noise.
-    """
-    tau = model.rate_time_constant
-    x = dt / tau
-    decay = math.exp(-x)
-    one_minus = -math.expm1(-x)  # 1 - exp(-x), exact for small x
-    if x < 1e-3:  # the closed form below cancels to x^3 / 3: use its series
-        integrated = x**3 / 3.0 - x**4 / 4.0 + 7.0 * x**5 / 60.0
-    else:
-        integrated = x - 2.0 * one_minus + 0.5 * one_minus * (1.0 + decay)
-    qr = model.rate_intensity
-    f2 = np.array([[1.0, tau * one_minus], [0.0, decay]])
-    q_rate = qr * np.array(
-        [
-            [tau**3 * integrated, 0.5 * tau**2 * one_minus**2],
-            [0.5 * tau**2 * one_minus**2, 0.5 * tau * one_minus * (1.0 + decay)],
-        ]
-    )
-    f = np.eye(N_STATE)
-    q = np.zeros((N_STATE, N_STATE))
-    walk = np.zeros((N_STATE, N_STATE))
-    for j in np.flatnonzero(monitored):
-        idx = np.ix_([j, j + N_OFFSETS], [j, j + N_OFFSETS])
-        f[idx] = f2
-        q[idx] = q_rate
-        q[j, j] += walk_intensity * dt
-        walk[j, j] = dt
-    return f, q, walk
 
 
 @dataclass
@@ -421,7 +384,10 @@ class DriftFilter:
     def _predicted(self, at: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return mean, covariance and the walk's per-unit-scale share of Q at POSIX ``at``."""
         dt = at - self.t_
-        f, q, walk = transition(self.model, dt, self.walk_intensity_, self.monitored)
+        m = self.model
+        f, q, walk = transition(
+            dt, m.rate_time_constant, m.rate_intensity, self.walk_intensity_, self.monitored
+        )
         x, p = kalman_predict(self.x_, self.P_, f, q)
         return x, 0.5 * (p + p.T), walk * self.model.walk_std**2
 

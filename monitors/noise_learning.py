@@ -1,4 +1,9 @@
-"""Learning a robot's random-walk intensity from its own innovations (maximum likelihood).
+"""The drift filter's process noise: its discretisation, and its intensity learned by ML.
+
+:func:`transition` gives the state transition and process noise over an
+elapsed time (see monitors.drift for the model).
+
+The random-walk intensity is learned from the robot's own innovations.
 
 The innovation of a check (its contacts' residuals minus the filter's
 prediction) has the covariance ``S(s) = A + s B``: ``A`` everything the filter
@@ -23,11 +28,15 @@ into later checks' ``A`` and settles (tests/monitors/test_noise_learning.py).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from calibration.problem import N_OFFSETS
+
+N_STATE = 2 * N_OFFSETS  # offset errors, then their rates
 SCALE_BOUNDS = (0.01, 100.0)  # the learned intensity stays within default/100 .. default*100
 _EIGEN_FLOOR = 1e-12  # relative: eigenvalues below carry no information on s
 
@@ -95,3 +104,50 @@ def learned_scale(window: list[CheckTerms], current: float) -> float:
         options={"xatol": 1e-3},
     )
     return float(np.exp(best.x))
+
+
+def transition(
+    dt: float, tau: float, rate_intensity: float, walk_intensity: float, monitored: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``F`` (12, 12), ``Q`` (12, 12) and the walk's share of ``Q`` per unit intensity.
+
+    The exact discretisation over ``dt`` [s] of ``de = r dt + dW_e``,
+    ``dr = -r / tau dt + dW_r`` per monitored joint (the integrated
+    Ornstein-Uhlenbeck closed form, stable for any ``dt``); unmonitored joints
+    keep ``F = I`` and no noise.
+
+    Parameters
+    ----------
+    dt : float
+        Elapsed time [s].
+    tau : float
+        Time constant of the warm-up rate [s].
+    rate_intensity, walk_intensity : float
+        Of the rate [rad^2/s^3] and of the offsets' walk [rad^2/s].
+    monitored : ndarray, shape (6,), bool
+    """
+    x = dt / tau
+    decay = math.exp(-x)
+    one_minus = -math.expm1(-x)  # 1 - exp(-x), exact for small x
+    if x < 1e-3:  # the closed form below cancels to x^3 / 3: use its series
+        integrated = x**3 / 3.0 - x**4 / 4.0 + 7.0 * x**5 / 60.0
+    else:
+        integrated = x - 2.0 * one_minus + 0.5 * one_minus * (1.0 + decay)
+    qr = rate_intensity
+    f2 = np.array([[1.0, tau * one_minus], [0.0, decay]])
+    q_rate = qr * np.array(
+        [
+            [tau**3 * integrated, 0.5 * tau**2 * one_minus**2],
+            [0.5 * tau**2 * one_minus**2, 0.5 * tau * one_minus * (1.0 + decay)],
+        ]
+    )
+    f = np.eye(N_STATE)
+    q = np.zeros((N_STATE, N_STATE))
+    walk = np.zeros((N_STATE, N_STATE))
+    for j in np.flatnonzero(monitored):
+        idx = np.ix_([j, j + N_OFFSETS], [j, j + N_OFFSETS])
+        f[idx] = f2
+        q[idx] = q_rate
+        q[j, j] += walk_intensity * dt
+        walk[j, j] = dt
+    return f, q, walk

@@ -19,8 +19,8 @@ from monitors.drift import (
     DriftModel,
     Measurement,
     check_measurement,
-    transition,
 )
+from monitors.noise_learning import transition
 from sim.drift import DriftConfig, Knock, offsets_at
 
 ALL = np.ones(6, dtype=bool)
@@ -34,9 +34,8 @@ def test_one_long_step_equals_many_short_ones(short):
     The 1 s steps use the small-step series of the rate's noise, the 10 s step
     the closed form: both agree.
     """
-    model = DriftModel(rate_intensity=1e-18)
-    f10, q10, _ = transition(model, 10 * short, 4e-12, ALL)
-    f1, q1, _ = transition(model, short, 4e-12, ALL)
+    f10, q10, _ = transition(10 * short, 3600.0, 1e-18, 4e-12, ALL)
+    f1, q1, _ = transition(short, 3600.0, 1e-18, 4e-12, ALL)
     f, q = np.eye(12), np.zeros((12, 12))
     for _ in range(10):
         f, q = f1 @ f, f1 @ q @ f1.T + q1
