@@ -202,3 +202,48 @@ def observe_position_error(
     # spread of sqrt(Q) (the chi-square part) is added to the observation's.
     spread = max(predicted.std_m**2 - float(gradient @ cov @ gradient), 0.0)
     return filt.observe(t, error_m, gradient, rms, std_m**2 + spread)
+
+
+def exceedance_at(
+    filt: DriftFilter, t: datetime, metric: np.ndarray, threshold_m: float, *, seed: int = 0
+) -> float:
+    """Return the probability that the RMS TCP error exceeds ``threshold_m`` at time ``t``."""
+    x, p = filt.predicted(t)
+    return exceedance_probability(
+        x[:N_OFFSETS], p[:N_OFFSETS, :N_OFFSETS], metric, threshold_m, seed=seed
+    )
+
+
+def summary(
+    filt: DriftFilter, metric: np.ndarray, threshold_m: float, risk: float, horizon: timedelta
+) -> dict[str, object]:
+    """Return the robot's accuracy as a JSON-ready dict (SI; None where not monitored).
+
+    Keys: ``t`` (ISO UTC), ``version_id``, ``tcp_error_m``, ``tcp_error_std_m``,
+    ``offsets`` (per joint: ``monitored``, ``error_rad``, ``std_rad``),
+    ``walk_std_rad_per_sqrt_s`` (learned), ``threshold_m``, ``risk``,
+    ``probability_now``, ``crossing`` (ISO UTC or None within ``horizon``).
+    """
+    mean, cov = filt.offset_error()
+    error = tcp_error(mean, cov, metric)
+    crossing = predicted_crossing(filt, metric, threshold_m, risk, horizon)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return {
+        "t": filt.time.isoformat(),
+        "version_id": filt.version_id,
+        "tcp_error_m": error.rms_m,
+        "tcp_error_std_m": error.std_m,
+        "offsets": [
+            {
+                "monitored": bool(on),
+                "error_rad": float(m) if on else None,
+                "std_rad": float(s) if on else None,
+            }
+            for on, m, s in zip(filt.monitored, mean, std, strict=True)
+        ],
+        "walk_std_rad_per_sqrt_s": filt.walk_std_,
+        "threshold_m": threshold_m,
+        "risk": risk,
+        "probability_now": crossing.probability_now,
+        "crossing": None if crossing.time is None else crossing.time.isoformat(),
+    }

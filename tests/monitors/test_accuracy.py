@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from datetime import timedelta
 
 import numpy as np
@@ -14,9 +15,11 @@ from calibration.errors import InputError
 from calibration.kinematics import tcp_positions
 from monitors.accuracy import (
     current_error,
+    exceedance_at,
     exceedance_probability,
     observe_position_error,
     predicted_crossing,
+    summary,
     tcp_error,
     working_volume_metric,
 )
@@ -130,3 +133,16 @@ def test_bad_thresholds_and_risks_are_refused(metric):
         predicted_crossing(filt, metric, 1e-3, 0.05, timedelta(0))
     with pytest.raises(InputError, match="configurations"):
         working_volume_metric(None, np.zeros((0, 6)))  # type: ignore[arg-type]
+
+
+def test_the_summary_reports_unmonitored_joints_as_such(metric):
+    mask = np.array([True, True, True, True, True, False])
+    filt = DriftFilter(mask, T0, covariance=np.eye(6) * 1e-10, version_id=4)
+    out = summary(filt, metric, 5e-4, 0.05, timedelta(days=30))
+    json.dumps(out, allow_nan=False)
+    assert out["offsets"][5] == {"monitored": False, "error_rad": None, "std_rad": None}
+    assert out["offsets"][0]["monitored"] and out["offsets"][0]["std_rad"] == pytest.approx(1e-5)
+    crossing = predicted_crossing(filt, metric, 5e-4, 0.05, timedelta(days=30)).time
+    assert crossing is not None and out["crossing"] == crossing.isoformat()
+    assert exceedance_at(filt, crossing, metric, 5e-4) > 0.05
+    assert out["version_id"] == 4 and out["tcp_error_m"] == current_error(filt, metric).rms_m
