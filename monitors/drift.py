@@ -16,8 +16,11 @@ facts about drift"):
 - the slow random walk of the offsets, intensity ``q_e`` [rad^2/s] on ``e``
   (the emulator's ``walk_std^2``), learned per robot (monitors.noise_learning);
 - knocks: not modelled as noise; a check whose normalised innovation squared
-  fails the chi-square test at ``knock_level`` is flagged, the offset
-  covariance widened by ``knock_std^2`` and the check applied again.
+  fails the chi-square test at ``knock_level`` (99.9 %) is flagged, the
+  offset covariance widened by ``knock_std^2`` and the check applied again.
+  The test allows the walk to be ``walk_doubt^(1/sqrt(1+n))`` times the one
+  learned from n checks, so a robot that drifts faster than the default is
+  not taken for a knock while its walk is still being learned.
 
 Irregular time steps: ``F`` and ``Q`` are the exact discretisation of the
 continuous model over the elapsed time (closed form), so one 10 h step and
@@ -266,7 +269,10 @@ class DriftFilter:
         tested against chi-square(m) at ``model.knock_level``; a failed test
         flags a knock, widens the offsets by ``model.knock_std`` and applies
         the contacts again, and requests a calibration. An accepted check joins
-        the window the walk is learned from.
+        the window the walk is learned from (a flagged one only when the next
+        is flagged too). Calibration contacts, under the version that was
+        active while they were made, go through here as well; the new
+        version's activation is then :meth:`restart`.
         """
         y, rows, var = _checked_measurement(measurement)
         at = self._at(t)
