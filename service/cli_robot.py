@@ -127,6 +127,14 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
             formatter_class=Formatter,
         )
 
+    _robot_commands(add)
+    _run_commands(add)
+    _record_commands(add)
+    _version_commands(add)
+
+
+def _robot_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """``add``, ``list``, ``show``: the robots themselves."""
     new = add(
         "add",
         "store a robot: its setup, driver and settings; version 0 active",
@@ -157,6 +165,10 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
     )
     add("list", "list the robots with their active versions", _parent())
     add("show", "show a robot: settings, active version, last run, lock", _name(), _parent())
+
+
+def _run_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """``check``, ``calibrate``, ``force``: runs on a robot."""
     check = add(
         "check",
         "touch the robot's check poses now and store the contacts",
@@ -194,6 +206,10 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
         _who(),
         _reason(True),
     )
+
+
+def _record_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """``history``, ``runs``: what the store recorded of a robot."""
     history = add(
         "history", "the robot's accuracy estimates over time", _name(), _parent(output="table")
     )
@@ -208,6 +224,10 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
     )
     runs = add("runs", "the robot's runs, newest first", _name(), _parent(output="table"))
     runs.add_argument("--limit", type=count(100000), default=None, help="at most this many runs")
+
+
+def _version_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """``versions``, ``activate``, ``rollback``, ``export``, ``knock``."""
     add(
         "versions", "the robot's offset versions and their events", _name(), _parent(output="table")
     )

@@ -101,10 +101,6 @@ class Cli:
         return Ran(code, out, err)
 
 
-def _sqlite_url(path: Path) -> str:
-    return f"sqlite:///{path}"
-
-
 @pytest.fixture(autouse=True)
 def _no_store_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("ZEROCAL_DATABASE_URL", raising=False)
@@ -114,7 +110,7 @@ def _no_store_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
 def calibrated_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Return a SQLite store with sim robot ``arm`` calibrated once (version 1 active)."""
     path = tmp_path_factory.mktemp("calibrated") / "store.db"
-    common = ["--who", "tester", "--database-url", _sqlite_url(path)]
+    common = ["--who", "tester", "--database-url", f"sqlite:///{path}"]
     add = ["robot", "add", "arm", "--setup", str(CELL), "--driver", "sim"]
     assert run([*add, "--true-offsets", TRUTH_ARG, *common]) == 0
     assert run(["robot", "calibrate", "arm", "--reason", "first", *common]) == 0
@@ -128,7 +124,7 @@ def calibrated(
     """Return the CLI on this test's own copy of the calibrated store."""
     path = tmp_path / "store.db"
     shutil.copyfile(calibrated_template, path)
-    return Cli(_sqlite_url(path), capsys)
+    return Cli(f"sqlite:///{path}", capsys)
 
 
 def check_version_contract(version: dict[str, Any]) -> None:
@@ -487,7 +483,7 @@ def script(*argv: str, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
 
 
 def test_the_script_takes_the_store_from_the_environment(tmp_path: Path) -> None:
-    env = {**os.environ, "ZEROCAL_DATABASE_URL": _sqlite_url(tmp_path / "env.db")}
+    env = {**os.environ, "ZEROCAL_DATABASE_URL": f"sqlite:///{tmp_path / 'env.db'}"}
     added = script(
         "add", "cell7", "--setup", str(CELL), "--driver", "ur", "--host", "10.9.8.7", env=env
     )
