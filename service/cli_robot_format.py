@@ -15,6 +15,7 @@ from service.cli_console import Console
 from service.commands.robot import RobotDetail
 from service.commands.robot_versions import version_json
 from service.emulated_arm import ArmState
+from service.monitoring import MonitorUpdate
 from service.operations import CalibrationOutcome, CheckOutcome
 from service.store.models import VersionState
 from service.store.records import EventRecord, RobotRecord, VersionRecord
@@ -157,8 +158,21 @@ def detail_text(detail: RobotDetail) -> str:
     return "\n".join(lines)
 
 
+def accuracy_text(update: MonitorUpdate | None) -> str:
+    """Return the drift monitor's estimate after a run as a line ("" without a monitor)."""
+    if update is None:
+        return ""
+    line = (
+        f"\n  estimated TCP error {update.tcp_error_m * 1e3:.4f} mm "
+        f"+- {update.tcp_error_std_m * 1e3:.4f} mm over the working volume"
+    )
+    if update.update.knock_suspected:
+        line += f"; a knock is suspected (NIS {update.update.nis:.3g}): calibration requested"
+    return line
+
+
 def check_text(outcome: CheckOutcome) -> str:
-    """Return what a check measured."""
+    """Return what a check measured, and the monitor's estimate after it."""
     if not len(outcome.residuals_m):
         return f"run {outcome.run}: no check contact recorded ({outcome.failed_poses} poses failed)"
     return (
@@ -166,7 +180,7 @@ def check_text(outcome: CheckOutcome) -> str:
         f"{outcome.version}: distance from the plates RMS {outcome.rms_m * 1e3:.4f} mm, "
         f"largest {np.max(np.abs(outcome.residuals_m)) * 1e3:.4f} mm; "
         f"{outcome.cell_time_s:.1f} s of cell time"
-    )
+    ) + accuracy_text(outcome.accuracy)
 
 
 def calibration_text(outcome: CalibrationOutcome) -> str:
@@ -183,7 +197,7 @@ def calibration_text(outcome: CalibrationOutcome) -> str:
         lines.append(f"  q{j + 1}  {result.offsets[j] * 1e3:+9.4f} mrad  {std}")
     for gate in outcome.gates.gates:
         lines.append(f"  gate {gate.name:<12} {'pass' if gate.passed else 'FAIL'}: {gate.reason}")
-    return "\n".join(lines)
+    return "\n".join(lines) + accuracy_text(outcome.accuracy)
 
 
 def not_activated(outcome: CalibrationOutcome) -> str:

@@ -49,6 +49,7 @@ from calibration.solver import solve
 from service.drivers.connect import UrFactory, connect, load_stored_setup
 from service.drivers.ur import UrRobot
 from service.gates import GateReport, evaluate_gates, held_out_mask
+from service.monitoring import Monitor, MonitorUpdate
 from service.robot_config import RobotConfig
 from service.run_records import (
     ContactWriter,
@@ -81,6 +82,7 @@ class CheckOutcome:
     residuals_m: np.ndarray  # (n_contacts,)
     cell_time_s: float
     failed_poses: int
+    accuracy: MonitorUpdate | None = None  # the drift monitor's estimate after the check
 
     @property
     def rms_m(self) -> float:
@@ -97,8 +99,9 @@ class CheckOutcome:
             "contacts": len(self.residuals_m),
             "failed_poses": self.failed_poses,
             "residuals_m": self.residuals_m.tolist(),
-            "residual_rms_m": self.rms_m,
+            "residual_rms_m": self.rms_m if len(self.residuals_m) else None,
             "cell_time_s": self.cell_time_s,
+            "accuracy": None if self.accuracy is None else self.accuracy.to_json(),
         }
 
 
@@ -116,6 +119,7 @@ class CalibrationOutcome:
     contacts: int
     held_out: int
     cell_time_s: float
+    accuracy: MonitorUpdate | None = None  # the drift monitor's estimate after the run
 
     @property
     def activated(self) -> bool:
@@ -138,6 +142,7 @@ class CalibrationOutcome:
             "held_out": self.held_out,
             "cell_time_s": self.cell_time_s,
             "solve": self.result.to_json(),
+            "accuracy": None if self.accuracy is None else self.accuracy.to_json(),
         }
 
 
@@ -160,6 +165,9 @@ class Operations:
     ur_factory : callable
         Connects a ``--driver ur`` robot at its address (default: ur-rtde's
         interfaces, :class:`service.drivers.ur.UrRobot`).
+    monitor : Monitor, optional
+        The drift monitor, fed with every run that ends (its estimate rides
+        on the outcome as ``accuracy``).
     """
 
     def __init__(
@@ -171,12 +179,14 @@ class Operations:
         phase_hook: PhaseHook | None = None,
         arm_hook: Callable[[RobotArm], None] | None = None,
         ur_factory: UrFactory = UrRobot,
+        monitor: Monitor | None = None,
     ) -> None:
         self.engine, self.clock, self.lease_s = engine, clock, lease_s
         self.sessions = sessionmaker(engine, expire_on_commit=False)
         self._hook = phase_hook or (lambda _phase: None)
         self._arm_hook = arm_hook
         self._ur_factory = ur_factory
+        self.monitor = monitor
 
     def recover(self) -> list[int]:
         """Mark runs that a dead process left ``running`` as ``aborted``; return their ids."""
@@ -193,10 +203,11 @@ class Operations:
             run_id = begin_run(self.sessions, robot_id, RunKind.CHECK, request, clock=self.clock)
             try:
                 hold.attach(run_id)
-                return self._check(hold, robot, robot_id, setup, config, n, run_id)
+                checked = self._check(hold, robot, robot_id, setup, config, n, run_id)
             except BaseException as exc:
                 self._fail(run_id, exc)
                 raise
+        return replace(checked, accuracy=self._monitored(robot, run_id))
 
     def _check(
         self,
@@ -303,12 +314,17 @@ class Operations:
             try:
                 hold.attach(run_id)
                 self._hook("planning")
-                return self._calibrate(
+                calibrated = self._calibrate(
                     hold, robot, robot_id, setup, config, active, run_id, budget_s, contacts
                 )
             except BaseException as exc:
                 self._fail(run_id, exc)
                 raise
+        return replace(calibrated, accuracy=self._monitored(robot, run_id))
+
+    def _monitored(self, robot: str, run_id: int) -> MonitorUpdate | None:
+        """Feed the ended run to the drift monitor, if there is one; return its estimate."""
+        return None if self.monitor is None else self.monitor.after_run(robot, run_id)
 
     def _calibrate(
         self,

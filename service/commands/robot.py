@@ -27,6 +27,7 @@ from calibration.setup import load_setup
 from service.commands.cell import DEFAULT_TRUE_OFFSETS
 from service.drivers.connect import load_stored_setup
 from service.emulated_arm import ArmState, arm_state, create_arm, knock
+from service.monitoring import Monitor
 from service.operations import CalibrationOutcome, CheckOutcome, Operations
 from service.robot_config import RobotConfig
 from service.run_records import Request
@@ -74,6 +75,7 @@ def open_store(
     try:
         migrate.upgrade(engine)
         operations = Operations(engine, clock=clock, lease_s=lease_s)
+        operations.monitor = Monitor(operations.sessions)
         with unavailable_as_store_error(engine):
             operations.recover()
             yield Store(engine, clock, operations)

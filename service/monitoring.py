@@ -1,0 +1,146 @@
+"""The drift monitor in the service: each robot's filter fed by its runs, kept in the store.
+
+After every check (and every calibration) the robot's :class:`monitors.drift.DriftFilter`
+is loaded from its latest accuracy estimate, updated with the run's stored
+contacts under the active version, and written back as a new estimate (the
+TCP error over the working volume with its std, and the filter state). When
+the active version is not the one the filter's error is relative to (a
+calibration was activated, an operator rolled back), the filter restarts from
+that version's covariance first. A restarted service continues from the
+stored state.
+
+The monitored offsets are those the active version identified, or for
+version 0 those the setup can identify (from a pool of candidate poses).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+
+import numpy as np
+from sqlalchemy.orm import Session, sessionmaker
+
+from calibration.design import candidate_pool
+from calibration.observability import free_offsets
+from calibration.problem import Problem
+from calibration.setup import CellSetup
+from monitors.accuracy import cell_metric, current_error
+from monitors.drift import FORMAT, DriftFilter, UpdateResult, check_measurement
+from service.drivers.connect import load_stored_setup
+from service.robot_config import RobotConfig
+from service.run_records import stored_samples
+from service.store import history, registry
+from service.store.models import ContactRole, Run
+from service.store.records import VersionRecord
+from service.version_solve import planes_of
+
+Clock = Callable[[], datetime]
+POOL = 400  # candidate poses that tell which offsets a setup identifies
+
+
+@dataclass(frozen=True, kw_only=True)
+class MonitorUpdate:
+    """What a run told the monitor: the estimate written and what the filter asks for."""
+
+    robot: str
+    t: datetime
+    tcp_error_m: float
+    tcp_error_std_m: float
+    update: UpdateResult
+    restarted: bool
+
+    def to_json(self) -> dict[str, object]:
+        """Return the estimate and the filter's verdict on the run."""
+        return {
+            "robot": self.robot,
+            "t": self.t.isoformat(),
+            "tcp_error_m": self.tcp_error_m,
+            "tcp_error_std_m": self.tcp_error_std_m,
+            "restarted": self.restarted,
+            "nis": self.update.nis,
+            "dof": self.update.dof,
+            "knock_suspected": self.update.knock_suspected,
+            "request": self.update.request,
+        }
+
+
+class Monitor:
+    """Feeds each robot's drift filter from its stored runs (see the module docstring)."""
+
+    def __init__(self, sessions: sessionmaker[Session]) -> None:
+        self.sessions = sessions
+        self._metrics: dict[str, np.ndarray] = {}  # per setup sha256
+
+    def after_run(self, robot: str, run_id: int) -> MonitorUpdate:
+        """Update ``robot``'s filter with run ``run_id``'s contacts; store the new estimate."""
+        with self.sessions.begin() as session:
+            row = registry.robot_row(session, robot)
+            setup = load_stored_setup(row)
+            config = RobotConfig.from_thresholds(row.thresholds, f"robot {robot!r} config")
+            active = registry.active_version(session, robot)
+            run = session.get_one(Run, run_id)
+            t = run.ended_at or run.started_at or run.created_at
+            filt, restarted = self._filter(session, row.id, setup, active, t)
+            roles = [ContactRole.CHECK, ContactRole.FIT, ContactRole.HELD_OUT]
+            samples, _ = stored_samples(session, run_id, [p.name for p in setup.plates], roles)
+            # A calibration whose version is now active is in that version's
+            # covariance already: the restart is its update. Otherwise every
+            # contact measures the error of the active version.
+            fitted = run.kind == "calibration" and active.run == run_id
+            if len(samples) and not fitted:
+                measurement = check_measurement(
+                    setup, samples, active.offsets, config.noise, planes_of(setup, active)
+                )
+                update = filt.update_contacts(t, measurement)
+            else:
+                update = UpdateResult(kind="restart" if fitted else "none")
+            error = current_error(filt, self._metric(row.setup_sha256, setup))
+            history.add_estimates(
+                session,
+                row.id,
+                [(filt.time, error.rms_m, error.std_m, filt.state_dict())],
+                FORMAT,
+            )
+        return MonitorUpdate(
+            robot=robot,
+            t=filt.time,
+            tcp_error_m=error.rms_m,
+            tcp_error_std_m=error.std_m,
+            update=update,
+            restarted=restarted,
+        )
+
+    def _filter(
+        self, session: Session, robot_id: int, setup: CellSetup, active: VersionRecord, t: datetime
+    ) -> tuple[DriftFilter, bool]:
+        """Return the robot's filter, relative to ``active`` (restarted if it was not)."""
+        latest = history.latest_estimate(session, robot_id)
+        if latest is not None and latest.state_version == FORMAT and latest.filter_state:
+            filt = DriftFilter.from_state_dict(latest.filter_state)
+            if filt.version_id == active.version:
+                return filt, False
+            filt.restart(max(t, filt.time), active.version, active.covariance)
+            return filt, True
+        mask = _identified(active) if active.run is not None else _setup_identifies(setup)
+        return DriftFilter(mask, t, version_id=active.version, covariance=active.covariance), True
+
+    def _metric(self, key: str, setup: CellSetup) -> np.ndarray:
+        if key not in self._metrics:
+            self._metrics[key] = cell_metric(setup, np.random.default_rng(0))
+        return self._metrics[key]
+
+
+def _identified(version: VersionRecord) -> np.ndarray:
+    """Return the offsets ``version``'s solve identified (all six if it does not say)."""
+    listed = (version.observability or {}).get("identifiable")
+    return np.asarray(listed, dtype=bool) if listed is not None else np.ones(6, dtype=bool)
+
+
+def _setup_identifies(setup: CellSetup) -> np.ndarray:
+    """Return the offsets contacts on ``setup``'s plates can identify (a candidate pool's)."""
+    pool = candidate_pool(setup, POOL, np.random.default_rng(0))
+    problem = Problem.at_poses(setup, pool.plate_index, pool.q)
+    _, jac, _ = problem.nominal()
+    return free_offsets(jac, problem.estimated_planes, setup)
