@@ -108,12 +108,17 @@ def _no_store_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.fixture(scope="module")
 def calibrated_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Return a SQLite store with sim robot ``arm`` calibrated once (version 1 active)."""
+    """Return a SQLite store: sim robot ``arm`` calibrated once (version 1 active), ``quiet`` added.
+
+    ``quiet`` has no run, so no estimate of the drift monitor: the history
+    tests write its estimates themselves.
+    """
     path = tmp_path_factory.mktemp("calibrated") / "store.db"
     common = ["--who", "tester", "--database-url", f"sqlite:///{path}"]
     add = ["robot", "add", "arm", "--setup", str(CELL), "--driver", "sim"]
     assert run([*add, "--true-offsets", TRUTH_ARG, *common]) == 0
     assert run(["robot", "calibrate", "arm", "--reason", "first", *common]) == 0
+    assert run(["robot", "add", "quiet", "--setup", str(CELL), "--driver", "sim", *common]) == 0
     return path
 
 
@@ -371,7 +376,7 @@ def _insert_estimates(url: str) -> None:
     engine = make_engine(url)
     try:
         with Session(engine) as session, session.begin():
-            robot_id = registry.robot_row(session, "arm").id
+            robot_id = registry.robot_row(session, "quiet").id
             rows = [(t, e, s, {"k": k}) for k, (t, e, s) in enumerate(ESTIMATES)]
             assert add_estimates(session, robot_id, rows, state_version=1) == 12
     finally:
@@ -379,11 +384,11 @@ def _insert_estimates(url: str) -> None:
 
 
 def test_history_is_empty_before_any_estimate(calibrated: Cli) -> None:
-    assert calibrated("history", "arm").out == "(none)\n"
-    empty = {"robot": "arm", "since": None, "until": None, "every_s": None, "rows": []}
-    assert calibrated("history", "arm", "--json").json() == empty
-    assert calibrated("history", "arm", "--csv").out == "t,tcp_error_m,tcp_error_std_m\n"
-    hourly = calibrated("history", "arm", "--every", "1h", "--json").json()
+    assert calibrated("history", "quiet").out == "(none)\n"
+    empty = {"robot": "quiet", "since": None, "until": None, "every_s": None, "rows": []}
+    assert calibrated("history", "quiet", "--json").json() == empty
+    assert calibrated("history", "quiet", "--csv").out == "t,tcp_error_m,tcp_error_std_m\n"
+    hourly = calibrated("history", "quiet", "--every", "1h", "--json").json()
     assert (hourly["every_s"], hourly["rows"]) == (3600.0, [])
 
 
@@ -393,7 +398,7 @@ def test_history_is_empty_before_any_estimate(calibrated: Cli) -> None:
 )
 def test_history_lists_the_estimates_in_the_range(calibrated: Cli, since: str) -> None:
     _insert_estimates(calibrated.url)
-    window = ("history", "arm", "--since", since, "--until", "2026-12-15T11:00:00Z")
+    window = ("history", "quiet", "--since", since, "--until", "2026-12-15T11:00:00Z")
     doc = calibrated(*window, "--json").json()
     assert datetime.fromisoformat(doc["since"]) == T0 + timedelta(minutes=30)
     wanted = ESTIMATES[3:6]  # 10:30, 10:40, 10:50; 11:00 is the open end
@@ -408,13 +413,13 @@ def test_history_lists_the_estimates_in_the_range(calibrated: Cli, since: str) -
     text = calibrated(*window).out.splitlines()
     assert text[0].split() == ["t", "tcp_error_m", "tcp_error_std_m"] and len(text) == 4
     assert text[1].split()[0] == "2026-12-15T10:30:00+00:00"
-    everything = calibrated("history", "arm", "--json").json()["rows"]
+    everything = calibrated("history", "quiet", "--json").json()["rows"]
     assert len(everything) == 12
 
 
 def test_history_every_gives_one_row_per_interval(calibrated: Cli) -> None:
     _insert_estimates(calibrated.url)
-    doc = calibrated("history", "arm", "--every", "1h", "--json").json()
+    doc = calibrated("history", "quiet", "--every", "1h", "--json").json()
     assert doc["every_s"] == 3600.0
     first, second = doc["rows"]
     assert (first["start"], first["end"], first["n"]) == (
@@ -427,7 +432,7 @@ def test_history_every_gives_one_row_per_interval(calibrated: Cli) -> None:
     assert datetime.fromisoformat(first["last_t"]) == ESTIMATES[5][0]
     assert (second["n"], second["tcp_error_max_m"]) == (6, 12e-6)
     since = ("--since", "2026-12-15T10:20:00Z", "--until", "2026-12-15T11:20:00Z")
-    part = calibrated("history", "arm", "--every", "30min", *since, "--csv")
+    part = calibrated("history", "quiet", "--every", "30min", *since, "--csv")
     rows = list(csv.DictReader(io.StringIO(part.out)))
     # Buckets are aligned to the epoch: 10:00 holds 10:20 only, 10:30 three, 11:00 two.
     assert [(r["start"][11:16], r["n"]) for r in rows] == [
@@ -436,7 +441,7 @@ def test_history_every_gives_one_row_per_interval(calibrated: Cli) -> None:
         ("11:00", "2"),
     ]
     assert list(rows[0]) == BUCKET_COLUMNS
-    text = calibrated("history", "arm", "--every", "1d").out.splitlines()
+    text = calibrated("history", "quiet", "--every", "1d").out.splitlines()
     assert len(text) == 2 and text[1].split()[:3] == [
         "2026-12-15T00:00:00+00:00",
         "2026-12-16T00:00:00+00:00",
@@ -451,8 +456,9 @@ READS: list[tuple[str, ...]] = [
     ("show", "arm"),
     ("versions", "arm"),
     ("runs", "arm"),
+    ("history", "quiet"),
+    ("history", "quiet", "--every", "1h"),
     ("history", "arm"),
-    ("history", "arm", "--every", "1h"),
     ("check", "arm", "-n", "2"),
     ("force", "arm", "--reason", "json"),
     ("knock", "arm", "--delta", "0,0,0,0,0,0.001"),
