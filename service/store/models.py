@@ -322,3 +322,101 @@ class EmulatedArm(Base):
     emulated_time_s: Mapped[float] = mapped_column(Float)
     saved_at: Mapped[datetime]
     sessions: Mapped[int]
+
+
+class BookingState(StrEnum):
+    """Where a booked operation is: waiting for its window, started, or set aside."""
+
+    BOOKED = "booked"
+    STARTED = "started"
+    DONE = "done"
+    MOVED = "moved"  # the plan changed; a newer booking replaces it
+    CANCELLED = "cancelled"
+
+
+class AlertKind(StrEnum):
+    """Why the scheduler raised an alert."""
+
+    NO_WINDOW = "no_window"  # no idle window holds the operation before it is due
+    KNOCK = "knock"  # the filter detected a knock (the parts since the last check are suspect)
+    OVERRUN = "overrun"  # a run was stopped before the next job
+
+
+class ProductionPlan(Base):
+    """A production plan as the cell controller sent it; newer plans replace it from their start."""
+
+    __tablename__ = "production_plans"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="RESTRICT"), index=True)
+    horizon_start: Mapped[datetime]
+    horizon_end: Mapped[datetime]
+    document: Mapped[dict[str, Any]]  # the plan as given (normalised to UTC)
+    received_at: Mapped[datetime]
+
+
+class PlannedJob(Base):
+    """A production job of a robot, with what traceability needs once it has run.
+
+    ``version_id`` is the offset version active when the job started and
+    ``error_bound_m`` the estimated TCP error's upper bound (mean + 2 std) then;
+    both are None until the job's start is recorded.
+    """
+
+    __tablename__ = "planned_jobs"
+    __table_args__ = (
+        CheckConstraint("end_at > start_at", name="interval"),
+        Index("ix_planned_jobs_robot_id_start_at", "robot_id", "start_at"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="RESTRICT"))
+    plan_id: Mapped[int] = mapped_column(ForeignKey("production_plans.id", ondelete="RESTRICT"))
+    job: Mapped[str] = mapped_column(String(NAME_LENGTH))  # the cell controller's job id
+    start_at: Mapped[datetime]
+    end_at: Mapped[datetime]
+    version_id: Mapped[int | None] = mapped_column(
+        ForeignKey("offset_versions.id", ondelete="RESTRICT")
+    )
+    error_bound_m: Mapped[float | None] = mapped_column(Float)
+    recorded_at: Mapped[datetime | None]
+
+
+class Booking(Base):
+    """An operation the scheduler booked in an idle window: its estimate and its deadline."""
+
+    __tablename__ = "bookings"
+    __table_args__ = (
+        _one_of("kind", RunKind),
+        _one_of("state", BookingState),
+        Index("ix_bookings_robot_id_state", "robot_id", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="RESTRICT"))
+    kind: Mapped[str] = mapped_column(String(16))
+    state: Mapped[str] = mapped_column(String(16))
+    window_start: Mapped[datetime]
+    window_end: Mapped[datetime]
+    start_at: Mapped[datetime]
+    deadline: Mapped[datetime]
+    duration_s: Mapped[float] = mapped_column(Float)
+    before_job: Mapped[str | None] = mapped_column(String(NAME_LENGTH))
+    reason: Mapped[str] = mapped_column(Text)
+    request_run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="RESTRICT"))
+    created_at: Mapped[datetime]
+
+
+class ScheduleAlert(Base):
+    """An alert of the scheduler: when, which robot, why; ``cleared_at`` once resolved."""
+
+    __tablename__ = "schedule_alerts"
+    __table_args__ = (_one_of("kind", AlertKind),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="RESTRICT"), index=True)
+    kind: Mapped[str] = mapped_column(String(16))
+    at: Mapped[datetime]
+    reason: Mapped[str] = mapped_column(Text)
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="RESTRICT"))
+    cleared_at: Mapped[datetime | None]

@@ -1,0 +1,391 @@
+"""When to check and when to calibrate: a pure policy over the drift risk and the idle windows.
+
+:func:`decide` is a function of (now, the robot's risk, the idle windows, the
+forced requests, the configuration); it reads no clock and no database, so
+the daemon, the demo and the benchmark share it. It returns one
+:class:`Decision`: the next operation to run and the window it runs in.
+
+Durations (:func:`estimate_duration`): ``(contacts x seconds per contact +
+overhead) x (1 + margin_fraction) + margin_s``, the seconds per contact the
+median of the robot's earlier runs' ``cell_time_s / contacts``
+(:func:`seconds_per_contact`; 4.6 s until a run is measured). The default
+margin is 20 % + 10 s.
+
+The rule, in order:
+
+1. a forced request (an operator's, or the filter's after a knock) takes the
+   first window whose remaining time holds it;
+2. a calibration is *needed* when the probability of exceeding the threshold
+   by the end of the horizon exceeds ``risk``. It goes to the last window
+   that holds it and ends before the predicted crossing (waiting longer
+   would pass the risk before the next window that can hold it), a warm
+   window (right after a job) preferred over a cold one when one fits before
+   the crossing. When none ends before the crossing the decision is an
+   ``alert`` (with the earliest window that fits, if any): overrunning a job
+   is never an option;
+3. a check goes to the first window that holds it (and comes before the
+   booked calibration) when the probability at the horizon is at least
+   ``check_band x risk`` (a check could change the decision) and the last
+   check is older than ``check_every``;
+4. otherwise idle.
+
+An operation starts only when its estimate fits before the window's
+*deadline* (window end minus ``stop_s``, the time a safe stop needs);
+:class:`DeadlineGuard` stops a run that overruns (:class:`DeadlineReached`).
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+
+from calibration.errors import InputError, ZerocalError
+from service.plan import Window
+
+SOURCE = "scheduler"
+DEFAULT_SECONDS_PER_CONTACT = 4.6  # [s] a UR5's contact with its transit, until measured
+Clock = Callable[[], datetime]
+Exceedance = Callable[[datetime], float]
+ACTIONS = ("calibrate", "check", "idle", "alert")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SchedulerConfig:
+    """The policy's parameters (SI; the durations' margin documented in the module)."""
+
+    risk: float = 0.05  # acceptable probability of exceeding the threshold
+    check_band: float = 0.25  # a check is worth it from check_band x risk on
+    check_every: timedelta = timedelta(hours=4)  # no two unforced checks closer
+    margin_fraction: float = 0.2
+    margin_s: float = 10.0
+    stop_s: float = 30.0  # a safe stop: finish the contact under way, retract
+    check_contacts: int = 6
+    calibration_contacts: int = 40
+    check_overhead_s: float = 20.0  # connect, tare, move to the first pose
+    calibration_overhead_s: float = 60.0  # the same plus the solve and the gates
+
+    def __post_init__(self) -> None:
+        if not 0 < self.risk < 1:
+            raise InputError(SOURCE, f"risk must be in (0, 1), got {self.risk!r}")
+        if not 0 < self.check_band <= 1:
+            raise InputError(SOURCE, f"check_band must be in (0, 1], got {self.check_band!r}")
+        for name in ("margin_fraction", "margin_s", "stop_s"):
+            if getattr(self, name) < 0:
+                raise InputError(SOURCE, f"{name} must not be negative")
+        for name in ("check_contacts", "calibration_contacts"):
+            if getattr(self, name) < 1:
+                raise InputError(SOURCE, f"{name} must be at least 1")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Durations:
+    """The estimated robot time of a check and of a calibration, margin included."""
+
+    check: timedelta
+    calibration: timedelta
+
+    def of(self, kind: str) -> timedelta:
+        """Return the duration of ``kind`` ("check" or "calibration")."""
+        return self.check if kind == "check" else self.calibration
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotSchedulingState:
+    """What the policy knows of a robot, computed by the caller from its drift filter.
+
+    ``exceedance(t)``: the probability that the TCP error exceeds the
+    threshold at ``t`` (non-decreasing in ``t`` between checks, as the
+    filter's prediction is); ``last_check`` when the last check or
+    calibration ended; ``durations`` the estimates of the robot's runs.
+    """
+
+    exceedance: Exceedance
+    last_check: datetime | None
+    durations: Durations
+
+
+@dataclass(frozen=True, kw_only=True)
+class ForcedRequest:
+    """A run asked for outside the policy: an operator's (a planned run) or the filter's."""
+
+    kind: str  # "check" or "calibration"
+    created_at: datetime
+    run_id: int | None = None
+    reason: str = "forced"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Decision:
+    """What to do next: an action, in ``window``, from ``start``, stopped by ``deadline``.
+
+    ``action`` is one of :data:`ACTIONS`. For ``idle`` the window and times
+    are None; for ``alert`` they name the earliest window that holds a
+    calibration, if there is one (the daemon raises the alert and books it).
+    """
+
+    action: str
+    reason: str
+    window: Window | None = None
+    start: datetime | None = None
+    deadline: datetime | None = None
+    duration: timedelta | None = None
+    run_id: int | None = None  # the forced request served, if any
+
+    @property
+    def kind(self) -> str | None:
+        """Return the run kind the decision starts ("check"/"calibration"), None if none."""
+        if self.action == "check":
+            return "check"
+        if self.action in ("calibrate", "alert") and self.window is not None:
+            return "calibration"
+        return None
+
+    def to_json(self) -> dict[str, object]:
+        """Return the decision as a JSON-ready dict (times ISO UTC)."""
+        return {
+            "action": self.action,
+            "reason": self.reason,
+            "window": None
+            if self.window is None
+            else {"start": _iso(self.window.start), "end": _iso(self.window.end)},
+            "start": None if self.start is None else _iso(self.start),
+            "deadline": None if self.deadline is None else _iso(self.deadline),
+            "duration_s": None if self.duration is None else self.duration.total_seconds(),
+            "run_id": self.run_id,
+        }
+
+
+def seconds_per_contact(runs: Sequence[tuple[float | None, int]]) -> float:
+    """Return the median robot seconds per contact of ``runs`` ((cell_time_s, contacts) pairs).
+
+    Runs without a measured time or without contacts are left out; with none
+    left, :data:`DEFAULT_SECONDS_PER_CONTACT`.
+    """
+    rates = [t / n for t, n in runs if t is not None and n > 0 and t >= 0]
+    return statistics.median(rates) if rates else DEFAULT_SECONDS_PER_CONTACT
+
+
+def estimate_duration(
+    contacts: int, per_contact_s: float, overhead_s: float, config: SchedulerConfig
+) -> timedelta:
+    """Return the time to book for ``contacts`` contacts: measured rate, overhead, margin."""
+    if contacts < 1 or per_contact_s < 0 or overhead_s < 0:
+        raise InputError(SOURCE, f"cannot estimate {contacts} contacts at {per_contact_s} s each")
+    base = contacts * per_contact_s + overhead_s
+    return timedelta(seconds=base * (1.0 + config.margin_fraction) + config.margin_s)
+
+
+def durations(per_contact_s: float, config: SchedulerConfig) -> Durations:
+    """Return the check's and the calibration's estimates at ``per_contact_s``."""
+    return Durations(
+        check=estimate_duration(
+            config.check_contacts, per_contact_s, config.check_overhead_s, config
+        ),
+        calibration=estimate_duration(
+            config.calibration_contacts, per_contact_s, config.calibration_overhead_s, config
+        ),
+    )
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """A window as seen from ``now``: where an operation could start and must stop."""
+
+    window: Window
+    start: datetime
+    deadline: datetime
+
+    def holds(self, duration: timedelta) -> bool:
+        return self.start + duration <= self.deadline
+
+
+def decide(
+    now: datetime,
+    state: RobotSchedulingState,
+    windows: Sequence[Window],
+    requests: Sequence[ForcedRequest],
+    config: SchedulerConfig,
+) -> Decision:
+    """Return the next operation for the robot (see the module docstring for the rule)."""
+    if now.tzinfo is None:
+        raise InputError(SOURCE, "now must be an aware time")
+    stop = timedelta(seconds=config.stop_s)
+    slots = [
+        _Slot(w, max(w.start, now), w.end - stop) for w in sorted(windows, key=lambda w: w.start)
+    ]
+    slots = [s for s in slots if s.start < s.deadline]
+    if requests:
+        return _forced(min(requests, key=lambda r: r.created_at), slots, state.durations)
+    if not windows:
+        return Decision(action="idle", reason="no plan: no idle window known")
+    horizon_end = max(w.end for w in windows)
+    at_horizon = state.exceedance(horizon_end)
+    booked: _Slot | None = None
+    if at_horizon > config.risk:
+        calibration = _calibration(now, state, slots, config, at_horizon)
+        if calibration.action != "calibrate" or calibration.start == slots[0].start:
+            return calibration
+        booked = next(s for s in slots if s.window == calibration.window)
+        check = _check(now, state, slots, config, at_horizon, before=booked)
+        return check if check is not None else calibration
+    check = _check(now, state, slots, config, at_horizon, before=None)
+    if check is not None:
+        return check
+    return Decision(
+        action="idle",
+        reason=f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g}, below "
+        f"{config.check_band * config.risk:.3g}"
+        if at_horizon < config.check_band * config.risk
+        else f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g}; checked recently or no "
+        "window holds a check",
+    )
+
+
+def _forced(request: ForcedRequest, slots: list[_Slot], durations_: Durations) -> Decision:
+    """Return the forced request in the first window that holds it, or an alert."""
+    duration = durations_.of(request.kind)
+    action = "check" if request.kind == "check" else "calibrate"
+    for slot in slots:
+        if slot.holds(duration):
+            return _in(slot, action, duration, f"{request.reason} ({request.kind})", request.run_id)
+    return Decision(
+        action="alert",
+        reason=f"no idle window in the plan holds the forced {request.kind} "
+        f"({duration.total_seconds():.0f} s)",
+        run_id=request.run_id,
+    )
+
+
+def _calibration(
+    now: datetime,
+    state: RobotSchedulingState,
+    slots: list[_Slot],
+    config: SchedulerConfig,
+    at_horizon: float,
+) -> Decision:
+    """Return the calibration's window: the last (warm preferred) that ends before the crossing."""
+    duration = state.durations.calibration
+    fitting = [s for s in slots if s.holds(duration)]
+    if not fitting:
+        return Decision(
+            action="alert",
+            reason=f"P(exceed) reaches {at_horizon:.3g} > {config.risk:.3g} within the plan and "
+            f"no idle window holds a calibration ({duration.total_seconds():.0f} s)",
+        )
+    in_time = [s for s in fitting if state.exceedance(s.start + duration) <= config.risk]
+    if not in_time:
+        first = fitting[0]
+        return _in(
+            first,
+            "alert",
+            duration,
+            f"no idle window holds a calibration before the predicted crossing "
+            f"(P = {state.exceedance(first.start + duration):.3g} > {config.risk:.3g} at the end "
+            f"of the earliest, {_iso(first.start)})",
+        )
+    warm = [s for s in in_time if s.window.warm]
+    chosen = (warm or in_time)[-1]
+    return _in(
+        chosen,
+        "calibrate",
+        duration,
+        f"P(exceed by the horizon) = {at_horizon:.3g} > {config.risk:.3g}; the last "
+        f"{'warm ' if warm else ''}window that ends in time",
+    )
+
+
+def _check(
+    now: datetime,
+    state: RobotSchedulingState,
+    slots: list[_Slot],
+    config: SchedulerConfig,
+    at_horizon: float,
+    *,
+    before: _Slot | None,
+) -> Decision | None:
+    """Return a check in the first window that holds it when one could change the decision."""
+    if at_horizon < config.check_band * config.risk:
+        return None
+    if state.last_check is not None and now - state.last_check < config.check_every:
+        return None
+    duration = state.durations.check
+    for slot in slots:
+        if before is not None and slot.start + duration > before.start:
+            return None
+        if slot.holds(duration):
+            return _in(
+                slot,
+                "check",
+                duration,
+                f"P(exceed by the horizon) = {at_horizon:.3g} (risk {config.risk:.3g}): a check "
+                "could change the decision",
+            )
+    return None
+
+
+def _in(
+    slot: _Slot, action: str, duration: timedelta, reason: str, run_id: int | None = None
+) -> Decision:
+    """Return ``action`` in ``slot``."""
+    return Decision(
+        action=action,
+        reason=reason,
+        window=slot.window,
+        start=slot.start,
+        deadline=slot.deadline,
+        duration=duration,
+        run_id=run_id,
+    )
+
+
+class DeadlineReached(ZerocalError):
+    """A run was stopped to leave the robot free for ``job`` (at ``at``, deadline ``deadline``)."""
+
+    def __init__(self, job: str | None, deadline: datetime, at: datetime) -> None:
+        self.job, self.deadline, self.at = job, deadline, at
+        before = f"job {job}" if job is not None else "the end of the plan's horizon"
+        super().__init__(f"stopped before {before} at {_iso(at)} (deadline {_iso(deadline)})")
+
+
+class DeadlineGuard:
+    """A phase hook that stops the run once ``clock()`` reaches the armed deadline.
+
+    Pass it as :class:`service.operations.Operations`' ``phase_hook``; arm it
+    before a run with the decision's deadline and the job that follows, disarm
+    it after. The hook is called after each contact is stored (the arm then
+    stands retracted at clearance), so raising there is a safe stop.
+    """
+
+    def __init__(self, clock: Clock) -> None:
+        self.clock = clock
+        self.deadline: datetime | None = None
+        self.job: str | None = None
+
+    def arm(self, deadline: datetime, job: str | None) -> None:
+        """Stop runs from ``deadline`` on, naming ``job`` (the one that follows)."""
+        self.deadline, self.job = deadline, job
+
+    def disarm(self) -> None:
+        """Let runs go on without a deadline."""
+        self.deadline, self.job = None, None
+
+    def __call__(self, phase: str) -> None:
+        """Raise :class:`DeadlineReached` when the armed deadline has come."""
+        if self.deadline is None:
+            return
+        now = self.clock()
+        if now >= self.deadline:
+            raise DeadlineReached(self.job, self.deadline, now)
+
+
+def deadline_guard(deadline: datetime, clock: Clock, job: str | None = None) -> DeadlineGuard:
+    """Return a :class:`DeadlineGuard` armed with ``deadline`` (before ``job``)."""
+    guard = DeadlineGuard(clock)
+    guard.arm(deadline, job)
+    return guard
+
+
+def _iso(moment: datetime) -> str:
+    return moment.astimezone(UTC).isoformat().replace("+00:00", "Z")
