@@ -207,8 +207,15 @@ def decide(
     windows: Sequence[Window],
     requests: Sequence[ForcedRequest],
     config: SchedulerConfig,
+    *,
+    horizon_end: datetime | None = None,
 ) -> Decision:
-    """Return the next operation for the robot (see the module docstring for the rule)."""
+    """Return the next operation for the robot (see the module docstring for the rule).
+
+    ``horizon_end``: the end of what the plan speaks for (default: the last
+    window's end); the risk of a crossing is judged up to it, since after the
+    last window no calibration is known to fit before it.
+    """
     if now.tzinfo is None:
         raise InputError(SOURCE, "now must be an aware time")
     stop = timedelta(seconds=config.stop_s)
@@ -220,7 +227,7 @@ def decide(
         return _forced(min(requests, key=lambda r: r.created_at), slots, state.durations)
     if not windows:
         return Decision(action="idle", reason="no plan: no idle window known")
-    horizon_end = max(w.end for w in windows)
+    horizon_end = max([w.end for w in windows] + ([horizon_end] if horizon_end else []))
     at_horizon = state.exceedance(horizon_end)
     booked: _Slot | None = None
     if at_horizon > config.risk:

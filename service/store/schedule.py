@@ -141,8 +141,23 @@ def windows(session: Session, robot: str, *, since: datetime) -> list[Window]:
         end = min([plan.horizon_end] + [p.horizon_start for p in plans[k + 1 :]])
         if end > plan.horizon_start:
             spans.append((plan.horizon_start, end))
-    found = free_windows(spans, stored_jobs(session, robot_id, since=since))
-    return [w for w in found if w.end > since]
+    if not spans:
+        return []
+    # Every job in the spans counts (one that ended before ``since`` still
+    # bounds the window ``since`` is in, and makes it warm).
+    jobs = stored_jobs(session, robot_id, since=min(start for start, _ in spans))
+    return [w for w in free_windows(spans, jobs) if w.end > since]
+
+
+def horizon_end(session: Session, robot: str) -> datetime | None:
+    """Return the end of the robot's latest plan's horizon (None: no plan)."""
+    robot_id = registry.robot_row(session, robot).id
+    return session.scalar(
+        select(ProductionPlan.horizon_end)
+        .where(ProductionPlan.robot_id == robot_id)
+        .order_by(ProductionPlan.id.desc())
+        .limit(1)
+    )
 
 
 def stored_jobs(session: Session, robot_id: int, *, since: datetime) -> list[Job]:
