@@ -10,6 +10,7 @@ keeps its own time), so the deadline comes in the middle of the run.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -18,7 +19,9 @@ from pathlib import Path
 import pytest
 from sqlalchemy import select
 
+from calibration.errors import InputError
 from service.commands.robot import Store, open_store, robot_add, robot_force
+from service.commands.schedule import robot_jobs, robot_plan
 from service.operations import Operations
 from service.plan import Job, Plan
 from service.run_records import Request
@@ -255,3 +258,21 @@ def test_the_time_per_contact_comes_from_the_runs_that_ended(store: Store, clock
         last = schedule.last_check(session, "arm")
     assert measured == [(pytest.approx(outcome.cell_time_s), 6)]
     assert last == T0
+
+
+def test_the_plan_command_stores_a_file_and_refuses_a_bad_one_naming_the_job(
+    store: Store, clock: Clock, tmp_path: Path
+):
+    path = tmp_path / "plan.json"
+    path.write_text(json.dumps(plan([("J1042", 0, 45)]).to_json()), encoding="utf-8")
+    stored = robot_plan(store, "arm", path)
+    assert [(w.start, w.end, w.after_job) for w in stored.windows] == [(at(45), at(480), "J1042")]
+    assert [j.job for j in robot_jobs(store, "arm")] == ["J1042"]
+    bad = plan([("J1042", 0, 45)]).to_json()
+    bad["jobs"][0]["start"] = "2026-12-14T06:00:00"  # type: ignore[index]
+    path.write_text(json.dumps(bad), encoding="utf-8")
+    with pytest.raises(InputError, match=r"job 'J1042'\.start .* has no zone"):
+        robot_plan(store, "arm", path)
+    with pytest.raises(InputError, match="threshold"):
+        robot_jobs(store, "arm", suspect=True)
+    assert robot_jobs(store, "arm", suspect=True, threshold_m=5e-4) == []
