@@ -32,6 +32,11 @@ The rule, in order:
 An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
 :class:`DeadlineGuard` stops a run that overruns (:class:`DeadlineReached`).
+
+The daemon's APScheduler 3.x triggers are not stored: :func:`wakeups`
+derives them from the store's truth (windows, the live booking) and
+:func:`install_triggers` puts them in the scheduler as one-off date triggers,
+at every start and after every change.
 """
 
 from __future__ import annotations
@@ -40,6 +45,9 @@ import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
+
+from apscheduler.schedulers.base import BaseScheduler
+from apscheduler.triggers.date import DateTrigger
 
 from calibration.errors import InputError, ZerocalError
 from service.plan import Window
@@ -345,6 +353,70 @@ def _in(
         duration=duration,
         run_id=run_id,
     )
+
+
+@dataclass(frozen=True, kw_only=True)
+class Wakeup:
+    """When the daemon must act: decide at a window's start, or start a booked run.
+
+    ``grace``: how late it may still fire (APScheduler's ``misfire_grace_time``);
+    past that the moment is missed, not run late (a window's slack, or a
+    booking's time before its run would no longer fit).
+    """
+
+    id: str
+    at: datetime
+    grace: timedelta
+
+
+def wakeups(
+    now: datetime,
+    windows: Sequence[Window],
+    booking: tuple[datetime, datetime, timedelta] | None,
+    config: SchedulerConfig,
+) -> list[Wakeup]:
+    """Return the daemon's triggers from the store's truth: window starts and the booking.
+
+    ``booking``: the live booking's (start, deadline, duration), if any. A
+    window already open counts from ``now``. Rebuilt at every start and after
+    every change, never stored themselves.
+    """
+    stop = timedelta(seconds=config.stop_s)
+    found = []
+    for window in windows:
+        at = max(window.start, now)
+        if window.end - stop > at:
+            found.append(
+                Wakeup(id=f"window {_iso(window.start)}", at=at, grace=window.end - stop - at)
+            )
+    if booking is not None:
+        start, deadline, duration = booking
+        slack = deadline - duration - max(start, now)
+        if slack >= timedelta(0):
+            found.append(Wakeup(id=f"booking {_iso(start)}", at=max(start, now), grace=slack))
+    return sorted(found, key=lambda w: w.at)
+
+
+def install_triggers(
+    apscheduler: BaseScheduler, found: Sequence[Wakeup], call: Callable[[Wakeup], None]
+) -> None:
+    """Replace ``apscheduler``'s jobs by one-off date triggers at ``found`` (APScheduler 3.x).
+
+    ``coalesce`` and ``max_instances=1``: a trigger fires once, never twice
+    at a time; a restart after its grace reports it missed.
+    """
+    apscheduler.remove_all_jobs()
+    for wakeup in found:
+        apscheduler.add_job(
+            call,
+            DateTrigger(run_date=wakeup.at),
+            args=[wakeup],
+            id=wakeup.id,
+            misfire_grace_time=max(1, int(wakeup.grace.total_seconds())),
+            coalesce=True,
+            max_instances=1,
+            replace_existing=True,
+        )
 
 
 class DeadlineReached(ZerocalError):

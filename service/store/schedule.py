@@ -16,7 +16,7 @@ over a threshold, or between a detected knock and the check before it.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timedelta
 
 from sqlalchemy import delete, func, or_, select, update
@@ -446,7 +446,7 @@ def suspect_jobs(session: Session, robot: str, threshold_m: float) -> list[JobRe
             continue  # not run yet (or not recorded): nothing to inspect
         why = _suspect_reason(record, threshold_m, spans)
         if why is not None:
-            found.append(_with_reason(record, why))
+            found.append(replace(record, suspect=why))
     return found
 
 
@@ -490,16 +490,4 @@ def _job(row: PlannedJob, robot: str, version: int | None) -> JobRecord:
         end=row.end_at,
         version=version if row.version_id is not None else None,
         error_bound_m=row.error_bound_m,
-    )
-
-
-def _with_reason(record: JobRecord, why: str) -> JobRecord:
-    return JobRecord(
-        robot=record.robot,
-        job=record.job,
-        start=record.start,
-        end=record.end,
-        version=record.version,
-        error_bound_m=record.error_bound_m,
-        suspect=why,
     )

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
 import pytest
+from apscheduler.schedulers.background import BackgroundScheduler
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -30,7 +31,9 @@ from service.scheduler import (
     decide,
     durations,
     estimate_duration,
+    install_triggers,
     seconds_per_contact,
+    wakeups,
 )
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
@@ -332,3 +335,36 @@ def test_no_operation_ever_overlaps_a_planned_job(shift):
         for job in plan.jobs:
             assert end <= job.start or start >= job.end, (start, end, job)
         assert start >= plan.horizon_start and end <= plan.horizon_end
+
+
+# -- the daemon's triggers ---------------------------------------------------
+def test_the_triggers_are_window_starts_and_the_booking_with_their_slack():
+    windows = _windows((-10, 20, "A"), (60, 90, "B"), (100, 100.2, "C"))
+    booking = (at(60), at(90) - timedelta(seconds=30), DUR.calibration)
+    found = wakeups(at(0), windows, booking, CONFIG)
+    assert [(w.id, w.at) for w in found] == [
+        ("window 2026-12-14T05:50:00Z", at(0)),  # open now: decide at once
+        ("window 2026-12-14T07:00:00Z", at(60)),
+        ("booking 2026-12-14T07:00:00Z", at(60)),
+    ]  # the 12 s window is shorter than a safe stop: no trigger
+    assert found[0].grace == timedelta(minutes=20, seconds=-30)
+    assert found[2].grace == timedelta(minutes=30, seconds=-30) - DUR.calibration
+
+
+def test_the_triggers_are_installed_in_a_real_apscheduler_replacing_the_old_ones():
+    scheduler = BackgroundScheduler(timezone=UTC)
+    scheduler.start(paused=True)
+    try:
+        calls: list = []
+        install_triggers(
+            scheduler, wakeups(at(0), _windows((30, 60, "A")), None, CONFIG), calls.append
+        )
+        install_triggers(
+            scheduler, wakeups(at(0), _windows((60, 90, "B")), None, CONFIG), calls.append
+        )
+        jobs = scheduler.get_jobs()
+        assert [(j.id, j.next_run_time) for j in jobs] == [("window 2026-12-14T07:00:00Z", at(60))]
+        assert jobs[0].misfire_grace_time == 30 * 60 - 30 and jobs[0].max_instances == 1
+        assert jobs[0].coalesce and calls == []
+    finally:
+        scheduler.shutdown(wait=False)
