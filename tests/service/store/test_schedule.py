@@ -226,14 +226,16 @@ def test_an_overrunning_run_is_stopped_before_the_job(store: Store, clock: Clock
         guard(phase)
 
     operations = Operations(store.engine, clock=clock, phase_hook=hook)
-    guard.arm(clock() + timedelta(seconds=12), "J1043")
+    job_start = T0 + timedelta(seconds=12 + CONFIG.stop_s)  # a 6-contact check needs ~60 s
+    guard.arm(job_start - timedelta(seconds=CONFIG.stop_s), "J1043")
     with pytest.raises(DeadlineReached, match="stopped before job J1043"):
         operations.run_check("arm", request=SCHEDULER)
     with store.sessions() as session:
         run = session.scalars(select(Run)).one()
         measured = schedule.measured_runs(session, "arm")
     assert "stopped before job J1043" in (run.state_reason or "")
-    assert run.ended_at is not None and run.ended_at < T0 + timedelta(seconds=30)
+    assert run.ended_at is not None and run.ended_at < job_start
+    assert run.state != RunState.SUCCEEDED
     assert measured == []  # a stopped run does not measure the time per contact
 
 
