@@ -61,6 +61,7 @@ from service.run_records import (
     enter_phase,
     stored_samples,
 )
+from service.scheduler import DeadlineReached
 from service.store import registry
 from service.store.locks import RobotHold, hold_robot
 from service.store.models import ContactRole, Robot, RunKind, RunState
@@ -487,6 +488,8 @@ class Operations:
         """Commit the run's end after ``exc``: interrupted (aborted) or failed, with the reason."""
         if isinstance(exc, KeyboardInterrupt):
             state, reason = RunState.ABORTED, "interrupted by the operator"
+        elif isinstance(exc, DeadlineReached):  # brought to a safe stop before a planned job
+            state, reason = RunState.ABORTED, str(exc)
         elif isinstance(exc, ZerocalError):
             state, reason = RunState.FAILED, f"{type(exc).__name__}: {exc}"
         else:

@@ -239,10 +239,6 @@ def test_an_overrunning_run_is_stopped_before_the_job(store: Store, clock: Clock
     assert measured == []  # a stopped run does not measure the time per contact
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Operations._fail marks every ZerocalError failed; DeadlineReached must be aborted",
-)
 def test_a_stopped_run_is_marked_aborted(store: Store, clock: Clock):
     guard = DeadlineGuard(clock)
     operations = Operations(store.engine, clock=clock, phase_hook=guard)

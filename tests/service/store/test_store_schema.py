@@ -27,6 +27,10 @@ TABLES = {
     "version_events",
     "robot_locks",
     "emulated_arms",
+    "production_plans",
+    "planned_jobs",
+    "bookings",
+    "schedule_alerts",
 }
 
 

@@ -59,6 +59,10 @@ ORDER = {
     "version_events": "id",
     "robot_locks": "robot_id",
     "emulated_arms": "robot_id",
+    "production_plans": "id",
+    "planned_jobs": "id",
+    "bookings": "id",
+    "schedule_alerts": "id",
 }
 
 
