@@ -23,6 +23,8 @@ from service.cli_console import Console
 from service.cli_options import Formatter, count, database_url_option, in_range, six_offsets
 from service.commands import robot as commands
 from service.commands import robot_versions as versions
+from service.commands import schedule as schedule_commands
+from service.config import DEFAULT_THRESHOLD_MM
 from service.store.history import parse_every
 
 Handler = Callable[[argparse.Namespace, Console], int]
@@ -131,6 +133,7 @@ def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
     _run_commands(add)
     _record_commands(add)
     _version_commands(add)
+    _schedule_commands(add)
 
 
 def _robot_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
@@ -277,6 +280,30 @@ def _version_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
     )
 
 
+def _schedule_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
+    """``plan``, ``jobs``: the cell controller's production plan and the jobs' traceability."""
+    plan = add("plan", "store the cell controller's production plan (JSON)", _name(), _parent())
+    plan.add_argument("path", type=Path, metavar="PLAN", help="the production plan (JSON)")
+    jobs = add(
+        "jobs",
+        "the robot's production jobs with the version and error bound they ran with",
+        _name(),
+        _parent(output="table"),
+    )
+    jobs.add_argument(
+        "--suspect",
+        action="store_true",
+        help="only the jobs to inspect: the error bound over the threshold, or after a knock",
+    )
+    jobs.add_argument(
+        "--threshold",
+        type=in_range(0.001, 100.0, "mm"),
+        default=DEFAULT_THRESHOLD_MM,
+        metavar="MM",
+        help="the TCP error the cell tolerates [mm]",
+    )
+
+
 def robot(args: argparse.Namespace, console: Console) -> int:
     """Run ``zerocal robot SUBCOMMAND``."""
     with commands.open_store(args.database_url, environ=os.environ, config={}) as store:
@@ -413,6 +440,28 @@ def _knock(store: commands.Store, args: argparse.Namespace, console: Console) ->
     return 0
 
 
+def _plan(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    stored = schedule_commands.robot_plan(store, args.name, args.path)
+    windows = len(stored.windows)
+    console.show(
+        args.json,
+        stored.to_json(),
+        f"{args.name}: plan {stored.plan_id} stored, {len(stored.plan.jobs)} jobs, "
+        f"{windows} idle windows",
+    )
+    return 0
+
+
+def _jobs(store: commands.Store, args: argparse.Namespace, console: Console) -> int:
+    found = schedule_commands.robot_jobs(
+        store, args.name, suspect=args.suspect, threshold_m=args.threshold * 1e-3
+    )
+    docs = [j.to_json() for j in found]
+    columns = ("job", "start", "end", "version", "error_bound_m", "suspect")
+    fmt.show_table(console, args, {"robot": args.name, "jobs": docs}, docs, columns)
+    return 0
+
+
 _HANDLERS: dict[str, Callable[[commands.Store, argparse.Namespace, Console], int]] = {
     "add": _add,
     "list": _list,
@@ -427,4 +476,6 @@ _HANDLERS: dict[str, Callable[[commands.Store, argparse.Namespace, Console], int
     "rollback": _rollback,
     "export": _export,
     "knock": _knock,
+    "plan": _plan,
+    "jobs": _jobs,
 }
