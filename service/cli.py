@@ -53,6 +53,7 @@ from service import cli_format
 from service.cli_console import Console
 from service.cli_options import add_commands
 from service.cli_robot import add_robot_command, robot
+from service.cli_serve import add_serve_command, serve
 from service.commands import cell, files, store, study
 from service.drivers.errors import DriverUnavailable
 from service.store.errors import RobotLockError, StoreError
@@ -269,6 +270,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace, Console], Exit]] = {
     "ur-model": _ur_model,
     "db": _db,
     "robot": lambda args, console: Exit(robot(args, console)),
+    "serve": lambda args, console: Exit(serve(args, console)),
 }
 
 
@@ -296,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the traceback of an error (also: environment ZEROCAL_DEBUG=1)",
     )
-    add_commands(parser, COMMANDS, extras=(add_robot_command,))
+    add_commands(parser, COMMANDS, extras=(add_robot_command, add_serve_command))
     return parser
 
 

@@ -25,6 +25,7 @@ COMMANDS = (
     "ur-model",
     "db",
     "robot",
+    "serve",
 )
 
 

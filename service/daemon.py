@@ -1,0 +1,231 @@
+"""``zerocal serve``: the store, the monitor, the scheduler and the operations in one process.
+
+At every tick (``[service] tick_s``, an APScheduler interval trigger; the
+store is the truth, so nothing is lost when the process restarts) each robot
+in the store is judged by :func:`service.scheduler.decide` from its drift
+filter (the probability of exceeding its threshold over time), its plan's
+idle windows, its forced requests and its measured time per contact. The
+decision is booked in the store; an operation whose start has come runs at
+once with the :class:`~service.scheduler.DeadlineGuard` armed for its
+window's deadline, so it stops safely (arm retracted, run ``aborted``) before
+the next job. A knock the monitor flags raises an alert and a forced
+calibration. A window that cannot hold what is needed raises an alert.
+
+SIGTERM and SIGINT stop it gracefully: the guard is armed for now, so a
+running operation stops at its next contact (retracted, ``aborted``,
+"stopped before job service stopping ..."), and the process exits 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from collections.abc import Callable
+from datetime import UTC, datetime
+from types import FrameType
+
+import numpy as np
+from apscheduler.schedulers.blocking import BlockingScheduler
+from apscheduler.triggers.interval import IntervalTrigger
+
+from calibration.errors import ZerocalError
+from monitors.accuracy import cell_metric, exceedance_at
+from monitors.drift import FORMAT, DriftFilter
+from service.commands.robot import Store
+from service.config import ServiceConfig
+from service.drivers.connect import load_stored_setup
+from service.monitoring import Monitor
+from service.operations import Operations
+from service.run_records import Request, end_run_now
+from service.scheduler import (
+    DeadlineGuard,
+    Decision,
+    RobotSchedulingState,
+    SchedulerConfig,
+    decide,
+    durations,
+    seconds_per_contact,
+)
+from service.store import history, registry, schedule
+from service.store.models import AlertKind, BookingState, Requester, Run, RunKind, RunState
+
+Clock = Callable[[], datetime]
+log = logging.getLogger("zerocal.daemon")
+STOPPING = "service stopping"
+
+
+class Daemon:
+    """One service process over an open store (see the module docstring)."""
+
+    def __init__(self, store: Store, config: ServiceConfig, *, clock: Clock) -> None:
+        self.store, self.config, self.clock = store, config, clock
+        self.guard = DeadlineGuard(clock)
+        self.monitor = Monitor(store.sessions)
+        self.operations = Operations(
+            store.engine,
+            clock=clock,
+            lease_s=config.lease_s,
+            phase_hook=self.guard,
+            monitor=self.monitor,
+        )
+        self.stopping = threading.Event()
+
+    # -- one tick ---------------------------------------------------------------
+    def tick(self) -> list[Decision]:
+        """Judge every robot once; run what is due now. Return the decisions."""
+        with self.store.sessions() as session:
+            names = [r.name for r in registry.robots(session)]
+        decisions = []
+        for name in names:
+            if self.stopping.is_set():
+                break
+            try:
+                decisions.append(self._serve(name))
+            except ZerocalError as exc:  # one robot's trouble must not stop the others
+                log.error(
+                    "robot not served", extra={"robot": name, "event": "error", "error": str(exc)}
+                )
+        return decisions
+
+    def _serve(self, name: str) -> Decision:
+        now = self.clock()
+        policy = self.config.policy(name)
+        scheduler = SchedulerConfig(risk=policy.risk)
+        with self.store.sessions() as session:
+            state = self._state(session, name, now, policy.threshold_m, scheduler)
+            windows = schedule.windows(session, name, since=now)
+            requests = schedule.forced_requests(session, name)
+            end = schedule.horizon_end(session, name)
+        decision = decide(now, state, windows, requests, scheduler, horizon_end=end)
+        with self.store.sessions.begin() as session:
+            booking = schedule.book(session, name, decision, clock=self.clock)
+            if decision.action == "alert":
+                schedule.raise_alert(session, name, AlertKind.NO_WINDOW, decision.reason, at=now)
+        extra = {"robot": name, "event": decision.action, "decision": decision.to_json()}
+        log.info(decision.reason, extra=extra)
+        due = decision.kind is not None and decision.start is not None and decision.start <= now
+        if due:  # an alert with a window: late, but the earliest calibration there is
+            self._run(name, decision, booking.id if booking is not None else None)
+        return decision
+
+    def _state(
+        self, session, name: str, now: datetime, threshold_m: float, config: SchedulerConfig
+    ) -> RobotSchedulingState:
+        """Return what the policy needs of ``name``: its risk curve, last check, durations."""
+        row = registry.robot_row(session, name)
+        latest = history.latest_estimate(session, row.id)
+        per_contact = seconds_per_contact(schedule.measured_runs(session, name))
+        exceedance: Callable[[datetime], float] = _unknown  # never measured: out of tolerance
+        if latest is not None and latest.state_version == FORMAT and latest.filter_state:
+            filt = DriftFilter.from_state_dict(latest.filter_state)
+            metric = cell_metric(load_stored_setup(row), np.random.default_rng(0))
+            exceedance = lambda t: exceedance_at(  # noqa: E731
+                filt, max(t, filt.time), metric, threshold_m
+            )
+        return RobotSchedulingState(
+            exceedance=exceedance,
+            last_check=schedule.last_check(session, name),
+            durations=durations(per_contact, config),
+        )
+
+    def _run(self, name: str, decision: Decision, booking_id: int | None) -> None:
+        """Run the decided operation with the guard armed for its window."""
+        assert decision.deadline is not None and decision.window is not None
+        request = Request(Requester.SCHEDULER, "zerocal serve", decision.reason[:500])
+        self.guard.arm(decision.deadline, decision.window.before_job or "horizon end")
+        extra = {"robot": name, "event": "start", "kind": decision.kind}
+        log.info("operation starts", extra=extra)
+        try:
+            self._set_booking(booking_id, BookingState.STARTED)
+            if decision.kind == "check":
+                outcome = self.operations.run_check(name, request=request)
+                run_id, accuracy = outcome.run, outcome.accuracy
+            else:
+                done = self.operations.run_calibration(name, request=request)
+                run_id, accuracy = done.run, done.accuracy
+                if decision.run_id is not None:
+                    end_run_now(
+                        self.store.sessions,
+                        decision.run_id,
+                        RunState.SUCCEEDED,
+                        f"served by run {run_id}",
+                        clock=self.clock,
+                    )
+        except ZerocalError as exc:
+            log.error(
+                "operation ended early",
+                extra={"robot": name, "event": "stopped", "error": str(exc)},
+            )
+            return
+        finally:
+            self.guard.disarm()
+            self._set_booking(booking_id, BookingState.DONE)
+        log.info("operation ended", extra={"robot": name, "run": run_id, "event": "ended"})
+        if accuracy is not None and accuracy.update.knock_suspected:
+            self._knocked(name, run_id)
+
+    def _knocked(self, name: str, run_id: int) -> None:
+        """Raise the knock alert and ask for a calibration (a planned run)."""
+        now = self.clock()
+        with self.store.sessions.begin() as session:
+            schedule.raise_alert(
+                session,
+                name,
+                AlertKind.KNOCK,
+                f"run {run_id}: a knock is suspected",
+                at=now,
+                run_id=run_id,
+            )
+            row = registry.robot_row(session, name)
+            session.add(
+                Run(
+                    robot_id=row.id,
+                    kind=RunKind.CALIBRATION.value,
+                    requested_by=Requester.SCHEDULER.value,
+                    requester="drift monitor",
+                    reason=f"knock suspected at run {run_id}",
+                    state=RunState.PLANNED.value,
+                    created_at=now,
+                )
+            )
+        log.warning("knock suspected", extra={"robot": name, "run": run_id, "event": "knock"})
+
+    def _set_booking(self, booking_id: int | None, state: BookingState) -> None:
+        if booking_id is None:
+            return
+        with self.store.sessions.begin() as session:
+            schedule.set_booking_state(session, booking_id, state)
+
+    # -- the process --------------------------------------------------------------
+    def stop(self, signum: int | None = None, _frame: FrameType | None = None) -> None:
+        """Stop gracefully: a running operation stops at its next contact."""
+        self.stopping.set()
+        self.guard.arm(self.clock(), STOPPING)
+        log.info("stopping", extra={"event": "stopping", "signal": signum})
+
+    def serve(self) -> None:
+        """Tick every ``tick_s`` until SIGTERM or SIGINT."""
+        scheduler = BlockingScheduler(timezone=UTC)
+        scheduler.add_job(
+            self.tick,
+            IntervalTrigger(seconds=self.config.tick_s),
+            next_run_time=datetime.now(UTC),
+            max_instances=1,
+            coalesce=True,
+            misfire_grace_time=max(1, int(self.config.tick_s)),
+        )
+
+        def stop(signum: int, frame: FrameType | None) -> None:
+            self.stop(signum, frame)
+            scheduler.shutdown(wait=False)
+
+        signal.signal(signal.SIGTERM, stop)
+        signal.signal(signal.SIGINT, stop)
+        log.info("serving", extra={"event": "serving", "tick_s": self.config.tick_s})
+        scheduler.start()
+
+
+def _unknown(_t: datetime) -> float:
+    """Return the risk of a robot never measured: out of tolerance until a run shows not."""
+    return 1.0
