@@ -218,7 +218,7 @@ class Daemon:
 
         def stop(signum: int, frame: FrameType | None) -> None:
             self.stop(signum, frame)
-            scheduler.shutdown(wait=False)
+            scheduler.shutdown(wait=True)  # the running tick ends at its next contact
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
