@@ -420,3 +420,20 @@ class ScheduleAlert(Base):
     reason: Mapped[str] = mapped_column(Text)
     run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="RESTRICT"))
     cleared_at: Mapped[datetime | None]
+
+
+class RobotOwner(Base):
+    """Which ``zerocal serve`` process serves a robot, until when (a fleet on one database).
+
+    The owner renews ``lease_until`` while it lives; another process takes the
+    robot over once the lease has passed (:mod:`service.store.ownership`).
+    """
+
+    __tablename__ = "robot_owners"
+
+    robot_id: Mapped[int] = mapped_column(
+        ForeignKey("robots.id", ondelete="RESTRICT"), primary_key=True
+    )
+    owner: Mapped[str] = mapped_column(String(255))  # "serve pid 4242 on cell-pc [token]"
+    taken_at: Mapped[datetime]
+    lease_until: Mapped[datetime]
