@@ -64,9 +64,13 @@ from calibration.robot_protocol import ContactPlan, ContactReading, Robot, Robot
 from calibration.setup import CellSetup
 from calibration.surface_predictor import SurfacePredictor
 from calibration.tour import visiting_order
-from calibration.transit import transit
+from calibration.transit import lowest_height, nearest_equivalent, transit
 
-__all__ = ["ProbingConfig", "probe_contacts"]
+__all__ = ["PHASES", "ProbingConfig", "probe_contacts"]
+
+# The phases of a pose's cell time, in the order of ProbingResult.phase_time's columns.
+PHASES = ("transit", "fast approach", "slow approach", "confirm", "retract")
+NEAR_TOLERANCE = 1e-5  # [m] a joint move to just above the surface may end this much lower
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -76,20 +80,30 @@ class ProbingConfig:
     ``reorder``: a plan that is not in visiting order (random poses) is put in
     the shortest tour found from the robot's pose (True) or driven as given
     (False). A plan in visiting order is always driven as given.
+
+    Speeds: ``fast_speed`` the guarded approach from the stand-off to the
+    slow window, ``search_speed`` the first touch through the window,
+    ``slow_speed`` the confirming touch (the sample: its speed sets the
+    contact accuracy), ``transit_speed`` and ``transit_acceleration`` joint
+    moves [rad/s, rad/s^2], ``linear_speed`` the retract. When the surface
+    is predicted with a std of at most ``confident_spread`` [m], one joint
+    move goes straight to the slow window's top (0: never).
     """
 
     standoff: float = DEFAULT_STANDOFF
     clearance: float = DEFAULT_CLEARANCE
     tolerance: float = 0.006
-    slow_window: float = 0.0015
-    fast_speed: float = 0.025
+    slow_window: float = 0.0003
+    fast_speed: float = 0.1
+    search_speed: float = 0.005
     slow_speed: float = 0.002
+    confident_spread: float = 0.0005
     force_threshold: float = 5.0
     max_force_angle: float = np.radians(30.0)
     confirm_backoff: float = 0.0003
     confirm_tolerance: float = 0.0001
-    transit_speed: float = 1.5
-    transit_acceleration: float = 2.5
+    transit_speed: float = 3.0
+    transit_acceleration: float = 8.0
     linear_speed: float = 0.25
     window_sigmas: float = 4.0
     prior_offset_std: float = 0.005
@@ -103,8 +117,11 @@ class ProbingConfig:
                 "need 0 < slow_window < tolerance < standoff < clearance, got "
                 f"{self.slow_window}, {self.tolerance}, {self.standoff}, {self.clearance}"
             )
-        if min(self.fast_speed, self.slow_speed, self.force_threshold, self.linear_speed) <= 0:
-            raise ValueError("speeds and the force threshold must be positive")
+        speeds = (self.fast_speed, self.search_speed, self.slow_speed, self.linear_speed)
+        if min(*speeds, self.transit_speed, self.transit_acceleration, self.force_threshold) <= 0:
+            raise ValueError("speeds, accelerations and the force threshold must be positive")
+        if self.confident_spread < 0:
+            raise ValueError(f"confident_spread must be >= 0, got {self.confident_spread}")
 
 
 class _Run:
@@ -121,9 +138,22 @@ class _Run:
         self.robot, self.setup, self.plan, self.config = robot, setup, plan, config
         self.offsets = offsets
         self.plate: int | None = None  # the plate the probe was last near
+        self.phase_time = np.zeros(len(PHASES))  # [s] of the pose being probed
+        self._mark = 0.0
         self.predictor = SurfacePredictor(
             setup, config.prior_offset_std, config.prior_plate_std, config.height_noise_std
         )
+
+    def begin_phases(self) -> None:
+        """Start timing a pose's phases: all at zero, from the robot's clock now."""
+        self.phase_time = np.zeros(len(PHASES))
+        self._mark = self.robot.time()
+
+    def lap(self, phase: str) -> None:
+        """Add the robot time since the last lap to ``phase`` (one of :data:`PHASES`)."""
+        now = self.robot.time()
+        self.phase_time[PHASES.index(phase)] += now - self._mark
+        self._mark = now
 
     def height(self, q_read: np.ndarray, plate: int) -> float:
         """Return the TCP's height above the expected plane of ``plate`` [m]."""
@@ -172,39 +202,102 @@ class _Run:
         direction = np.asarray(self.plan.approach[k], dtype=float)
         normal = self.setup.plates[plate].normal
         self.retract_to_clearance()
-        move = {"speed": cfg.transit_speed, "acceleration": cfg.transit_acceleration}
+        self.lap("retract")
         waypoints = transit(self.setup, robot.read_joints() + self.offsets, q_clear)
         if waypoints is None:
             raise NoSafeTransit(k)
         for q_model in waypoints:
-            robot.move_joints(q_model - self.offsets, **move)
-        q_stand = q_stand + (waypoints[-1] - q_clear)  # whole turns the transit chose
+            robot.move_joints(q_model - self.offsets, **self.joint_move)
         self.plate = plate
-        robot.move_joints(q_stand - self.offsets, **move)
-        start = self.height(robot.read_joints(), plate)
-        centre, spread = self.predictor.predict(self.plan.q[k], plate)
-        window = min(cfg.window_sigmas * spread, cfg.tolerance) + cfg.slow_window
-        slow_from = min(centre + window, start)
-        touch = None
-        if start - slow_from > 1e-4:
-            touch = self.touch(direction, cfg.fast_speed, start - slow_from)
-            touch = touch if touch.contacted else None
-        if touch is None:
-            here = self.height(robot.read_joints(), plate)
-            touch = self.touch(direction, cfg.slow_speed, here + cfg.tolerance)
-            if not touch.contacted:
-                raise ContactNotDetected(k, touch.max_force, start + cfg.tolerance)
+        self.lap("transit")
+        # whole turns the transit chose carry on to the poses below the clearance one
+        touch = self.first_touch(k, plate, waypoints[-1], q_stand + (waypoints[-1] - q_clear))
         # Touch again slowly from just above: a surface is met where it was, a
         # spike of the force signal is not. The second touch is the sample.
         first = self.height(touch.q_read, plate)
         robot.retract(normal * cfg.confirm_backoff, speed=cfg.slow_speed * 5)
         again = self.touch(direction, cfg.slow_speed, 2 * cfg.confirm_backoff)
+        self.lap("confirm")
         second = self.height(again.q_read, plate) if again.contacted else None
         if second is None or abs(second - first) > cfg.confirm_tolerance:
             moved = None if second is None else abs(second - first)
             raise UnconfirmedContact(k, touch.max_force, moved)
         self.check(k, again, normal, second)
         return again, second
+
+    @property
+    def joint_move(self) -> dict[str, float]:
+        """Return the speed and acceleration of joint moves."""
+        return {
+            "speed": self.config.transit_speed,
+            "acceleration": self.config.transit_acceleration,
+        }
+
+    def first_touch(
+        self, k: int, plate: int, q_clear: np.ndarray, q_stand: np.ndarray
+    ) -> ContactReading:
+        """Approach fast to above the predicted surface, then slowly to the first touch.
+
+        ``q_clear``, ``q_stand``: model angles (6,) at clearance (where the
+        arm is) and at the stand-off. A confident prediction (std at most
+        ``confident_spread``) is approached by one joint move to just above
+        the predicted surface; else by a joint move to the stand-off and a
+        fast guarded approach.
+        """
+        robot, cfg = self.robot, self.config
+        direction = np.asarray(self.plan.approach[k], dtype=float)
+        slow_from, spread = self.predictor.slow_from(
+            self.plan.q[k],
+            plate,
+            sigmas=cfg.window_sigmas,
+            cap=cfg.tolerance,
+            margin=cfg.slow_window,
+        )
+        near = (
+            self.near_surface(k, plate, q_clear, slow_from)
+            if spread <= cfg.confident_spread
+            else None
+        )
+        touch = None
+        if near is not None:
+            robot.move_joints(near - self.offsets, **self.joint_move)
+        else:
+            robot.move_joints(q_stand - self.offsets, **self.joint_move)
+            self.lap("transit")
+            start = self.height(robot.read_joints(), plate)
+            if start - slow_from > 1e-4:
+                touch = self.touch(direction, cfg.fast_speed, start - slow_from)
+                touch = touch if touch.contacted else None
+        self.lap("fast approach")
+        if touch is None:
+            travel = self.height(robot.read_joints(), plate) + cfg.tolerance
+            touch = self.touch(direction, cfg.search_speed, travel)
+            self.lap("slow approach")
+            if not touch.contacted:
+                raise ContactNotDetected(k, touch.max_force, travel)
+        return touch
+
+    def near_surface(
+        self, k: int, plate: int, q_clear: np.ndarray, height: float
+    ) -> np.ndarray | None:
+        """Return model angles (6,) ``height`` [m] above pose ``k``'s planned contact, or None.
+
+        None when ``height`` is not below the stand-off, has no solution, or
+        the joint line from ``q_clear`` would dip below it on the way.
+        """
+        if not 0 < height < self.config.standoff:
+            return None
+        q_plan = np.asarray(self.plan.q[k], dtype=float)
+        approach = np.asarray(self.plan.approach[k], dtype=float)
+        q_near, reached = standoff_solutions(self.setup, q_plan[None], approach[None], height)
+        q_near = nearest_equivalent(
+            q_near[0], q_clear, self.setup.robot.lower, self.setup.robot.upper
+        )
+        if not reached[0] or not self.setup.robot.within_limits(q_near[None])[0]:
+            return None
+        if lowest_height(self.setup, q_clear, q_near, plate) < height - NEAR_TOLERANCE:
+            return None
+        return q_near
 
     def touch(self, direction: np.ndarray, speed: float, travel: float) -> ContactReading:
         """Tare, then approach along ``direction`` at ``speed`` for at most ``travel``."""
@@ -332,16 +425,19 @@ def _drive(
     rows: list[tuple[int, int, ContactReading, float]] = []
     failures: list[PoseFailure] = []
     cell_time: list[float] = []
+    phase_time: list[np.ndarray] = []
     aborted: ZerocalError | None = None
     for k in (int(i) for i in order):
         if not (clear_ok[k] and stand_ok[k]):
             # Nothing moves for a pose that cannot be approached: no cell time.
             failures.append(PoseFailure(k, _no_standoff(k, cfg, bool(clear_ok[k]))))
             cell_time.append(0.0)
+            phase_time.append(np.zeros(len(PHASES)))
             if progress is not None:
                 progress(_progress(k, n, rows, failures, 0.0))
             continue
         begin = robot.time()
+        run.begin_phases()
         try:
             reading, height = run.probe(k, q_clear[k], q_stand[k])
             rows.append((k, int(plate_index[k]), reading, height))
@@ -361,14 +457,17 @@ def _drive(
             if second is not None:
                 failures.append(PoseFailure(k, second))
         try:
+            run.lap("retract")  # the retract after the touch, or the recovery after a failure
             cell_time.append(robot.time() - begin)
+            phase_time.append(run.phase_time.copy())
         except RobotConnectionLost:
             cell_time.append(float("nan"))
+            phase_time.append(np.full(len(PHASES), np.nan))
         if progress is not None:
             progress(_progress(k, n, rows, failures, cell_time[-1], _just_recorded(run, rows, k)))
         if aborted is not None:
             break
-    return _result(setup, rows, offsets, cell_time, failures, aborted)
+    return _result(setup, rows, offsets, (cell_time, phase_time), failures, aborted)
 
 
 def _progress(
@@ -411,11 +510,15 @@ def _result(
     setup: CellSetup,
     rows: list[tuple[int, int, ContactReading, float]],
     offsets: np.ndarray,
-    cell_time: list[float],
+    times: tuple[list[float], list[np.ndarray]],
     failures: list[PoseFailure],
     aborted: ZerocalError | None,
 ) -> ProbingResult:
-    """Return the frozen result; wrenches rotated into the flange frame."""
+    """Return the frozen result; wrenches rotated into the flange frame.
+
+    ``times``: the cell time of each attempted pose [s] and its split over :data:`PHASES`.
+    """
+    cell_time, phase_time = times
     q_read = np.array([r.q_read for _, _, r, _ in rows]).reshape(-1, 6)
     wrench_base = np.array([r.wrench for _, _, r, _ in rows]).reshape(-1, 6)
     wrench = _in_flange(setup, q_read + offsets, wrench_base)
@@ -427,6 +530,7 @@ def _result(
         t=np.array([r.t for _, _, r, _ in rows], dtype=float),
         height=np.array([h for _, _, _, h in rows], dtype=float),
         cell_time=np.array(cell_time, dtype=float),
+        phase_time=np.array(phase_time, dtype=float).reshape(-1, len(PHASES)),
         failures=tuple(failures),
         aborted=aborted,
     )

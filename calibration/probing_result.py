@@ -65,6 +65,12 @@ class ProbingResult:
         model [m]: the model error the calibration will remove.
     cell_time : ndarray, shape (n_attempted,)
         Robot time per attempted pose: transit, approach and retract [s].
+    phase_time : ndarray, shape (n_attempted, 5)
+        ``cell_time`` split over the phases of :data:`calibration.probing.PHASES`
+        (transit, fast approach, slow approach, confirm, retract) [s]; a row
+        sums to its ``cell_time`` (NaN where that is NaN). The time of a
+        failed pose after its last finished phase (the retract or recovery)
+        counts as retract. Empty (0, 5) when not recorded.
     failures : tuple of PoseFailure
     aborted : ZerocalError or None
         The robot error that ended the run early, if any.
@@ -77,6 +83,7 @@ class ProbingResult:
     t: np.ndarray
     height: np.ndarray
     cell_time: np.ndarray
+    phase_time: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
     failures: tuple[PoseFailure, ...] = field(default=())
     aborted: ZerocalError | None = None
 

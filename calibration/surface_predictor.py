@@ -63,3 +63,16 @@ class SurfacePredictor:
         covariance = np.linalg.inv(self.information)
         mean = float(row @ covariance @ self.weighted)
         return mean, float(np.sqrt(row @ covariance @ row + self.noise2))
+
+    def slow_from(
+        self, q_model: np.ndarray, plate: int, *, sigmas: float, cap: float, margin: float
+    ) -> tuple[float, float]:
+        """Return the height [m] from which to approach slowly, and the predicted std [m].
+
+        The predicted contact height plus ``sigmas`` stds (at most ``cap``,
+        the distance the surface may be off its expected place) plus
+        ``margin``: above it the probe cannot meet the surface unless the
+        prediction is off by more than ``sigmas`` stds.
+        """
+        centre, spread = self.predict(q_model, plate)
+        return centre + min(sigmas * spread, cap) + margin, spread

@@ -37,6 +37,22 @@ def path_is_clear(setup: CellSetup, q_from: np.ndarray, q_to: np.ndarray) -> boo
     return bool(np.all(low > FLOOR_HEIGHT + TIP_MARGIN))
 
 
+def lowest_height(
+    setup: CellSetup, q_from: np.ndarray, q_to: np.ndarray, plate: int, points: int = 32
+) -> float:
+    """Return the TCP's lowest height [m] above ``plate``'s expected plane on a joint line.
+
+    The joint-space line between model configurations ``q_from`` and ``q_to``
+    (6,) sampled at ``points`` configurations: a joint move near a plate
+    bends off the straight TCP line by the arm's curvature, and this says
+    whether it dips below where it ends.
+    """
+    q = q_from + np.linspace(0.0, 1.0, points)[:, None] * (q_to - q_from)
+    tip = chain_state(setup.robot, q).point(setup.probe.tcp_in_flange)
+    p = setup.plates[plate]
+    return float(np.min(tip @ p.normal) - p.plane_height(setup.probe.radius))
+
+
 def equivalents(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> list[np.ndarray]:
     """Return, per joint, the values ``q_j + 2 pi k`` (same pose) inside the limits."""
     turns = 2 * np.pi * np.arange(-2, 3)
