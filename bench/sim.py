@@ -51,6 +51,7 @@ OLD = ProbingConfig(
     slow_speed=0.002,
     slow_window=0.0015,
     confident_spread=0.0,
+    departure=0.0,
     transit_speed=1.5,
     transit_acceleration=2.5,
     linear_speed=0.25,

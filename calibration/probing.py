@@ -6,30 +6,27 @@ implemented by the MuJoCo emulator (:mod:`sim.emulator`) and by the UR driver
 planned contact poses and returns the recorded contacts; it never turns a
 doubtful touch into a sample.
 
-Per pose (all heights are the probe centre's signed distance from the
-*expected* calibration plane in the nominal model at ``q_read + offsets``):
+Per pose (heights: the probe centre's signed distance from the *expected*
+calibration plane in the nominal model at ``q_read + offsets``), timed per
+phase (:data:`PHASES`, ``ProbingResult.phase_time``):
 
-1. transit: retract along the current plate's normal to ``clearance``, move
-   in joint space to the next pose's clearance configuration (through a
-   raised via configuration when the direct joint line would pass through a
-   plate, :func:`calibration.transit.transit`), then to its stand-off
-   (``standoff`` above the expected plane, the planned contact's orientation,
-   :func:`calibration.ik.standoff_solutions`);
-2. tare the force sensor, approach fast in free space to a little above where
-   the surface is predicted, tare again, then approach slowly until the force
-   crosses the threshold, travelling at most ``tolerance`` past the expected
-   plane (the nominal model is off by the unknown offsets: millimetres);
-3. confirm the touch: back off ``confirm_backoff`` and touch again slowly; a
-   surface is met again where it was, a spike of the force signal is not;
-4. check it: not more than ``tolerance`` before the expected surface, force
-   within ``max_force_angle`` of the plate normal; record the second touch
-   (the joint readings of the sensor sample that crossed the threshold);
-   retract.
-
-The surface is predicted from the contacts already made
-(:class:`calibration.surface_predictor.SurfacePredictor`), which narrows the
-slow window from ``tolerance`` to about a millimetre after a few contacts and
-keeps a run short.
+1. transit: joint moves to the pose's ``clearance`` configuration, through a
+   raised via when the direct line would pass through a plate
+   (:func:`calibration.transit.transit`);
+2. fast approach to the top of the slow window, the predicted surface plus
+   ``window_sigmas`` predicted stds (:class:`SurfacePredictor`): once the
+   prediction is confident (std <= ``confident_spread``) by one joint move
+   that never dips below it (:func:`calibration.transit.near_surface`),
+   before that (the first touches) by a joint move to ``standoff`` and a
+   guarded straight approach at ``fast_speed``;
+3. slow approach at ``search_speed`` until the force crosses the threshold,
+   at most ``tolerance`` past the expected plane;
+4. confirm: back off ``confirm_backoff``, touch again at ``slow_speed``; a
+   surface is met again where it was, a spike is not. The second touch is
+   checked (not ``tolerance`` before the expected surface, force within
+   ``max_force_angle`` of the normal) and recorded;
+5. retract: straight off by ``departure``, then a joint move up to clearance
+   (straight all the way when that line would dip, or ``departure`` is 0).
 
 The route: a plan in visiting order (``plan.in_visiting_order``: the design's
 tour, a planned-poses file, :func:`calibration.tour.in_visiting_order`) is
@@ -59,18 +56,20 @@ from calibration.errors import (
 )
 from calibration.ik import DEFAULT_CLEARANCE, DEFAULT_STANDOFF, standoff_solutions
 from calibration.kinematics import check_joints, tcp_pose_jacobian
-from calibration.probing_result import PoseFailure, ProbingProgress, ProbingResult
+from calibration.probing_result import (
+    PHASES,
+    PhaseClock,
+    PoseFailure,
+    ProbingProgress,
+    ProbingResult,
+)
 from calibration.robot_protocol import ContactPlan, ContactReading, Robot, RobotState
 from calibration.setup import CellSetup
 from calibration.surface_predictor import SurfacePredictor
 from calibration.tour import visiting_order
-from calibration.transit import lowest_height, nearest_equivalent, transit
+from calibration.transit import NEAR_TOLERANCE, lowest_height, near_surface, transit
 
 __all__ = ["PHASES", "ProbingConfig", "probe_contacts"]
-
-# The phases of a pose's cell time, in the order of ProbingResult.phase_time's columns.
-PHASES = ("transit", "fast approach", "slow approach", "confirm", "retract")
-NEAR_TOLERANCE = 1e-5  # [m] a joint move to just above the surface may end this much lower
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,17 +86,19 @@ class ProbingConfig:
     contact accuracy), ``transit_speed`` and ``transit_acceleration`` joint
     moves [rad/s, rad/s^2], ``linear_speed`` the retract. When the surface
     is predicted with a std of at most ``confident_spread`` [m], one joint
-    move goes straight to the slow window's top (0: never).
+    move goes straight to the slow window's top (0: never). The retract goes
+    ``departure`` [m] straight, then by a joint move (0: straight all the way).
     """
 
     standoff: float = DEFAULT_STANDOFF
     clearance: float = DEFAULT_CLEARANCE
     tolerance: float = 0.006
     slow_window: float = 0.0003
-    fast_speed: float = 0.1
+    fast_speed: float = 0.05
     search_speed: float = 0.005
     slow_speed: float = 0.002
     confident_spread: float = 0.0005
+    departure: float = 0.002
     force_threshold: float = 5.0
     max_force_angle: float = np.radians(30.0)
     confirm_backoff: float = 0.0003
@@ -120,8 +121,8 @@ class ProbingConfig:
         speeds = (self.fast_speed, self.search_speed, self.slow_speed, self.linear_speed)
         if min(*speeds, self.transit_speed, self.transit_acceleration, self.force_threshold) <= 0:
             raise ValueError("speeds, accelerations and the force threshold must be positive")
-        if self.confident_spread < 0:
-            raise ValueError(f"confident_spread must be >= 0, got {self.confident_spread}")
+        if min(self.confident_spread, self.departure) < 0:
+            raise ValueError("confident_spread and departure must be >= 0")
 
 
 class _Run:
@@ -138,22 +139,11 @@ class _Run:
         self.robot, self.setup, self.plan, self.config = robot, setup, plan, config
         self.offsets = offsets
         self.plate: int | None = None  # the plate the probe was last near
-        self.phase_time = np.zeros(len(PHASES))  # [s] of the pose being probed
-        self._mark = 0.0
+        self.q_clear: np.ndarray | None = None  # the clearance configuration above it
+        self.phases = PhaseClock(robot.time)
         self.predictor = SurfacePredictor(
             setup, config.prior_offset_std, config.prior_plate_std, config.height_noise_std
         )
-
-    def begin_phases(self) -> None:
-        """Start timing a pose's phases: all at zero, from the robot's clock now."""
-        self.phase_time = np.zeros(len(PHASES))
-        self._mark = self.robot.time()
-
-    def lap(self, phase: str) -> None:
-        """Add the robot time since the last lap to ``phase`` (one of :data:`PHASES`)."""
-        now = self.robot.time()
-        self.phase_time[PHASES.index(phase)] += now - self._mark
-        self._mark = now
 
     def height(self, q_read: np.ndarray, plate: int) -> float:
         """Return the TCP's height above the expected plane of ``plate`` [m]."""
@@ -168,11 +158,24 @@ class _Run:
         if self.plate is None:
             return
         height = self.height(self.robot.read_joints(), self.plate)
-        if height < self.config.clearance:
+        if height < self.config.clearance - NEAR_TOLERANCE:
             normal = self.setup.plates[self.plate].normal
             self.robot.retract(
                 normal * (self.config.clearance - height), speed=self.config.linear_speed
             )
+
+    def depart(self) -> None:
+        """Leave a contact for clearance: straight off by ``departure``, then a joint move."""
+        cfg, robot = self.config, self.robot
+        if self.plate is not None and cfg.departure > 0 and self.q_clear is not None:
+            robot.retract(
+                self.setup.plates[self.plate].normal * cfg.departure, speed=cfg.linear_speed
+            )
+            q_here = robot.read_joints() + self.offsets
+            lowest = lowest_height(self.setup, q_here, self.q_clear, self.plate)
+            if lowest >= self.height(q_here - self.offsets, self.plate) - NEAR_TOLERANCE:
+                robot.move_joints(self.q_clear - self.offsets, **self.joint_move)
+        self.retract_to_clearance()
 
     def retract_after_interrupt(self, interrupt: KeyboardInterrupt) -> None:
         """Stop the arm and retract it to clearance after Ctrl-C, best effort.
@@ -202,14 +205,14 @@ class _Run:
         direction = np.asarray(self.plan.approach[k], dtype=float)
         normal = self.setup.plates[plate].normal
         self.retract_to_clearance()
-        self.lap("retract")
+        self.phases.lap("retract")
         waypoints = transit(self.setup, robot.read_joints() + self.offsets, q_clear)
         if waypoints is None:
             raise NoSafeTransit(k)
         for q_model in waypoints:
             robot.move_joints(q_model - self.offsets, **self.joint_move)
-        self.plate = plate
-        self.lap("transit")
+        self.plate, self.q_clear = plate, waypoints[-1]
+        self.phases.lap("transit")
         # whole turns the transit chose carry on to the poses below the clearance one
         touch = self.first_touch(k, plate, waypoints[-1], q_stand + (waypoints[-1] - q_clear))
         # Touch again slowly from just above: a surface is met where it was, a
@@ -217,7 +220,7 @@ class _Run:
         first = self.height(touch.q_read, plate)
         robot.retract(normal * cfg.confirm_backoff, speed=cfg.slow_speed * 5)
         again = self.touch(direction, cfg.slow_speed, 2 * cfg.confirm_backoff)
-        self.lap("confirm")
+        self.phases.lap("confirm")
         second = self.height(again.q_read, plate) if again.contacted else None
         if second is None or abs(second - first) > cfg.confirm_tolerance:
             moved = None if second is None else abs(second - first)
@@ -253,51 +256,27 @@ class _Run:
             cap=cfg.tolerance,
             margin=cfg.slow_window,
         )
-        near = (
-            self.near_surface(k, plate, q_clear, slow_from)
-            if spread <= cfg.confident_spread
-            else None
-        )
+        near = None
+        if spread <= cfg.confident_spread and 0 < slow_from < cfg.standoff:
+            near = near_surface(self.setup, self.plan.q[k], direction, q_clear, plate, slow_from)
         touch = None
         if near is not None:
             robot.move_joints(near - self.offsets, **self.joint_move)
         else:
             robot.move_joints(q_stand - self.offsets, **self.joint_move)
-            self.lap("transit")
+            self.phases.lap("transit")
             start = self.height(robot.read_joints(), plate)
             if start - slow_from > 1e-4:
                 touch = self.touch(direction, cfg.fast_speed, start - slow_from)
                 touch = touch if touch.contacted else None
-        self.lap("fast approach")
+        self.phases.lap("fast approach")
         if touch is None:
             travel = self.height(robot.read_joints(), plate) + cfg.tolerance
             touch = self.touch(direction, cfg.search_speed, travel)
-            self.lap("slow approach")
+            self.phases.lap("slow approach")
             if not touch.contacted:
                 raise ContactNotDetected(k, touch.max_force, travel)
         return touch
-
-    def near_surface(
-        self, k: int, plate: int, q_clear: np.ndarray, height: float
-    ) -> np.ndarray | None:
-        """Return model angles (6,) ``height`` [m] above pose ``k``'s planned contact, or None.
-
-        None when ``height`` is not below the stand-off, has no solution, or
-        the joint line from ``q_clear`` would dip below it on the way.
-        """
-        if not 0 < height < self.config.standoff:
-            return None
-        q_plan = np.asarray(self.plan.q[k], dtype=float)
-        approach = np.asarray(self.plan.approach[k], dtype=float)
-        q_near, reached = standoff_solutions(self.setup, q_plan[None], approach[None], height)
-        q_near = nearest_equivalent(
-            q_near[0], q_clear, self.setup.robot.lower, self.setup.robot.upper
-        )
-        if not reached[0] or not self.setup.robot.within_limits(q_near[None])[0]:
-            return None
-        if lowest_height(self.setup, q_clear, q_near, plate) < height - NEAR_TOLERANCE:
-            return None
-        return q_near
 
     def touch(self, direction: np.ndarray, speed: float, travel: float) -> ContactReading:
         """Tare, then approach along ``direction`` at ``speed`` for at most ``travel``."""
@@ -437,12 +416,12 @@ def _drive(
                 progress(_progress(k, n, rows, failures, 0.0))
             continue
         begin = robot.time()
-        run.begin_phases()
+        run.phases.begin()
         try:
             reading, height = run.probe(k, q_clear[k], q_stand[k])
             rows.append((k, int(plate_index[k]), reading, height))
             run.predictor.add(reading.q_read + offsets, int(plate_index[k]), height)
-            run.retract_to_clearance()
+            run.depart()
         except ProbingError as exc:
             failures.append(PoseFailure(k, exc))
             try:
@@ -457,9 +436,11 @@ def _drive(
             if second is not None:
                 failures.append(PoseFailure(k, second))
         try:
-            run.lap("retract")  # the retract after the touch, or the recovery after a failure
+            run.phases.lap(
+                "retract"
+            )  # the retract after the touch, or the recovery after a failure
             cell_time.append(robot.time() - begin)
-            phase_time.append(run.phase_time.copy())
+            phase_time.append(run.phases.times.copy())
         except RobotConnectionLost:
             cell_time.append(float("nan"))
             phase_time.append(np.full(len(PHASES), np.nan))

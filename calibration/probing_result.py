@@ -6,6 +6,7 @@ Made by :func:`calibration.probing.probe_contacts`.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 
@@ -13,6 +14,29 @@ import numpy as np
 
 from calibration.errors import IKFailed, ProbingError, ZerocalError
 from calibration.samples import ContactSamples
+
+# The phases of a pose's cell time, in the order of ProbingResult.phase_time's columns.
+PHASES = ("transit", "fast approach", "slow approach", "confirm", "retract")
+
+
+class PhaseClock:
+    """Splits a pose's robot time over :data:`PHASES`, from the robot's clock [s]."""
+
+    def __init__(self, clock: Callable[[], float]) -> None:
+        self.clock = clock
+        self.times = np.zeros(len(PHASES))
+        self.mark = 0.0
+
+    def begin(self) -> None:
+        """Start a pose: every phase at zero, from the clock now."""
+        self.times = np.zeros(len(PHASES))
+        self.mark = self.clock()
+
+    def lap(self, phase: str) -> None:
+        """Add the time since the last lap to ``phase`` (one of :data:`PHASES`)."""
+        now = self.clock()
+        self.times[PHASES.index(phase)] += now - self.mark
+        self.mark = now
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,7 +90,7 @@ class ProbingResult:
     cell_time : ndarray, shape (n_attempted,)
         Robot time per attempted pose: transit, approach and retract [s].
     phase_time : ndarray, shape (n_attempted, 5)
-        ``cell_time`` split over the phases of :data:`calibration.probing.PHASES`
+        ``cell_time`` split over the phases of :data:`PHASES`
         (transit, fast approach, slow approach, confirm, retract) [s]; a row
         sums to its ``cell_time`` (NaN where that is NaN). The time of a
         failed pose after its last finished phase (the retract or recovery)
@@ -83,7 +107,7 @@ class ProbingResult:
     t: np.ndarray
     height: np.ndarray
     cell_time: np.ndarray
-    phase_time: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    phase_time: np.ndarray = field(default_factory=lambda: np.zeros((0, len(PHASES))))
     failures: tuple[PoseFailure, ...] = field(default=())
     aborted: ZerocalError | None = None
 

@@ -10,9 +10,11 @@ from __future__ import annotations
 import numpy as np
 
 from calibration.clearance import TIP_MARGIN, arm_points, clear_of_plates
+from calibration.ik import standoff_solutions
 from calibration.kinematics import chain_state
 from calibration.setup import CellSetup
 
+NEAR_TOLERANCE = 1e-5  # [m] a joint move to just above a surface may end this much lower
 FLOOR_HEIGHT = 0.0  # [m] the mounting surface, base z = 0
 PATH_RESOLUTION = 0.02  # [rad] joint-space spacing of the checked path samples
 
@@ -51,6 +53,31 @@ def lowest_height(
     tip = chain_state(setup.robot, q).point(setup.probe.tcp_in_flange)
     p = setup.plates[plate]
     return float(np.min(tip @ p.normal) - p.plane_height(setup.probe.radius))
+
+
+def near_surface(
+    setup: CellSetup,
+    q_contact: np.ndarray,
+    approach: np.ndarray,
+    q_from: np.ndarray,
+    plate: int,
+    height: float,
+) -> np.ndarray | None:
+    """Return model angles (6,) ``height`` [m] back from a contact, reached by a joint move.
+
+    The TCP ``height`` back along ``-approach`` (3,) from the contact pose
+    ``q_contact`` (6,) with its orientation (:func:`calibration.ik.standoff_solutions`),
+    the joints nearest ``q_from`` (6,). None when it has no solution inside the
+    limits or the joint line from ``q_from`` dips below ``height`` above
+    ``plate``'s expected plane on the way (:func:`lowest_height`).
+    """
+    q_near, reached = standoff_solutions(setup, q_contact[None], approach[None], height)
+    q_near = nearest_equivalent(q_near[0], q_from, setup.robot.lower, setup.robot.upper)
+    if not (reached[0] and setup.robot.within_limits(q_near[None])[0]):
+        return None
+    if lowest_height(setup, q_from, q_near, plate) < height - NEAR_TOLERANCE:
+        return None
+    return q_near
 
 
 def equivalents(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> list[np.ndarray]:
