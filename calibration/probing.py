@@ -62,6 +62,9 @@ from calibration.probing_result import (
     PoseFailure,
     ProbingProgress,
     ProbingResult,
+    build_result,
+    progress_after,
+    wrench_in_flange,
 )
 from calibration.robot_protocol import ContactPlan, ContactReading, Robot, RobotState
 from calibration.setup import CellSetup
@@ -413,7 +416,7 @@ def _drive(
             cell_time.append(0.0)
             phase_time.append(np.zeros(len(PHASES)))
             if progress is not None:
-                progress(_progress(k, n, rows, failures, 0.0))
+                progress(progress_after(k, n, rows, failures, 0.0))
             continue
         begin = robot.time()
         run.phases.begin()
@@ -445,37 +448,12 @@ def _drive(
             cell_time.append(float("nan"))
             phase_time.append(np.full(len(PHASES), np.nan))
         if progress is not None:
-            progress(_progress(k, n, rows, failures, cell_time[-1], _just_recorded(run, rows, k)))
+            progress(
+                progress_after(k, n, rows, failures, cell_time[-1], _just_recorded(run, rows, k))
+            )
         if aborted is not None:
             break
-    return _result(setup, rows, offsets, (cell_time, phase_time), failures, aborted)
-
-
-def _progress(
-    k: int,
-    n: int,
-    rows: list,
-    failures: list[PoseFailure],
-    cell_time: float,
-    recorded: tuple[int, ContactReading, np.ndarray] | None = None,
-) -> ProbingProgress:
-    """Return the progress after pose ``k``; ``recorded``: (plate, reading, flange wrench)."""
-    if recorded is None:
-        return ProbingProgress(
-            pose_index=k, n_poses=n, recorded=len(rows), failed=len(failures), cell_time=cell_time
-        )
-    plate, reading, wrench = recorded
-    return ProbingProgress(
-        pose_index=k,
-        n_poses=n,
-        recorded=len(rows),
-        failed=len(failures),
-        cell_time=cell_time,
-        plate_index=plate,
-        q_read=reading.q_read.copy(),
-        wrench=wrench,
-        t=float(reading.t),
-    )
+    return build_result(setup, rows, offsets, (cell_time, phase_time), failures, aborted)
 
 
 def _no_standoff(k: int, cfg: ProbingConfig, clearance_reached: bool) -> IKFailed:
@@ -487,47 +465,6 @@ def _no_standoff(k: int, cfg: ProbingConfig, clearance_reached: bool) -> IKFaile
     )
 
 
-def _result(
-    setup: CellSetup,
-    rows: list[tuple[int, int, ContactReading, float]],
-    offsets: np.ndarray,
-    times: tuple[list[float], list[np.ndarray]],
-    failures: list[PoseFailure],
-    aborted: ZerocalError | None,
-) -> ProbingResult:
-    """Return the frozen result; wrenches rotated into the flange frame.
-
-    ``times``: the cell time of each attempted pose [s] and its split over :data:`PHASES`.
-    """
-    cell_time, phase_time = times
-    q_read = np.array([r.q_read for _, _, r, _ in rows]).reshape(-1, 6)
-    wrench_base = np.array([r.wrench for _, _, r, _ in rows]).reshape(-1, 6)
-    wrench = _in_flange(setup, q_read + offsets, wrench_base)
-    return ProbingResult(
-        pose_index=np.array([k for k, _, _, _ in rows], dtype=int),
-        plate_index=np.array([plate for _, plate, _, _ in rows], dtype=int),
-        q_read=q_read,
-        wrench=wrench,
-        t=np.array([r.t for _, _, r, _ in rows], dtype=float),
-        height=np.array([h for _, _, _, h in rows], dtype=float),
-        cell_time=np.array(cell_time, dtype=float),
-        phase_time=np.array(phase_time, dtype=float).reshape(-1, len(PHASES)),
-        failures=tuple(failures),
-        aborted=aborted,
-    )
-
-
-def _in_flange(setup: CellSetup, q_model: np.ndarray, wrench_base: np.ndarray) -> np.ndarray:
-    """Return wrenches (n, 6) rotated from the base into the flange frame at ``q_model`` (n, 6)."""
-    wrench = np.empty_like(wrench_base)
-    if len(wrench_base):
-        _, rot, _ = tcp_pose_jacobian(setup.robot, q_model, setup.probe.tcp_in_flange)
-        # base -> flange: R^T v, row-wise
-        wrench[:, :3] = np.einsum("nji,nj->ni", rot, wrench_base[:, :3])
-        wrench[:, 3:] = np.einsum("nji,nj->ni", rot, wrench_base[:, 3:])
-    return wrench
-
-
 def _just_recorded(
     run: _Run, rows: list[tuple[int, int, ContactReading, float]], k: int
 ) -> tuple[int, ContactReading, np.ndarray] | None:
@@ -535,5 +472,7 @@ def _just_recorded(
     if not rows or rows[-1][0] != k:
         return None
     _, plate, reading, _ = rows[-1]
-    wrench = _in_flange(run.setup, reading.q_read[None, :] + run.offsets, reading.wrench[None, :])
+    wrench = wrench_in_flange(
+        run.setup, reading.q_read[None, :] + run.offsets, reading.wrench[None, :]
+    )
     return plate, reading, wrench[0]

@@ -9,11 +9,17 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from calibration.errors import IKFailed, ProbingError, ZerocalError
+from calibration.kinematics import tcp_pose_jacobian
 from calibration.samples import ContactSamples
+
+if TYPE_CHECKING:
+    from calibration.robot_protocol import ContactReading
+    from calibration.setup import CellSetup
 
 # The phases of a pose's cell time, in the order of ProbingResult.phase_time's columns.
 PHASES = ("transit", "fast approach", "slow approach", "confirm", "retract")
@@ -171,3 +177,74 @@ class NoContactRecorded(ProbingError):
             f"no contact recorded, all {len(failures)} poses failed ({counts}); "
             f"the first: {first.error}",
         )
+
+
+def progress_after(
+    k: int,
+    n: int,
+    rows: list[tuple[int, int, ContactReading, float]],
+    failures: list[PoseFailure],
+    cell_time: float,
+    recorded: tuple[int, ContactReading, np.ndarray] | None = None,
+) -> ProbingProgress:
+    """Return the progress after pose ``k``; ``recorded``: (plate, reading, flange wrench)."""
+    if recorded is None:
+        return ProbingProgress(
+            pose_index=k, n_poses=n, recorded=len(rows), failed=len(failures), cell_time=cell_time
+        )
+    plate, reading, wrench = recorded
+    return ProbingProgress(
+        pose_index=k,
+        n_poses=n,
+        recorded=len(rows),
+        failed=len(failures),
+        cell_time=cell_time,
+        plate_index=plate,
+        q_read=reading.q_read.copy(),
+        wrench=wrench,
+        t=float(reading.t),
+    )
+
+
+def build_result(
+    setup: CellSetup,
+    rows: list[tuple[int, int, ContactReading, float]],
+    offsets: np.ndarray,
+    times: tuple[list[float], list[np.ndarray]],
+    failures: list[PoseFailure],
+    aborted: ZerocalError | None,
+) -> ProbingResult:
+    """Return the frozen result of a run's rows (pose, plate, reading, height).
+
+    Wrenches are rotated into the flange frame with the nominal model at
+    ``q_read + offsets`` (6,).
+
+    ``times``: the cell time of each attempted pose [s] and its split over :data:`PHASES`.
+    """
+    cell_time, phase_time = times
+    q_read = np.array([r.q_read for _, _, r, _ in rows]).reshape(-1, 6)
+    wrench_base = np.array([r.wrench for _, _, r, _ in rows]).reshape(-1, 6)
+    wrench = wrench_in_flange(setup, q_read + offsets, wrench_base)
+    return ProbingResult(
+        pose_index=np.array([k for k, _, _, _ in rows], dtype=int),
+        plate_index=np.array([plate for _, plate, _, _ in rows], dtype=int),
+        q_read=q_read,
+        wrench=wrench,
+        t=np.array([r.t for _, _, r, _ in rows], dtype=float),
+        height=np.array([h for _, _, _, h in rows], dtype=float),
+        cell_time=np.array(cell_time, dtype=float),
+        phase_time=np.array(phase_time, dtype=float).reshape(-1, len(PHASES)),
+        failures=tuple(failures),
+        aborted=aborted,
+    )
+
+
+def wrench_in_flange(setup: CellSetup, q_model: np.ndarray, wrench_base: np.ndarray) -> np.ndarray:
+    """Return wrenches (n, 6) rotated from the base into the flange frame at ``q_model`` (n, 6)."""
+    wrench = np.empty_like(wrench_base)
+    if len(wrench_base):
+        _, rot, _ = tcp_pose_jacobian(setup.robot, q_model, setup.probe.tcp_in_flange)
+        # base -> flange: R^T v, row-wise
+        wrench[:, :3] = np.einsum("nji,nj->ni", rot, wrench_base[:, :3])
+        wrench[:, 3:] = np.einsum("nji,nj->ni", rot, wrench_base[:, 3:])
+    return wrench
