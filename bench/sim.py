@@ -32,11 +32,13 @@ import numpy as np
 
 from calibration.check_design import choose_check_poses
 from calibration.design import CellTime, candidate_pool, select
+from calibration.ik import standoff_solutions
 from calibration.probing import PHASES, ProbingConfig, probe_contacts
 from calibration.probing_result import ProbingResult
 from calibration.sampler import ContactPoses
 from calibration.setup import CellSetup, load_setup
 from calibration.tour import in_visiting_order
+from calibration.transit import path_is_clear
 from sim.config import emulator_config
 from sim.emulator import HOME, Emulator
 
@@ -50,6 +52,7 @@ OLD = ProbingConfig(
     search_speed=0.002,
     slow_speed=0.002,
     slow_window=0.0015,
+    confirm_backoff=0.0003,
     confident_spread=0.0,
     departure=0.0,
     transit_speed=1.5,
@@ -123,13 +126,26 @@ def cell_figures(name: str, n_contacts: int) -> None:
         f"  30-contact calibration: {np.nansum(result.cell_time):.1f} s measured "
         f"(CellTime() estimate {thirty.cell_time_s:.1f} s), {len(result)} made"
     )
-    chosen = choose_check_poses(setup, pool, 5, sigma_m=2e-5)
-    check = in_visiting_order(_take(pool, chosen), home)
-    for label, config in (("old", OLD), ("new", ProbingConfig())):
-        result, _ = probe(setup, check, config, 3)
-        print(
-            f"  5-contact check ({label}): {np.nansum(result.cell_time):.1f} s, {len(result)} made"
-        )
+    for label, candidates in (("pool", pool), ("clear pool", clear_of_plates(setup, pool))):
+        chosen = choose_check_poses(setup, candidates, 5, sigma_m=2e-5)
+        check = in_visiting_order(_take(candidates, chosen), home)
+        print(f"  5-contact check from HOME, check_design poses from the {label}:")
+        for name, config in (("old", OLD), ("new", ProbingConfig())):
+            result, emulator = probe(setup, check, config, 3)
+            report(name, setup, result, emulator)
+
+
+def clear_of_plates(setup: CellSetup, pool: ContactPoses) -> ContactPoses:
+    """Return the poses whose clearance configuration is itself clear of the plates.
+
+    The candidate pool holds some that are not (the transit then finds no
+    path to them: NoSafeTransit); the check design does not look.
+    """
+    q_clear, reached = standoff_solutions(setup, pool.q, pool.approach, ProbingConfig().clearance)
+    keep = [
+        i for i in range(len(pool)) if reached[i] and path_is_clear(setup, q_clear[i], q_clear[i])
+    ]
+    return _take(pool, np.array(keep, dtype=int))
 
 
 def _take(poses: ContactPoses, rows: np.ndarray) -> ContactPoses:
@@ -139,10 +155,54 @@ def _take(poses: ContactPoses, rows: np.ndarray) -> ContactPoses:
     )
 
 
+def fit() -> None:
+    """Print the least-squares fit of the cell-time model to designed runs of both cells.
+
+    Runs of 10 to 60 designed contacts and a 5-contact check from HOME,
+    three pools each (the route of the contacts made); the model
+    is ``per_run_s + n * per_contact_s + transit_rad * per_radian_s``.
+    """
+    rows, measured = [], []
+    home = np.array(HOME)
+    for name in CELLS:
+        setup = load_setup(EXAMPLES / name)
+        for seed in (11, 12, 13):
+            pool = candidate_pool(setup, POOL, np.random.default_rng(seed))
+            routes = [select(setup, pool, n, q_start=home).poses for n in (10, 20, 40, 60)]
+            chosen = choose_check_poses(setup, pool, 5, sigma_m=2e-5)
+            routes.append(in_visiting_order(_take(pool, chosen), home))
+            for poses in routes:
+                result, _ = probe(setup, poses, ProbingConfig(), seed)
+                route = np.vstack([home, poses.q[result.pose_index]])  # as driven
+                transit = float(np.sum(np.max(np.abs(np.diff(route, axis=0)), axis=1)))
+                rows.append((1.0, len(result), transit))
+                measured.append(float(np.nansum(result.cell_time)))
+    x, y = np.array(rows), np.array(measured)
+    coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+    residual = y - x @ coef
+    for (_, n, rad), measured_s, r in zip(rows, y, residual, strict=True):
+        print(f"  {int(n):3d} contacts {rad:6.2f} rad: {measured_s:6.1f} s, fit {r:+.1f} s off")
+    print(
+        f"fit over {len(y)} runs: per_run_s {coef[0]:.2f}, per_contact_s {coef[1]:.3f}, "
+        f"per_radian_s {coef[2]:.3f}; residual RMS {np.sqrt(np.mean(residual**2)):.2f} s, "
+        f"largest {np.max(np.abs(residual)):.2f} s"
+    )
+    estimate = np.array([CellTime().route(int(n), rad) for _, n, rad in rows])
+    error = estimate - y
+    print(
+        f"CellTime() against these runs: mean error {np.mean(error):+.2f} s, "
+        f"RMS {np.sqrt(np.mean(error**2)):.2f} s, largest relative {np.max(np.abs(error) / y):.1%}"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--contacts", type=int, default=40)
+    parser.add_argument("--fit", action="store_true", help="fit the cell-time model instead")
     args = parser.parse_args()
+    if args.fit:
+        fit()
+        return
     print(f"hidden offsets {TRUE.tolist()} rad; mean cell time per contact [s] by phase")
     for name in CELLS:
         cell_figures(name, args.contacts)
