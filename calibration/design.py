@@ -58,15 +58,23 @@ MAX_POOL = 20_000
 
 @dataclass(frozen=True)
 class CellTime:
-    """Cell-time model of a probing run [s]: a fixed time per contact plus transit.
+    """Cell-time model of a probing run [s]: a time per run and per contact, plus transit.
 
-    The defaults are fitted on the emulated cell with the default probing
-    procedure (tests/sim): 4.9 s per contact (retract, tare, approach, double
-    touch) and 0.27 s per radian of the largest joint move between poses.
+    Fitted by least squares (``python -m bench.sim --fit``) on the emulated
+    example cells (ideal and realistic) with the default probing procedure
+    (:class:`calibration.probing.ProbingConfig`), runs of 10-60 designed
+    contacts and 5-contact checks from HOME: 1.85 s per contact (joint move
+    to just above the predicted surface, touch, confirming touch, retract),
+    0.34 s per radian of the largest joint move between poses (joint moves
+    at 3 rad/s, 8 rad/s^2), and 3.8 s per run (the first touches, slow while
+    the surface is not yet predicted). The ideal cell takes about 5 % less
+    than the estimate, the realistic one (125 Hz, compliant joints) about
+    5 % more.
     """
 
-    per_contact_s: float = 4.9
-    per_radian_s: float = 0.27
+    per_contact_s: float = 1.85
+    per_radian_s: float = 0.34
+    per_run_s: float = 3.8
 
     def of(self, q: np.ndarray, q_start: np.ndarray | None = None) -> float:
         """Return the estimated cell time [s] of visiting poses ``q`` (n, 6) in their tour.
@@ -90,7 +98,9 @@ class CellTime:
 
     def route(self, n_contacts: int, transit_rad: float) -> float:
         """Return the estimated cell time [s] of ``n_contacts`` and ``transit_rad`` of moves."""
-        return n_contacts * self.per_contact_s + transit_rad * self.per_radian_s
+        if n_contacts == 0:
+            return transit_rad * self.per_radian_s
+        return self.per_run_s + n_contacts * self.per_contact_s + transit_rad * self.per_radian_s
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

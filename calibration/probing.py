@@ -98,13 +98,13 @@ class ProbingConfig:
     tolerance: float = 0.006
     slow_window: float = 0.0003
     fast_speed: float = 0.05
-    search_speed: float = 0.005
+    search_speed: float = 0.008
     slow_speed: float = 0.002
     confident_spread: float = 0.0005
     departure: float = 0.001
     force_threshold: float = 5.0
     max_force_angle: float = np.radians(30.0)
-    confirm_backoff: float = 0.0002
+    confirm_backoff: float = 0.0003
     confirm_tolerance: float = 0.0001
     transit_speed: float = 3.0
     transit_acceleration: float = 8.0

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from cells import TILTED_OFF_AXIS, cell
 
-from calibration.design import select
+from calibration.design import CellTime, select
 from calibration.errors import InputError
 from calibration.noise import NoiseModel
 from calibration.observability import predicted_covariance
@@ -88,9 +88,14 @@ def test_a_cell_time_budget_is_respected(pool):
     setup, candidates = pool
     design = select(setup, candidates, 200, time_budget_s=120.0)
     assert design.cell_time_s <= 120.0
-    # At 4.9 s per contact plus transit, 120 s holds 19-24 contacts: the budget binds.
-    assert 19 <= len(design.poses) <= 24
+    # The budget binds: with 0.3-1.5 rad of transit per contact (a designed
+    # tour), 120 s holds this many contacts under the default cell-time model.
+    timing = CellTime()
+    room = 120.0 - timing.per_run_s
+    fewest = room / (timing.per_contact_s + 1.5 * timing.per_radian_s)
+    most = room / (timing.per_contact_s + 0.3 * timing.per_radian_s)
+    assert fewest <= len(design.poses) <= most < 200
     unbounded = select(setup, candidates, len(design.poses))
     assert np.trace(design.covariance) <= 1.5 * np.trace(unbounded.covariance)
     with pytest.raises(InputError, match="allows 4 contacts, fewer than the 6 unknowns"):
-        select(setup, candidates, 30, time_budget_s=22.0)
+        select(setup, candidates, 30, time_budget_s=14.0)

@@ -117,7 +117,7 @@ def test_the_designs_estimate_is_the_route_it_returns(example_poses):
         driven = float(np.sum(np.max(np.abs(np.diff(route, axis=0)), axis=1)))
         assert design.transit_rad == pytest.approx(driven, rel=1e-12)
         assert design.cell_time_s == pytest.approx(
-            25 * timing.per_contact_s + driven * timing.per_radian_s, rel=1e-12
+            timing.per_run_s + 25 * timing.per_contact_s + driven * timing.per_radian_s, rel=1e-12
         )
         assert timing.of(design.poses.q, q_start) == pytest.approx(design.cell_time_s)
 
@@ -128,5 +128,6 @@ def test_the_budget_check_agrees_with_the_estimate(example_poses):
     for n in (5, 20, 40):
         q = poses.q[:n]
         estimate = timing.of(q)
-        for budget in (estimate - 1e-6, estimate, estimate + 30.0, n * timing.per_contact_s):
+        floor = timing.per_run_s + n * timing.per_contact_s  # no transit: never enough
+        for budget in (estimate - 1e-6, estimate, estimate + 30.0, floor):
             assert timing.within(q, budget) == (estimate <= budget)
