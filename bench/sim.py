@@ -9,7 +9,9 @@ of :class:`calibration.probing.ProbingConfig`, and print the mean cell time
 per contact of each phase (transit, fast approach, slow approach, confirm,
 retract) and the totals. Contact accuracy: the RMS and std of the contacts'
 true heights (the emulator's true TCP at the recorded readings against the
-true plate, as tests/calibration/test_probing.py measures it). Then the
+true plate, as tests/calibration/test_probing.py measures it). Per-contact
+figures are over the contacts made (a failed pose's time counts in the
+total). Then the
 design's cell-time estimate (:class:`calibration.design.CellTime`) against
 the time measured, a 30-contact calibration, and a check of 5 check poses
 (``calibration.check_design.choose_check_poses``, the service's check) from
@@ -59,7 +61,7 @@ OLD = ProbingConfig(
     transit_acceleration=2.5,
     linear_speed=0.25,
 )
-OLD_CELL_TIME = CellTime(per_contact_s=4.9, per_radian_s=0.27)
+OLD_CELL_TIME = CellTime(per_contact_s=4.9, per_radian_s=0.27, per_run_s=0.0)  # before refit
 
 
 def true_heights(setup: CellSetup, emulator: Emulator, result: ProbingResult) -> np.ndarray:
@@ -133,6 +135,9 @@ def cell_figures(name: str, n_contacts: int) -> None:
         for name, config in (("old", OLD), ("new", ProbingConfig())):
             result, emulator = probe(setup, check, config, 3)
             report(name, setup, result, emulator)
+        route = np.vstack([home, check.q[result.pose_index]])  # as driven by the new run
+        transit = float(np.sum(np.max(np.abs(np.diff(route, axis=0)), axis=1)))
+        print(f"       CellTime() estimate {CellTime().route(len(result), transit):.1f} s")
 
 
 def clear_of_plates(setup: CellSetup, pool: ContactPoses) -> ContactPoses:
