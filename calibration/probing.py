@@ -6,30 +6,27 @@ implemented by the MuJoCo emulator (:mod:`sim.emulator`) and by the UR driver
 planned contact poses and returns the recorded contacts; it never turns a
 doubtful touch into a sample.
 
-Per pose (all heights are the probe centre's signed distance from the
-*expected* calibration plane in the nominal model at ``q_read + offsets``):
+Per pose (heights: the probe centre's signed distance from the *expected*
+calibration plane in the nominal model at ``q_read + offsets``), timed per
+phase (:data:`PHASES`, ``ProbingResult.phase_time``):
 
-1. transit: retract along the current plate's normal to ``clearance``, move
-   in joint space to the next pose's clearance configuration (through a
-   raised via configuration when the direct joint line would pass through a
-   plate, :func:`calibration.transit.transit`), then to its stand-off
-   (``standoff`` above the expected plane, the planned contact's orientation,
-   :func:`calibration.ik.standoff_solutions`);
-2. tare the force sensor, approach fast in free space to a little above where
-   the surface is predicted, tare again, then approach slowly until the force
-   crosses the threshold, travelling at most ``tolerance`` past the expected
-   plane (the nominal model is off by the unknown offsets: millimetres);
-3. confirm the touch: back off ``confirm_backoff`` and touch again slowly; a
-   surface is met again where it was, a spike of the force signal is not;
-4. check it: not more than ``tolerance`` before the expected surface, force
-   within ``max_force_angle`` of the plate normal; record the second touch
-   (the joint readings of the sensor sample that crossed the threshold);
-   retract.
-
-The surface is predicted from the contacts already made
-(:class:`calibration.surface_predictor.SurfacePredictor`), which narrows the
-slow window from ``tolerance`` to about a millimetre after a few contacts and
-keeps a run short.
+1. transit: joint moves to the pose's ``clearance`` configuration, through a
+   raised via when the direct line would pass through a plate
+   (:func:`calibration.transit.transit`);
+2. fast approach to the top of the slow window, the predicted surface plus
+   ``window_sigmas`` predicted stds (:class:`SurfacePredictor`): once the
+   prediction is confident (std <= ``confident_spread``) by one joint move
+   that never dips below it (:func:`calibration.transit.near_surface`),
+   before that (the first touches) by a joint move to ``standoff`` and a
+   guarded straight approach at ``fast_speed``;
+3. slow approach at ``search_speed`` until the force crosses the threshold,
+   at most ``tolerance`` past the expected plane;
+4. confirm: back off ``confirm_backoff``, touch again at ``slow_speed``; a
+   surface is met again where it was, a spike is not. The second touch is
+   checked (not ``tolerance`` before the expected surface, force within
+   ``max_force_angle`` of the normal) and recorded;
+5. retract: straight off by ``departure``, then a joint move up to clearance
+   (straight all the way when that line would dip, or ``departure`` is 0).
 
 The route: a plan in visiting order (``plan.in_visiting_order``: the design's
 tour, a planned-poses file, :func:`calibration.tour.in_visiting_order`) is
@@ -59,14 +56,23 @@ from calibration.errors import (
 )
 from calibration.ik import DEFAULT_CLEARANCE, DEFAULT_STANDOFF, standoff_solutions
 from calibration.kinematics import check_joints, tcp_pose_jacobian
-from calibration.probing_result import PoseFailure, ProbingProgress, ProbingResult
+from calibration.probing_result import (
+    PHASES,
+    PhaseClock,
+    PoseFailure,
+    ProbingProgress,
+    ProbingResult,
+    build_result,
+    progress_after,
+    wrench_in_flange,
+)
 from calibration.robot_protocol import ContactPlan, ContactReading, Robot, RobotState
 from calibration.setup import CellSetup
 from calibration.surface_predictor import SurfacePredictor
 from calibration.tour import visiting_order
-from calibration.transit import transit
+from calibration.transit import NEAR_TOLERANCE, lowest_height, near_surface, transit
 
-__all__ = ["ProbingConfig", "probe_contacts"]
+__all__ = ["PHASES", "ProbingConfig", "probe_contacts"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -76,20 +82,32 @@ class ProbingConfig:
     ``reorder``: a plan that is not in visiting order (random poses) is put in
     the shortest tour found from the robot's pose (True) or driven as given
     (False). A plan in visiting order is always driven as given.
+
+    Speeds: ``fast_speed`` the guarded approach from the stand-off to the
+    slow window, ``search_speed`` the first touch through the window,
+    ``slow_speed`` the confirming touch (the sample: its speed sets the
+    contact accuracy), ``transit_speed`` and ``transit_acceleration`` joint
+    moves [rad/s, rad/s^2], ``linear_speed`` the retract. When the surface
+    is predicted with a std of at most ``confident_spread`` [m], one joint
+    move goes straight to the slow window's top (0: never). The retract goes
+    ``departure`` [m] straight, then by a joint move (0: straight all the way).
     """
 
     standoff: float = DEFAULT_STANDOFF
     clearance: float = DEFAULT_CLEARANCE
     tolerance: float = 0.006
-    slow_window: float = 0.0015
-    fast_speed: float = 0.025
+    slow_window: float = 0.0003
+    fast_speed: float = 0.05
+    search_speed: float = 0.008
     slow_speed: float = 0.002
+    confident_spread: float = 0.0005
+    departure: float = 0.001
     force_threshold: float = 5.0
     max_force_angle: float = np.radians(30.0)
     confirm_backoff: float = 0.0003
     confirm_tolerance: float = 0.0001
-    transit_speed: float = 1.5
-    transit_acceleration: float = 2.5
+    transit_speed: float = 3.0
+    transit_acceleration: float = 8.0
     linear_speed: float = 0.25
     window_sigmas: float = 4.0
     prior_offset_std: float = 0.005
@@ -103,8 +121,11 @@ class ProbingConfig:
                 "need 0 < slow_window < tolerance < standoff < clearance, got "
                 f"{self.slow_window}, {self.tolerance}, {self.standoff}, {self.clearance}"
             )
-        if min(self.fast_speed, self.slow_speed, self.force_threshold, self.linear_speed) <= 0:
-            raise ValueError("speeds and the force threshold must be positive")
+        speeds = (self.fast_speed, self.search_speed, self.slow_speed, self.linear_speed)
+        if min(*speeds, self.transit_speed, self.transit_acceleration, self.force_threshold) <= 0:
+            raise ValueError("speeds, accelerations and the force threshold must be positive")
+        if min(self.confident_spread, self.departure) < 0:
+            raise ValueError("confident_spread and departure must be >= 0")
 
 
 class _Run:
@@ -121,6 +142,8 @@ class _Run:
         self.robot, self.setup, self.plan, self.config = robot, setup, plan, config
         self.offsets = offsets
         self.plate: int | None = None  # the plate the probe was last near
+        self.q_clear: np.ndarray | None = None  # the clearance configuration above it
+        self.phases = PhaseClock(robot.time)
         self.predictor = SurfacePredictor(
             setup, config.prior_offset_std, config.prior_plate_std, config.height_noise_std
         )
@@ -138,11 +161,24 @@ class _Run:
         if self.plate is None:
             return
         height = self.height(self.robot.read_joints(), self.plate)
-        if height < self.config.clearance:
+        if height < self.config.clearance - NEAR_TOLERANCE:
             normal = self.setup.plates[self.plate].normal
             self.robot.retract(
                 normal * (self.config.clearance - height), speed=self.config.linear_speed
             )
+
+    def depart(self) -> None:
+        """Leave a contact for clearance: straight off by ``departure``, then a joint move."""
+        cfg, robot = self.config, self.robot
+        if self.plate is not None and cfg.departure > 0 and self.q_clear is not None:
+            robot.retract(
+                self.setup.plates[self.plate].normal * cfg.departure, speed=cfg.linear_speed
+            )
+            q_here = robot.read_joints() + self.offsets
+            lowest = lowest_height(self.setup, q_here, self.q_clear, self.plate)
+            if lowest >= self.height(q_here - self.offsets, self.plate) - NEAR_TOLERANCE:
+                robot.move_joints(self.q_clear - self.offsets, **self.joint_move)
+        self.retract_to_clearance()
 
     def retract_after_interrupt(self, interrupt: KeyboardInterrupt) -> None:
         """Stop the arm and retract it to clearance after Ctrl-C, best effort.
@@ -172,39 +208,78 @@ class _Run:
         direction = np.asarray(self.plan.approach[k], dtype=float)
         normal = self.setup.plates[plate].normal
         self.retract_to_clearance()
-        move = {"speed": cfg.transit_speed, "acceleration": cfg.transit_acceleration}
+        self.phases.lap("retract")
         waypoints = transit(self.setup, robot.read_joints() + self.offsets, q_clear)
         if waypoints is None:
             raise NoSafeTransit(k)
         for q_model in waypoints:
-            robot.move_joints(q_model - self.offsets, **move)
-        q_stand = q_stand + (waypoints[-1] - q_clear)  # whole turns the transit chose
-        self.plate = plate
-        robot.move_joints(q_stand - self.offsets, **move)
-        start = self.height(robot.read_joints(), plate)
-        centre, spread = self.predictor.predict(self.plan.q[k], plate)
-        window = min(cfg.window_sigmas * spread, cfg.tolerance) + cfg.slow_window
-        slow_from = min(centre + window, start)
-        touch = None
-        if start - slow_from > 1e-4:
-            touch = self.touch(direction, cfg.fast_speed, start - slow_from)
-            touch = touch if touch.contacted else None
-        if touch is None:
-            here = self.height(robot.read_joints(), plate)
-            touch = self.touch(direction, cfg.slow_speed, here + cfg.tolerance)
-            if not touch.contacted:
-                raise ContactNotDetected(k, touch.max_force, start + cfg.tolerance)
+            robot.move_joints(q_model - self.offsets, **self.joint_move)
+        self.plate, self.q_clear = plate, waypoints[-1]
+        self.phases.lap("transit")
+        # whole turns the transit chose carry on to the poses below the clearance one
+        touch = self.first_touch(k, plate, waypoints[-1], q_stand + (waypoints[-1] - q_clear))
         # Touch again slowly from just above: a surface is met where it was, a
         # spike of the force signal is not. The second touch is the sample.
         first = self.height(touch.q_read, plate)
         robot.retract(normal * cfg.confirm_backoff, speed=cfg.slow_speed * 5)
         again = self.touch(direction, cfg.slow_speed, 2 * cfg.confirm_backoff)
+        self.phases.lap("confirm")
         second = self.height(again.q_read, plate) if again.contacted else None
         if second is None or abs(second - first) > cfg.confirm_tolerance:
             moved = None if second is None else abs(second - first)
             raise UnconfirmedContact(k, touch.max_force, moved)
         self.check(k, again, normal, second)
         return again, second
+
+    @property
+    def joint_move(self) -> dict[str, float]:
+        """Return the speed and acceleration of joint moves."""
+        return {
+            "speed": self.config.transit_speed,
+            "acceleration": self.config.transit_acceleration,
+        }
+
+    def first_touch(
+        self, k: int, plate: int, q_clear: np.ndarray, q_stand: np.ndarray
+    ) -> ContactReading:
+        """Approach fast to above the predicted surface, then slowly to the first touch.
+
+        ``q_clear``, ``q_stand``: model angles (6,) at clearance (where the
+        arm is) and at the stand-off. A confident prediction (std at most
+        ``confident_spread``) is approached by one joint move to just above
+        the predicted surface; else by a joint move to the stand-off and a
+        fast guarded approach.
+        """
+        robot, cfg = self.robot, self.config
+        direction = np.asarray(self.plan.approach[k], dtype=float)
+        slow_from, spread = self.predictor.slow_from(
+            self.plan.q[k],
+            plate,
+            sigmas=cfg.window_sigmas,
+            cap=cfg.tolerance,
+            margin=cfg.slow_window,
+        )
+        near = None
+        if spread <= cfg.confident_spread and 0 < slow_from < cfg.standoff:
+            near = near_surface(self.setup, self.plan.q[k], direction, q_clear, plate, slow_from)
+        touch = None
+        if near is not None:
+            robot.move_joints(near - self.offsets, **self.joint_move)
+        else:
+            robot.move_joints(q_stand - self.offsets, **self.joint_move)
+            self.phases.lap("transit")
+            start = self.height(robot.read_joints(), plate)
+            if start - slow_from > 1e-4:
+                touch = self.touch(direction, cfg.fast_speed, start - slow_from)
+                touch = touch if touch.contacted else None
+        self.phases.lap("fast approach")
+        if touch is None:
+            travel = self.height(robot.read_joints(), plate) + cfg.tolerance
+            touch = self.touch(direction, cfg.search_speed, travel)
+            self.phases.lap("slow approach")
+            if not touch.contacted:
+                raise ContactNotDetected(k, touch.max_force, travel)
+        return touch
 
     def touch(self, direction: np.ndarray, speed: float, travel: float) -> ContactReading:
         """Tare, then approach along ``direction`` at ``speed`` for at most ``travel``."""
@@ -332,21 +407,24 @@ def _drive(
     rows: list[tuple[int, int, ContactReading, float]] = []
     failures: list[PoseFailure] = []
     cell_time: list[float] = []
+    phase_time: list[np.ndarray] = []
     aborted: ZerocalError | None = None
     for k in (int(i) for i in order):
         if not (clear_ok[k] and stand_ok[k]):
             # Nothing moves for a pose that cannot be approached: no cell time.
             failures.append(PoseFailure(k, _no_standoff(k, cfg, bool(clear_ok[k]))))
             cell_time.append(0.0)
+            phase_time.append(np.zeros(len(PHASES)))
             if progress is not None:
-                progress(_progress(k, n, rows, failures, 0.0))
+                progress(progress_after(k, n, rows, failures, 0.0))
             continue
         begin = robot.time()
+        run.phases.begin()
         try:
             reading, height = run.probe(k, q_clear[k], q_stand[k])
             rows.append((k, int(plate_index[k]), reading, height))
             run.predictor.add(reading.q_read + offsets, int(plate_index[k]), height)
-            run.retract_to_clearance()
+            run.depart()
         except ProbingError as exc:
             failures.append(PoseFailure(k, exc))
             try:
@@ -361,41 +439,21 @@ def _drive(
             if second is not None:
                 failures.append(PoseFailure(k, second))
         try:
+            run.phases.lap(
+                "retract"
+            )  # the retract after the touch, or the recovery after a failure
             cell_time.append(robot.time() - begin)
+            phase_time.append(run.phases.times.copy())
         except RobotConnectionLost:
             cell_time.append(float("nan"))
+            phase_time.append(np.full(len(PHASES), np.nan))
         if progress is not None:
-            progress(_progress(k, n, rows, failures, cell_time[-1], _just_recorded(run, rows, k)))
+            progress(
+                progress_after(k, n, rows, failures, cell_time[-1], _just_recorded(run, rows, k))
+            )
         if aborted is not None:
             break
-    return _result(setup, rows, offsets, cell_time, failures, aborted)
-
-
-def _progress(
-    k: int,
-    n: int,
-    rows: list,
-    failures: list[PoseFailure],
-    cell_time: float,
-    recorded: tuple[int, ContactReading, np.ndarray] | None = None,
-) -> ProbingProgress:
-    """Return the progress after pose ``k``; ``recorded``: (plate, reading, flange wrench)."""
-    if recorded is None:
-        return ProbingProgress(
-            pose_index=k, n_poses=n, recorded=len(rows), failed=len(failures), cell_time=cell_time
-        )
-    plate, reading, wrench = recorded
-    return ProbingProgress(
-        pose_index=k,
-        n_poses=n,
-        recorded=len(rows),
-        failed=len(failures),
-        cell_time=cell_time,
-        plate_index=plate,
-        q_read=reading.q_read.copy(),
-        wrench=wrench,
-        t=float(reading.t),
-    )
+    return build_result(setup, rows, offsets, (cell_time, phase_time), failures, aborted)
 
 
 def _no_standoff(k: int, cfg: ProbingConfig, clearance_reached: bool) -> IKFailed:
@@ -407,42 +465,6 @@ def _no_standoff(k: int, cfg: ProbingConfig, clearance_reached: bool) -> IKFaile
     )
 
 
-def _result(
-    setup: CellSetup,
-    rows: list[tuple[int, int, ContactReading, float]],
-    offsets: np.ndarray,
-    cell_time: list[float],
-    failures: list[PoseFailure],
-    aborted: ZerocalError | None,
-) -> ProbingResult:
-    """Return the frozen result; wrenches rotated into the flange frame."""
-    q_read = np.array([r.q_read for _, _, r, _ in rows]).reshape(-1, 6)
-    wrench_base = np.array([r.wrench for _, _, r, _ in rows]).reshape(-1, 6)
-    wrench = _in_flange(setup, q_read + offsets, wrench_base)
-    return ProbingResult(
-        pose_index=np.array([k for k, _, _, _ in rows], dtype=int),
-        plate_index=np.array([plate for _, plate, _, _ in rows], dtype=int),
-        q_read=q_read,
-        wrench=wrench,
-        t=np.array([r.t for _, _, r, _ in rows], dtype=float),
-        height=np.array([h for _, _, _, h in rows], dtype=float),
-        cell_time=np.array(cell_time, dtype=float),
-        failures=tuple(failures),
-        aborted=aborted,
-    )
-
-
-def _in_flange(setup: CellSetup, q_model: np.ndarray, wrench_base: np.ndarray) -> np.ndarray:
-    """Return wrenches (n, 6) rotated from the base into the flange frame at ``q_model`` (n, 6)."""
-    wrench = np.empty_like(wrench_base)
-    if len(wrench_base):
-        _, rot, _ = tcp_pose_jacobian(setup.robot, q_model, setup.probe.tcp_in_flange)
-        # base -> flange: R^T v, row-wise
-        wrench[:, :3] = np.einsum("nji,nj->ni", rot, wrench_base[:, :3])
-        wrench[:, 3:] = np.einsum("nji,nj->ni", rot, wrench_base[:, 3:])
-    return wrench
-
-
 def _just_recorded(
     run: _Run, rows: list[tuple[int, int, ContactReading, float]], k: int
 ) -> tuple[int, ContactReading, np.ndarray] | None:
@@ -450,5 +472,7 @@ def _just_recorded(
     if not rows or rows[-1][0] != k:
         return None
     _, plate, reading, _ = rows[-1]
-    wrench = _in_flange(run.setup, reading.q_read[None, :] + run.offsets, reading.wrench[None, :])
+    wrench = wrench_in_flange(
+        run.setup, reading.q_read[None, :] + run.offsets, reading.wrench[None, :]
+    )
     return plate, reading, wrench[0]
