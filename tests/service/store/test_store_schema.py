@@ -31,6 +31,7 @@ TABLES = {
     "planned_jobs",
     "bookings",
     "schedule_alerts",
+    "robot_owners",
 }
 
 

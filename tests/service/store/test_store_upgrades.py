@@ -63,6 +63,7 @@ ORDER = {
     "planned_jobs": "id",
     "bookings": "id",
     "schedule_alerts": "id",
+    "robot_owners": "robot_id",
 }
 
 
