@@ -49,6 +49,7 @@ from service.scheduler import (
 )
 from service.store import history, registry, schedule
 from service.store.models import AlertKind, BookingState, Requester, Run, RunKind, RunState
+from service.store.ownership import claim, owner_name, release
 
 Clock = Callable[[], datetime]
 log = logging.getLogger("zerocal.daemon")
@@ -70,14 +71,41 @@ class Daemon:
             monitor=self.monitor,
         )
         self.stopping = threading.Event()
+        self.owner = owner_name()
+        self.owned: set[str] = set()
+
+    # -- the fleet ----------------------------------------------------------------
+    def claim(self) -> set[str]:
+        """Take or renew every robot no live process serves; return the ones this one serves."""
+        with self.store.sessions() as session:
+            robots = [
+                (r.name, registry.robot_row(session, r.name).id) for r in registry.robots(session)
+            ]
+        owned = set()
+        for name, robot_id in robots:
+            if claim(
+                self.store.engine, robot_id, self.owner, clock=self.clock, lease_s=self.lease_s
+            ):
+                owned.add(name)
+        for name in sorted(owned - self.owned):
+            log.info(
+                "robot claimed", extra={"robot": name, "event": "claimed", "owner": self.owner}
+            )
+        for name in sorted(self.owned - owned):
+            log.warning("robot lost", extra={"robot": name, "event": "lost", "owner": self.owner})
+        self.owned = owned
+        return owned
+
+    @property
+    def lease_s(self) -> float:
+        """The fleet lease: three ticks, at least the run lock's lease."""
+        return max(3 * self.config.tick_s, self.config.lease_s)
 
     # -- one tick ---------------------------------------------------------------
     def tick(self) -> list[Decision]:
-        """Judge every robot once; run what is due now. Return the decisions."""
-        with self.store.sessions() as session:
-            names = [r.name for r in registry.robots(session)]
+        """Judge every robot this process serves once; run what is due. Return the decisions."""
         decisions = []
-        for name in names:
+        for name in sorted(self.claim()):
             if self.stopping.is_set():
                 break
             try:
@@ -204,9 +232,20 @@ class Daemon:
         self.guard.arm(self.clock(), STOPPING)
         log.info("stopping", extra={"event": "stopping", "signal": signum})
 
+    def release(self) -> None:
+        """Give this process's robots up (after a graceful stop) for the others to take."""
+        count = release(self.store.engine, self.owner)
+        log.info("robots released", extra={"event": "released", "robots": count})
+
     def serve(self) -> None:
         """Tick every ``tick_s`` until SIGTERM or SIGINT."""
         scheduler = BlockingScheduler(timezone=UTC)
+        scheduler.add_job(  # renew the fleet leases also while a long run holds the tick
+            self.claim,
+            IntervalTrigger(seconds=max(1.0, self.lease_s / 3)),
+            max_instances=1,
+            coalesce=True,
+        )
         scheduler.add_job(
             self.tick,
             IntervalTrigger(seconds=self.config.tick_s),
@@ -224,6 +263,7 @@ class Daemon:
         signal.signal(signal.SIGINT, stop)
         log.info("serving", extra={"event": "serving", "tick_s": self.config.tick_s})
         scheduler.start()
+        self.release()
 
 
 def _unknown(_t: datetime) -> float:
