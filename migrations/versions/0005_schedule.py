@@ -21,6 +21,14 @@ depends_on: str | Sequence[str] | None = None
 
 
 def upgrade() -> None:
+    # One table with its indices a step, parents before children.
+    _create_production_plans()
+    _create_bookings()
+    _create_schedule_alerts()
+    _create_planned_jobs()
+
+
+def _create_production_plans() -> None:
     op.create_table(
         "production_plans",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -42,6 +50,8 @@ def upgrade() -> None:
             batch_op.f("ix_production_plans_robot_id"), ["robot_id"], unique=False
         )
 
+
+def _create_bookings() -> None:
     op.create_table(
         "bookings",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -79,6 +89,8 @@ def upgrade() -> None:
     with op.batch_alter_table("bookings", schema=None) as batch_op:
         batch_op.create_index("ix_bookings_robot_id_state", ["robot_id", "state"], unique=False)
 
+
+def _create_schedule_alerts() -> None:
     op.create_table(
         "schedule_alerts",
         sa.Column("id", sa.Integer(), nullable=False),
@@ -108,6 +120,8 @@ def upgrade() -> None:
     with op.batch_alter_table("schedule_alerts", schema=None) as batch_op:
         batch_op.create_index(batch_op.f("ix_schedule_alerts_robot_id"), ["robot_id"], unique=False)
 
+
+def _create_planned_jobs() -> None:
     op.create_table(
         "planned_jobs",
         sa.Column("id", sa.Integer(), nullable=False),

@@ -108,11 +108,7 @@ def _no_store_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.fixture(scope="module")
 def calibrated_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Return a SQLite store: sim robot ``arm`` calibrated once (version 1 active), ``quiet`` added.
-
-    ``quiet`` has no run, so no estimate of the drift monitor: the history
-    tests write its estimates themselves.
-    """
+    """Return a store: ``arm`` calibrated once; ``quiet`` with no run (no monitor estimate)."""
     path = tmp_path_factory.mktemp("calibrated") / "store.db"
     common = ["--who", "tester", "--database-url", f"sqlite:///{path}"]
     add = ["robot", "add", "arm", "--setup", str(CELL), "--driver", "sim"]
