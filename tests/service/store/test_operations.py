@@ -235,7 +235,9 @@ def test_rollback_after_two_calibrations_makes_the_first_active(store: Store, tm
     assert urdf.read_text(encoding="utf-8") == calibrated_urdf(setup.robot, first.candidate.offsets)
 
 
-def test_a_later_command_sees_the_drift_that_happened_since(store: Store, tmp_path: Path, clock):
+def test_a_later_command_sees_the_drift_that_happened_since(
+    sqlite_store: Store, tmp_path: Path, clock
+):
     drifting = tmp_path / "drifting.toml"
     drifting.write_text(
         EXAMPLE.read_text(encoding="utf-8")
@@ -243,21 +245,21 @@ def test_a_later_command_sees_the_drift_that_happened_since(store: Store, tmp_pa
         "thermal_time_constant = 3600.0\n",
         encoding="utf-8",
     )
-    _add(store, tmp_path, setup=drifting)
-    assert store.operations.run_calibration("arm", request=OPERATOR).activated
-    fresh = store.operations.run_check("arm", request=OPERATOR)
+    _add(sqlite_store, tmp_path, setup=drifting)
+    assert sqlite_store.operations.run_calibration("arm", request=OPERATOR).activated
+    fresh = sqlite_store.operations.run_check("arm", request=OPERATOR)
     clock.advance(6 * 3600)  # six hours idle: the arm has warmed to its plateau
-    later = store.operations.run_check("arm", request=OPERATOR)
-    with store.sessions() as session:
+    later = sqlite_store.operations.run_check("arm", request=OPERATOR)
+    with sqlite_store.sessions() as session:
         state = arm_state(session, registry.robot_row(session, "arm"), clock=clock)
     assert state.emulated_time_s > 6 * 3600
     assert later.rms_m > 3 * fresh.rms_m  # the drift shows in the check
 
 
-def test_no_version_without_a_run_and_no_run_without_its_end(store: Store, tmp_path: Path):
-    _add(store, tmp_path)
-    store.operations.run_calibration("arm", request=OPERATOR)
-    with store.sessions() as session:
+def test_no_version_without_a_run_and_no_run_without_its_end(sqlite_store: Store, tmp_path: Path):
+    _add(sqlite_store, tmp_path)
+    sqlite_store.operations.run_calibration("arm", request=OPERATOR)
+    with sqlite_store.sessions() as session:
         runs = session.scalars(select(Run)).all()
         versions = session.scalars(select(OffsetVersion)).all()
     assert all(r.state in ("succeeded", "rejected") and r.ended_at is not None for r in runs)
