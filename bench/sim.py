@@ -28,6 +28,7 @@ CPU bench is bench/emulation.py).
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,7 @@ import numpy as np
 from calibration.check_design import choose_check_poses
 from calibration.design import CellTime, candidate_pool, select
 from calibration.ik import standoff_solutions
-from calibration.probing import PHASES, ProbingConfig, probe_contacts
+from calibration.probing import BEFORE_CELL_TIME, PHASES, ProbingConfig, probe_contacts
 from calibration.probing_result import ProbingResult
 from calibration.sampler import ContactPoses
 from calibration.setup import CellSetup, load_setup
@@ -49,18 +50,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 CELLS = ("cell.toml", "cell_realistic.toml")
 POOL = 2000
 # The procedure's settings before the cell-time issue (the baseline).
-OLD = ProbingConfig(
-    fast_speed=0.025,
-    search_speed=0.002,
-    slow_speed=0.002,
-    slow_window=0.0015,
-    confirm_backoff=0.0003,
-    confident_spread=0.0,
-    departure=0.0,
-    transit_speed=1.5,
-    transit_acceleration=2.5,
-    linear_speed=0.25,
-)
+OLD = replace(BEFORE_CELL_TIME, linear_speed=0.25)
 OLD_CELL_TIME = CellTime(per_contact_s=4.9, per_radian_s=0.27, per_run_s=0.0)  # before refit
 
 

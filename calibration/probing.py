@@ -320,6 +320,21 @@ class _Run:
         return None
 
 
+# The procedure's settings before the cell-time work: the baseline bench/sim.py
+# and the accuracy test compare the current defaults against.
+BEFORE_CELL_TIME = ProbingConfig(
+    fast_speed=0.025,
+    search_speed=0.002,
+    slow_speed=0.002,
+    slow_window=0.0015,
+    confirm_backoff=0.0003,
+    confident_spread=0.0,
+    departure=0.0,
+    transit_speed=1.5,
+    transit_acceleration=2.5,
+)
+
+
 def probe_contacts(
     robot: Robot,
     setup: CellSetup,

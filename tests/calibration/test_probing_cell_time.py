@@ -16,7 +16,7 @@ from scipy import stats
 from calibration.design import CellTime, candidate_pool, select
 from calibration.errors import NoSafeTransit
 from calibration.ik import standoff_joints
-from calibration.probing import PHASES, ProbingConfig, probe_contacts
+from calibration.probing import BEFORE_CELL_TIME, PHASES, ProbingConfig, probe_contacts
 from calibration.sampler import ContactPoses
 from calibration.setup import load_setup
 from calibration.surface_predictor import SurfacePredictor
@@ -26,17 +26,7 @@ from sim.emulator import HOME, Emulator
 from sim.faults import PlateMissingFault
 
 # The procedure's settings before the cell-time issue (bench/sim.py's baseline).
-OLD = ProbingConfig(
-    fast_speed=0.025,
-    search_speed=0.002,
-    slow_speed=0.002,
-    slow_window=0.0015,
-    confirm_backoff=0.0003,
-    confident_spread=0.0,
-    departure=0.0,
-    transit_speed=1.5,
-    transit_acceleration=2.5,
-)
+OLD = BEFORE_CELL_TIME
 
 
 class Recorder:
