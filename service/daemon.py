@@ -30,13 +30,14 @@ from apscheduler.schedulers.blocking import BlockingScheduler
 from apscheduler.triggers.interval import IntervalTrigger
 
 from calibration.errors import ZerocalError
-from monitors.accuracy import cell_metric, exceedance_at
+from monitors.accuracy import cell_metric
 from monitors.drift import FORMAT, DriftFilter
 from service.commands.robot import Store
 from service.config import ServiceConfig
 from service.drivers.connect import load_stored_setup
 from service.monitoring import Monitor
 from service.operations import Operations
+from service.policy_state import robot_check_information, scheduling_state
 from service.run_records import Request, end_run_now
 from service.scheduler import (
     DeadlineGuard,
@@ -140,21 +141,25 @@ class Daemon:
     def _state(
         self, session, name: str, now: datetime, threshold_m: float, config: SchedulerConfig
     ) -> RobotSchedulingState:
-        """Return what the policy needs of ``name``: its risk curve, last check, durations."""
+        """Return what the policy needs of ``name``: its risk curves, last check, durations."""
         row = registry.robot_row(session, name)
         latest = history.latest_estimate(session, row.id)
         per_contact = seconds_per_contact(schedule.measured_runs(session, name))
-        exceedance: Callable[[datetime], float] = _unknown  # never measured: out of tolerance
-        if latest is not None and latest.state_version == FORMAT and latest.filter_state:
-            filt = DriftFilter.from_state_dict(latest.filter_state)
-            metric = cell_metric(load_stored_setup(row), np.random.default_rng(0))
-            exceedance = lambda t: exceedance_at(  # noqa: E731
-                filt, max(t, filt.time), metric, threshold_m
+        last_check = schedule.last_check(session, name)
+        estimates = durations(per_contact, config)
+        if latest is None or latest.state_version != FORMAT or not latest.filter_state:
+            # never measured: out of tolerance until a run shows not
+            return RobotSchedulingState(
+                exceedance=_unknown, last_check=last_check, durations=estimates
             )
-        return RobotSchedulingState(
-            exceedance=exceedance,
-            last_check=schedule.last_check(session, name),
-            durations=durations(per_contact, config),
+        setup = load_stored_setup(row)
+        return scheduling_state(
+            DriftFilter.from_state_dict(latest.filter_state),
+            cell_metric(setup, np.random.default_rng(0)),
+            threshold_m,
+            last_check=last_check,
+            durations=estimates,
+            check=robot_check_information(row, setup),
         )
 
     def _run(self, name: str, decision: Decision, booking_id: int | None) -> None:

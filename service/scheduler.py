@@ -15,19 +15,32 @@ The rule, in order:
 
 1. a forced request (an operator's, or the filter's after a knock) takes the
    first window whose remaining time holds it;
-2. a calibration is *needed* when the probability of exceeding the threshold
-   by the end of the horizon exceeds ``risk``. It goes to the last window
-   that holds it and ends before the predicted crossing (waiting longer
-   would pass the risk before the next window that can hold it), a warm
-   window (right after a job) preferred over a cold one when one fits before
-   the crossing. When none ends before the crossing the decision is an
-   ``alert`` (with the earliest window that fits, if any): overrunning a job
-   is never an option;
-3. a check goes to the first window that holds it (and comes before the
+2. when the probability of exceeding the threshold by the end of the horizon
+   exceeds ``risk``, a calibration is *needed* unless a check could settle
+   it. *A check first*: when the state has a curve after a check (the
+   preposterior: the covariance after the check's information, the mean
+   unchanged, :mod:`service.policy_state`) and that curve is under ``risk``
+   at the horizon for a check in some window before the calibration's (or
+   in its window, when that holds both), the check goes to the first such
+   window, at least ``recheck_after`` after the last check. The risk that
+   comes from uncertainty (a warm-up rate not yet seen, right after a
+   calibration) is settled by a check; the risk that comes from the mean is
+   not, and then:
+3. the calibration goes to the last window that holds it and ends before the
+   predicted crossing (waiting longer would pass the risk before the next
+   window that can hold it), a warm window (right after a job) preferred
+   over a cold one when one fits before the crossing. When none ends before
+   the crossing the decision is an ``alert`` (with the earliest window that
+   fits, if any): overrunning a job is never an option. When the state has
+   a curve after a calibration and the calibration would not lower the
+   probability at the horizon by more than ``risk`` (it was just made, and
+   the risk is the warm-up's still to come), it is not booked: the
+   decision falls to the check or idle;
+4. a check goes to the first window that holds it (and comes before the
    booked calibration) when the probability at the horizon is at least
    ``check_band x risk`` (a check could change the decision) and the last
    check is older than ``check_every``;
-4. otherwise idle.
+5. otherwise idle.
 
 An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
@@ -56,7 +69,9 @@ SOURCE = "scheduler"
 DEFAULT_SECONDS_PER_CONTACT = 4.6  # [s] a UR5's contact with its transit, until measured
 Clock = Callable[[], datetime]
 Exceedance = Callable[[datetime], float]
+CheckedExceedance = Callable[[datetime, datetime], float]  # (run's end, t) -> probability
 ACTIONS = ("calibrate", "check", "idle", "alert")
+SETTLE_GRID = 8  # moments of a window tried for a check that settles the risk
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -66,6 +81,7 @@ class SchedulerConfig:
     risk: float = 0.05  # acceptable probability of exceeding the threshold
     check_band: float = 0.25  # a check is worth it from check_band x risk on
     check_every: timedelta = timedelta(hours=4)  # no two unforced checks closer
+    recheck_after: timedelta = timedelta(minutes=10)  # a settling check after the last check
     margin_fraction: float = 0.2
     margin_s: float = 10.0
     stop_s: float = 30.0  # a safe stop: finish the contact under way, retract
@@ -105,13 +121,22 @@ class RobotSchedulingState:
 
     ``exceedance(t)``: the probability that the TCP error exceeds the
     threshold at ``t`` (non-decreasing in ``t`` between checks, as the
-    filter's prediction is); ``last_check`` when the last check or
-    calibration ended; ``durations`` the estimates of the robot's runs.
+    filter's prediction is); ``exceedance_after_check(t_check, t)`` the
+    same after a check at ``t_check`` that reads the predicted mean (the
+    preposterior; None: not known, no check comes first);
+    ``exceedance_after_calibration(t_cal, t)`` the same after a calibration
+    ending at ``t_cal`` (the error reset to 0 with the calibration's
+    covariance, the rates kept; None: every calibration is taken to help);
+    ``last_check``
+    when the last check or calibration ended; ``durations`` the estimates
+    of the robot's runs.
     """
 
     exceedance: Exceedance
     last_check: datetime | None
     durations: Durations
+    exceedance_after_check: CheckedExceedance | None = None
+    exceedance_after_calibration: CheckedExceedance | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -240,6 +265,16 @@ def decide(
     booked: _Slot | None = None
     if at_horizon > config.risk:
         calibration = _calibration(now, state, slots, config, at_horizon)
+        settling = _settling_check(state, slots, config, horizon_end, calibration)
+        if settling is not None:
+            return settling
+        if not _gains(state, calibration, config, horizon_end, at_horizon):
+            check = _check(now, state, slots, config, at_horizon, before=None)
+            return check or Decision(
+                action="idle",
+                reason=f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g} > {config.risk:.3g},"
+                " but a calibration would not lower it by more than the risk",
+            )
         if calibration.action != "calibrate" or calibration.start == slots[0].start:
             return calibration
         booked = next(s for s in slots if s.window == calibration.window)
@@ -309,6 +344,90 @@ def _calibration(
         f"P(exceed by the horizon) = {at_horizon:.3g} > {config.risk:.3g}; the last "
         f"{'warm ' if warm else ''}window that ends in time",
     )
+
+
+def _gains(
+    state: RobotSchedulingState,
+    calibration: Decision,
+    config: SchedulerConfig,
+    horizon_end: datetime,
+    at_horizon: float,
+) -> bool:
+    """Return whether the calibration lowers P(exceed by the horizon) by more than ``risk``.
+
+    True when the state has no curve after a calibration (nothing to judge by)
+    or the decision has no window.
+    """
+    after = state.exceedance_after_calibration
+    if after is None or calibration.start is None or calibration.duration is None:
+        return True
+    return after(calibration.start + calibration.duration, horizon_end) < at_horizon - config.risk
+
+
+def _settling_check(
+    state: RobotSchedulingState,
+    slots: list[_Slot],
+    config: SchedulerConfig,
+    horizon_end: datetime,
+    calibration: Decision,
+) -> Decision | None:
+    """Return a check at the first moment one would bring the risk under ``risk``, if any.
+
+    Searched in the windows up to the calibration's (in its window only when
+    the window holds both), from ``recheck_after`` after the last check; the
+    check must end before the predicted crossing. None when the state has no
+    curve after a check or no moment settles it.
+    """
+    after = state.exceedance_after_check
+    if after is None:
+        return None
+    check = state.durations.check
+    booked = next((s for s in slots if s.window == calibration.window), None)
+    earliest = None if state.last_check is None else state.last_check + config.recheck_after
+    for slot in slots:
+        last = booked is not None and slot.window == booked.window
+        if booked is not None and slot.start > booked.start:
+            break
+        latest = slot.deadline - check - (state.durations.calibration if last else timedelta(0))
+        first = slot.start if earliest is None else max(slot.start, earliest)
+        start = (
+            None
+            if first > latest
+            else _first_settling(after, first, latest, check, horizon_end, config.risk)
+        )
+        if start is not None:
+            if state.exceedance(start + check) > config.risk:
+                return None  # the crossing comes before the check could settle it
+            return Decision(
+                action="check",
+                reason=f"P(exceed by the horizon) = {state.exceedance(horizon_end):.3g} > "
+                f"{config.risk:.3g}, {after(start + check, horizon_end):.3g} after a check: "
+                "a check first",
+                window=slot.window,
+                start=start,
+                deadline=slot.deadline,
+                duration=check,
+            )
+        if last:
+            break
+    return None
+
+
+def _first_settling(
+    after: CheckedExceedance,
+    first: datetime,
+    latest: datetime,
+    check: timedelta,
+    horizon_end: datetime,
+    risk: float,
+) -> datetime | None:
+    """Return the first start on a grid of ``[first, latest]`` whose check settles the risk."""
+    span = latest - first
+    for k in range(SETTLE_GRID + 1):
+        start = first + span * (k / SETTLE_GRID)
+        if after(start + check, horizon_end) <= risk:
+            return start
+    return None
 
 
 def _check(

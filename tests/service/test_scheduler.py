@@ -13,13 +13,21 @@ import json
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
+import numpy as np
 import pytest
 from apscheduler.schedulers.background import BackgroundScheduler
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from calibration.check_design import choose_check_poses
+from calibration.design import candidate_pool
 from calibration.errors import InputError
+from calibration.setup import load_setup
+from monitors.accuracy import cell_metric
+from monitors.drift import DriftFilter, DriftModel
 from service.plan import Job, Plan, Window, free_windows, idle_windows, parse_plan
+from service.policy_state import check_information, scheduling_state
+from service.robot_config import RobotConfig
 from service.scheduler import (
     DEFAULT_SECONDS_PER_CONTACT,
     DeadlineGuard,
@@ -35,6 +43,7 @@ from service.scheduler import (
     seconds_per_contact,
     wakeups,
 )
+from tests.cells import EXAMPLE
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 CONFIG = SchedulerConfig()
@@ -237,6 +246,92 @@ def test_the_policy_refuses_a_naive_now():
         decide(datetime(2026, 12, 14), state(lambda t: 0.0), [], [], CONFIG)
 
 
+# -- the check first: real filter states ---------------------------------------
+@pytest.fixture(scope="module")
+def example():
+    """The example cell's metric, its check information, a calibration's covariance."""
+    setup = load_setup(EXAMPLE)
+    pool = candidate_pool(setup, 300, np.random.default_rng(3))
+    config = RobotConfig()
+    chosen = choose_check_poses(setup, pool, config.check_contacts, sigma_m=config.contact_sigma_m)
+    check = check_information(setup, pool.plate_index[chosen], pool.q[chosen], config.noise)
+    covariance = np.diag([2.5e-5, 1.5e-5, 1.5e-5, 1.6e-5, 1.7e-5, 7e-5]) ** 2  # a 40-contact one
+    return cell_metric(setup, np.random.default_rng(0)), check, covariance
+
+
+def _calibrated(covariance, mean_rad=None) -> DriftFilter:
+    """Return a filter restarted by a calibration ending at T0 (cold arm: the warm-up prior)."""
+    filt = DriftFilter(np.ones(6, dtype=bool), T0, version_id=2, covariance=covariance)
+    if mean_rad is not None:
+        filt.x_[:6] = mean_rad
+    return filt
+
+
+# The plan right after a calibration at T0: jobs 0.5-1.5 h, 2-3 h, 3.5-8 h.
+SHIFT = ((0, 30, None), (90, 120, "J1"), (180, 210, "J2"))
+
+
+def test_right_after_a_calibration_a_check_comes_first(example):
+    metric, check, covariance = example
+    windows = _windows(*SHIFT)
+    filt = _calibrated(covariance)
+    judged = scheduling_state(filt, metric, 5e-4, last_check=T0, durations=DUR, check=check)
+    assert judged.exceedance(at(480)) > CONFIG.risk  # the warm-up prior: "needs" a calibration
+    assert judged.exceedance_after_check is not None
+    assert judged.exceedance_after_check(at(30), at(480)) <= CONFIG.risk  # a check settles it
+    decision = decide(at(1), judged, windows, [], CONFIG, horizon_end=at(480))
+    assert decision.action == "check" and decision.window == windows[0], decision.reason
+    assert decision.start >= T0 + CONFIG.recheck_after  # not at once: the rate shows with time
+    assert decision.start + decision.duration <= decision.deadline
+    assert judged.exceedance(decision.start + decision.duration) <= CONFIG.risk
+    # The control: without the curve after a check the same state books a calibration at once.
+    before = scheduling_state(filt, metric, 5e-4, last_check=T0, durations=DUR)
+    assert decide(at(1), before, windows, [], CONFIG, horizon_end=at(480)).action == "calibrate"
+
+
+def test_a_state_whose_mean_is_over_calibrates(example):
+    metric, check, covariance = example
+    windows = _windows(*SHIFT)
+    filt = _calibrated(covariance, mean_rad=np.array([0.0, 1.5e-3, 0.0, 0.0, 0.0, 0.0]))
+    judged = scheduling_state(
+        filt,
+        metric,
+        5e-4,
+        last_check=T0,
+        durations=DUR,
+        check=check,
+        calibration_covariance=covariance,
+    )
+    assert judged.exceedance(at(1)) > 0.5  # over already: a check reads the same
+    decision = decide(at(1), judged, windows, [], CONFIG, horizon_end=at(480))
+    assert decision.action in ("calibrate", "alert") and decision.kind == "calibration"
+    assert decision.window == windows[0]
+
+
+def test_a_calibration_that_would_not_lower_the_risk_is_not_booked(example):
+    metric, check, covariance = example
+    windows = _windows(*SHIFT)
+    # The risk is the walk still to come (a fast walk, no warm-up): neither a
+    # calibration nor a check now removes it.
+    model = DriftModel(walk_std=5e-6, rate_std=1e-12, learn=False)
+    filt = DriftFilter(np.ones(6, dtype=bool), T0, model=model, covariance=covariance)
+    judged = scheduling_state(
+        filt,
+        metric,
+        5e-4,
+        last_check=T0,
+        durations=DUR,
+        check=check,
+        calibration_covariance=covariance,
+    )
+    assert judged.exceedance(at(480)) > CONFIG.risk
+    assert judged.exceedance_after_calibration is not None
+    gain = judged.exceedance(at(480)) - judged.exceedance_after_calibration(at(6), at(480))
+    assert gain < CONFIG.risk
+    decision = decide(at(1), judged, windows, [], CONFIG, horizon_end=at(480))
+    assert decision.action == "idle" and "would not lower" in decision.reason
+
+
 # -- the guard ---------------------------------------------------------------
 def test_the_guard_stops_a_run_at_its_deadline_naming_the_job():
     clock = FrozenClock()
@@ -274,7 +369,14 @@ def shifts(draw):
         )
     )
     overruns = draw(st.lists(st.floats(0.3, 3.0), min_size=20, max_size=20))
-    return plan, cross, requests, overruns
+    # the curves after a check and after a calibration: a share of the curve (None: unknown)
+    after = draw(st.tuples(*[st.none() | st.floats(0.0, 1.5)] * 2))
+    return plan, cross, requests, overruns, after
+
+
+def _scaled(p, share: float | None):
+    """Return the curve after a run as ``share`` of ``p`` (None: no curve)."""
+    return None if share is None else (lambda _end, t: min(1.0, share * p(t)))
 
 
 def _run(decision, clock: FrozenClock, overrun: float, guard: DeadlineGuard) -> datetime:
@@ -298,7 +400,7 @@ def _run(decision, clock: FrozenClock, overrun: float, guard: DeadlineGuard) -> 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(shifts())
 def test_no_operation_ever_overlaps_a_planned_job(shift):
-    plan, cross, requests, overruns = shift
+    plan, cross, requests, overruns, (after_check, after_calibration) = shift
     windows = idle_windows(plan)
     clock = FrozenClock()
     guard = DeadlineGuard(clock)
@@ -310,7 +412,14 @@ def test_no_operation_ever_overlaps_a_planned_job(shift):
         origin = calibrated
         p = ramp(cross) if origin == T0 else (lambda t, o=origin: ramp(cross)(t - (o - T0)))
         visible = [r for r in pending if r.created_at <= now]
-        decision = decide(now, state(p, last_check), windows, visible, CONFIG)
+        judged = RobotSchedulingState(
+            exceedance=p,
+            last_check=last_check,
+            durations=DUR,
+            exceedance_after_check=_scaled(p, after_check),
+            exceedance_after_calibration=_scaled(p, after_calibration),
+        )
+        decision = decide(now, judged, windows, visible, CONFIG)
         if decision.kind is None or decision.start is None:
             later = [w.start for w in windows if w.start > now]
             if not later:
