@@ -1,0 +1,366 @@
+"""The autonomous service's policy against three baselines and an oracle, on 100 seeded shifts.
+
+    .venv/bin/python -m bench.autonomy [--shifts 100] [--physics 3]
+
+Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
+1-40 min, a gap at the shift's start and end) and a random drift (a thermal
+warm-up towards a plateau of up to 1 mrad a joint with tau 45-80 min, a walk
+of 3e-7..3e-6 rad/sqrt(s), 0-2 knocks of 2-8 mrad on a random joint at a
+random time). On the same shifts, in the same run:
+
+- **this policy**: :func:`service.scheduler.decide`, fed as the daemon feeds
+  it (:func:`service.policy_state.scheduling_state` from the drift filter,
+  the idle windows from now on, the forced requests, the measured seconds per
+  contact), decided at every window's start, at a booked start and after
+  every run (the daemon's ticks see nothing new in between);
+- **before**: the same without the curve after a check (the policy before the
+  check-first branch of issue 9), to show what the branch changes;
+- baselines: (a) calibrate at every shift start; (b) calibrate in the first
+  window after each 2 h of job time; (c) check in every window at least an
+  hour after the last check or calibration, and calibrate (at once when the
+  window holds it, else in the next that does) when the monitor's estimated
+  TCP error after the check is over the threshold;
+- **oracle**: knows the true error; calibrates in the last window that holds
+  a calibration and ends before the true error crosses the threshold in
+  production, as late in it as the calibration fits (when no calibration
+  before the crossing could prevent it, a knock in the job, in the first
+  window after it): the fewest calibrations, and the floor of the
+  out-of-tolerance time (a knock in a job stays until the next window).
+
+Every run starts only when the scheduler's estimate (margin included) fits
+before its window's deadline (end minus the safe-stop time), for every
+policy. Contacts are emulated (bench/autonomy_emulation.py's docstring says
+how). ``--physics N`` runs the first N shifts of this policy through
+``service.shift.run_shift`` (the real daemon, store and MuJoCo arm) and
+prints its row beside the emulation's for those shifts.
+
+Columns: out-of-tolerance share of production time (the true RMS TCP error
+over the working volume above the threshold, 0.5 mm, judged every 30 s),
+calibrations, checks, cell time of checks and calibrations [h], runs that
+overlap a job, wall time [s]. Then the targets, MET or MISSED with the figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import numpy as np
+
+from bench.autonomy_emulation import GRID_S, Cell, EmulatedRobot, Shift, build_cell, random_shift
+from monitors.accuracy import current_error
+from service.config import DEFAULT_RISK, DEFAULT_THRESHOLD_MM
+from service.plan import Window
+from service.policy_state import scheduling_state
+from service.scheduler import SchedulerConfig, decide, durations, seconds_per_contact
+
+T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
+THRESHOLD_M = DEFAULT_THRESHOLD_MM * 1e-3
+POLICIES = (
+    "this policy",
+    "before",
+    "(a) shift start",
+    "(b) every 2 h",
+    "(c) check > thr",
+    "oracle",
+)
+# What a policy does at ``now``: run a kind now, or wait until a time (None: nothing more).
+Action = tuple[str | None, datetime | None]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Outcome:
+    """A policy's figures over some shifts (seconds, counts)."""
+
+    production_s: float
+    out_of_tolerance_s: float
+    calibrations: int
+    checks: int
+    cell_time_s: float
+    overlaps: int
+    wall_s: float
+
+    def __add__(self, other: Outcome) -> Outcome:
+        return Outcome(
+            **{k: getattr(self, k) + getattr(other, k) for k in self.__dataclass_fields__}
+        )
+
+    @property
+    def share(self) -> float:
+        """Out-of-tolerance share of production time."""
+        return self.out_of_tolerance_s / self.production_s if self.production_s else 0.0
+
+
+ZERO = Outcome(
+    production_s=0.0,
+    out_of_tolerance_s=0.0,
+    calibrations=0,
+    checks=0,
+    cell_time_s=0.0,
+    overlaps=0,
+    wall_s=0.0,
+)
+
+
+# -- the windows seen from now ----------------------------------------------------
+def _open(robot: EmulatedRobot, now: datetime) -> Window | None:
+    """Return the window ``now`` is in, if any."""
+    return next((w for w in robot.shift.windows if w.start <= now < w.end), None)
+
+
+def _fits(robot: EmulatedRobot, now: datetime, kind: str) -> bool:
+    """Return whether a ``kind`` run booked at the scheduler's estimate fits from ``now``."""
+    window = _open(robot, now)
+    config = robot.cell.scheduler
+    if window is None:
+        return False
+    booked = durations(seconds_per_contact(robot.measured), config).of(kind)
+    return now + booked <= window.end - timedelta(seconds=config.stop_s)
+
+
+def _next_start(robot: EmulatedRobot, now: datetime) -> datetime | None:
+    """Return the next window start after ``now`` (None: none left)."""
+    return next((w.start for w in robot.shift.windows if w.start > now), None)
+
+
+# -- the policies -------------------------------------------------------------------
+def this_policy(robot: EmulatedRobot, now: datetime, *, settle: bool = True) -> Action:
+    """Return what :func:`service.scheduler.decide` does at ``now``, fed as the daemon feeds it."""
+    cell, shift = robot.cell, robot.shift
+    state = scheduling_state(
+        robot.filt,
+        cell.metric,
+        THRESHOLD_M,
+        last_check=robot.last_check,
+        durations=durations(seconds_per_contact(robot.measured), cell.scheduler),
+        check=cell.check if settle else None,
+        calibration_covariance=cell.design.covariance if settle else None,
+    )
+    windows = [w for w in shift.windows if w.end > now]
+    decision = decide(now, state, windows, robot.forced, cell.scheduler, horizon_end=shift.end)
+    if decision.kind is not None and decision.start is not None and decision.start <= now:
+        return decision.kind, None
+    later = [t for t in (decision.start, _next_start(robot, now)) if t is not None and t > now]
+    return None, min(later) if later else None
+
+
+def before_policy(robot: EmulatedRobot, now: datetime) -> Action:
+    """Return :func:`this_policy` without the curve after a check (the policy before)."""
+    return this_policy(robot, now, settle=False)
+
+
+def at_shift_start(robot: EmulatedRobot, now: datetime) -> Action:
+    """Baseline (a): one calibration, in the first window that holds it."""
+    if any(r.kind == "calibration" for r in robot.runs):
+        return None, None
+    return ("calibration", None) if _fits(robot, now, "calibration") else (None, _next(robot, now))
+
+
+def every_two_hours(robot: EmulatedRobot, now: datetime) -> Action:
+    """Baseline (b): calibrate in the first window after each 2 h of job time."""
+    since = max([r.end for r in robot.runs if r.kind == "calibration"] + [robot.shift.start])
+    worked = sum(
+        (min(j.end, now) - max(j.start, since)).total_seconds()
+        for j in robot.shift.plan.jobs
+        if j.end > since and j.start < now
+    )
+    if worked >= 2 * 3600.0 and _fits(robot, now, "calibration"):
+        return "calibration", None
+    return None, _next(robot, now)
+
+
+def check_over_threshold(robot: EmulatedRobot, now: datetime) -> Action:
+    """Baseline (c): hourly checks in the windows; calibrate when a check reads over."""
+    last = robot.runs[-1] if robot.runs else None
+    read_over = (
+        last is not None
+        and last.kind == "check"
+        and current_error(robot.filt, robot.cell.metric).rms_m > THRESHOLD_M
+    )
+    if read_over:
+        if _fits(robot, now, "calibration"):
+            return "calibration", None
+        return None, _next(robot, now)
+    if now - robot.last_check >= timedelta(hours=1) and _fits(robot, now, "check"):
+        return "check", None
+    return None, _next(robot, now)
+
+
+def oracle(robot: EmulatedRobot, now: datetime) -> Action:
+    """The oracle: calibrate as late as fits in the last window before the true crossing."""
+    shift, cell = robot.shift, robot.cell
+    rel = (now - shift.start).total_seconds()
+    over = np.flatnonzero(shift.in_job & (robot.true_error() > THRESHOLD_M) & (shift.grid_s >= rel))
+    if not len(over):
+        return None, None
+    crossing = shift.start + timedelta(seconds=float(shift.grid_s[over[0]]))
+    duration = durations(seconds_per_contact(robot.measured), cell.scheduler).calibration
+    stop = timedelta(seconds=cell.scheduler.stop_s)
+    latest = {w.start: w.end - stop - duration for w in shift.windows}
+    usable = [w for w in shift.windows if latest[w.start] >= max(w.start, now)]
+    in_time = [w for w in usable if w.end <= crossing]
+    if in_time and _prevents(robot, latest[in_time[-1].start], crossing):
+        target = in_time[-1]
+    else:  # a knock (or a drift no calibration before it stops): the first window after
+        target = next((w for w in usable if w.start >= crossing), None)
+        if target is None:
+            return None, None
+    at = latest[target.start]  # it knows the truth: the later, the more drift absorbed
+    if at <= now < target.end:
+        return "calibration", None
+    return None, max(at, now + timedelta(seconds=1))
+
+
+def _prevents(robot: EmulatedRobot, start: datetime, crossing: datetime) -> bool:
+    """Return whether a calibration from ``start`` keeps the true error under at ``crossing``."""
+    end = start + robot.duration("calibration")
+    e = robot.shift.true_at(crossing) - robot.shift.true_at(end)
+    return float(np.sqrt(e @ robot.cell.metric @ e)) <= THRESHOLD_M
+
+
+def _next(robot: EmulatedRobot, now: datetime) -> datetime | None:
+    """Return the next moment a window-driven baseline looks again: the next window's start."""
+    return _next_start(robot, now)
+
+
+POLICY: dict[str, Callable[[EmulatedRobot, datetime], Action]] = dict(
+    zip(
+        POLICIES,
+        (this_policy, before_policy, at_shift_start, every_two_hours, check_over_threshold, oracle),
+        strict=True,
+    )
+)
+
+
+# -- one shift --------------------------------------------------------------------
+def run(policy: str, cell: Cell, shift: Shift) -> Outcome:
+    """Return ``policy``'s outcome on ``shift`` (its own noise stream, the same drift)."""
+    started = time.perf_counter()
+    robot = EmulatedRobot(cell, shift, np.random.default_rng([shift.seed, POLICIES.index(policy)]))
+    choose = POLICY[policy]
+    now: datetime | None = shift.start
+    while now is not None and now < shift.end:
+        kind, until = choose(robot, now)
+        if kind is None:
+            now = until if until is not None and until > now else None
+            continue
+        start = now
+        if kind == "check":
+            robot.check(start)
+        else:
+            robot.calibrate(start)
+        now = start + robot.duration(kind)
+    error = robot.true_error()
+    return Outcome(
+        production_s=float(np.sum(shift.in_job)) * GRID_S,
+        out_of_tolerance_s=float(np.sum(shift.in_job & (error > THRESHOLD_M))) * GRID_S,
+        calibrations=sum(r.kind == "calibration" for r in robot.runs),
+        checks=sum(r.kind == "check" for r in robot.runs),
+        cell_time_s=sum((r.end - r.start).total_seconds() for r in robot.runs),
+        overlaps=robot.overlaps(),
+        wall_s=time.perf_counter() - started,
+    )
+
+
+# -- the report ---------------------------------------------------------------------
+def table(rows: dict[str, Outcome], shifts: int) -> str:
+    """Return the figures as a text table."""
+    head = (
+        f"{'policy':<18} {'out of tol.':>11} {'calib.':>7} {'checks':>7} "
+        f"{'cell time':>10} {'overlaps':>8} {'wall':>7}"
+    )
+    lines = [head, f"{'':<18} {'% of prod.':>11} {'':>7} {'':>7} {'h':>10} {'':>8} {'s':>7}"]
+    for name, o in rows.items():
+        lines.append(
+            f"{name:<18} {100 * o.share:>10.2f}% {o.calibrations:>7d} {o.checks:>7d} "
+            f"{o.cell_time_s / 3600:>10.2f} {o.overlaps:>8d} {o.wall_s:>7.1f}"
+        )
+    lines.append(f"({shifts} shifts, {rows[POLICIES[0]].production_s / 3600:.0f} h of production)")
+    return "\n".join(lines)
+
+
+def targets(rows: dict[str, Outcome]) -> list[str]:
+    """Return the target lines, MET or MISSED with the figure."""
+    ours, best = rows["this policy"], rows["oracle"]
+    verdict = lambda ok: "MET" if ok else "MISSED"  # noqa: E731
+    lines = [
+        f"out of tolerance < 1 % of production: {verdict(ours.share < 0.01)} "
+        f"({100 * ours.share:.2f} %)",
+        "calibrations <= 1.2x the oracle's: "
+        f"{verdict(ours.calibrations <= 1.2 * best.calibrations)} "
+        f"({ours.calibrations} vs {best.calibrations}: "
+        f"{ours.calibrations / max(best.calibrations, 1):.2f}x)",
+        f"no overlaps: {verdict(ours.overlaps == 0)} ({ours.overlaps})",
+    ]
+    for name in POLICIES[2:5]:
+        base = rows[name]
+        better = ours.share < base.share
+        cheaper = ours.cell_time_s <= base.cell_time_s
+        lines.append(
+            f"better than {name} at equal or lower cell time: {verdict(better and cheaper)} "
+            f"({100 * ours.share:.2f} % vs {100 * base.share:.2f} %, "
+            f"{ours.cell_time_s / 3600:.2f} h vs {base.cell_time_s / 3600:.2f} h)"
+        )
+    return lines
+
+
+def physics(shifts: list[Shift], cell: Cell) -> str:
+    """Return the physics subset's row beside the emulation's (service.shift.run_shift)."""
+    try:
+        from service.shift import ShiftSpec, run_shift  # the lead's full-physics shift
+    except ImportError as error:
+        return f"physics subset: not run, service.shift is not there ({error})"
+    fast, full = ZERO, ZERO
+    for shift in shifts:
+        fast = fast + run("this policy", cell, shift)
+        spec = ShiftSpec(
+            seed=shift.seed,
+            start=shift.start,
+            hours=(shift.end - shift.start).total_seconds() / 3600.0,
+            jobs=shift.plan.jobs,
+            drift=shift.drift,
+            threshold_m=THRESHOLD_M,
+            risk=DEFAULT_RISK,
+        )
+        started = time.perf_counter()
+        with tempfile.TemporaryDirectory() as directory:
+            result = run_shift(spec, Path(directory))
+        full = full + Outcome(
+            production_s=result.production_s,
+            out_of_tolerance_s=result.out_of_tolerance_s,
+            calibrations=result.calibrations,
+            checks=result.checks,
+            cell_time_s=result.cell_time_s,
+            overlaps=result.overlaps,
+            wall_s=time.perf_counter() - started,
+        )
+    return table({"this policy": fast, "physics": full}, len(shifts))
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the bench and print the table, the targets and the physics subset."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--shifts", type=int, default=100)
+    parser.add_argument("--physics", type=int, default=3, help="shifts run with full physics")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+    cell = build_cell(SchedulerConfig(risk=DEFAULT_RISK))
+    shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in range(args.shifts)]
+    rows = {name: ZERO for name in POLICIES}
+    for shift in shifts:
+        for name in POLICIES:
+            rows[name] = rows[name] + run(name, cell, shift)
+    print(table(rows, len(shifts)))
+    print("\n".join(targets(rows)))
+    if args.physics > 0:
+        print(physics(shifts[: args.physics], cell))
+    print(f"bench wall time {time.perf_counter() - started:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
