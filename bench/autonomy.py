@@ -13,8 +13,9 @@ random time). On the same shifts, in the same run:
   the idle windows from now on, the forced requests, the measured seconds per
   contact), decided at every window's start, at a booked start and after
   every run (the daemon's ticks see nothing new in between);
-- **before**: the same without the curve after a check (the policy before the
-  check-first branch of issue 9), to show what the branch changes;
+- **no new curves**: the same policy without its curves after a check and
+  after a calibration (the rules before the check-first refinement of issue
+  9, with the cold window's late calibration), to show what they change;
 - baselines: (a) calibrate at every shift start; (b) calibrate in the first
   window after each 2 h of job time; (c) check in every window at least an
   hour after the last check or calibration, and calibrate (at once when the
@@ -36,6 +37,7 @@ prints its row beside the emulation's for those shifts.
 
 Columns: out-of-tolerance share of production time (the true RMS TCP error
 over the working volume above the threshold, 0.5 mm, judged every 30 s),
+the same over the shifts without a knock only,
 calibrations, checks, cell time of checks and calibrations [h], runs that
 overlap a job, wall time [s]. Then the targets, MET or MISSED with the figure.
 """
@@ -84,6 +86,8 @@ class Outcome:
     cell_time_s: float
     overlaps: int
     wall_s: float
+    calm_production_s: float = 0.0  # in shifts without a knock
+    calm_out_of_tolerance_s: float = 0.0
 
     def __add__(self, other: Outcome) -> Outcome:
         return Outcome(
@@ -94,6 +98,13 @@ class Outcome:
     def share(self) -> float:
         """Out-of-tolerance share of production time."""
         return self.out_of_tolerance_s / self.production_s if self.production_s else 0.0
+
+    @property
+    def calm_share(self) -> float:
+        """Out-of-tolerance share of production time in the shifts without a knock."""
+        if not self.calm_production_s:
+            return 0.0
+        return self.calm_out_of_tolerance_s / self.calm_production_s
 
 
 ZERO = Outcome(
@@ -150,7 +161,7 @@ def this_policy(robot: EmulatedRobot, now: datetime, *, settle: bool = True) -> 
 
 
 def before_policy(robot: EmulatedRobot, now: datetime) -> Action:
-    """Return :func:`this_policy` without the curve after a check (the policy before)."""
+    """Return :func:`this_policy` without the curves after a check and after a calibration."""
     return this_policy(robot, now, settle=False)
 
 
@@ -256,9 +267,14 @@ def run(policy: str, cell: Cell, shift: Shift) -> Outcome:
             robot.calibrate(start)
         now = start + robot.duration(kind)
     error = robot.true_error()
+    production_s = float(np.sum(shift.in_job)) * GRID_S
+    out_s = float(np.sum(shift.in_job & (error > THRESHOLD_M))) * GRID_S
+    calm = not shift.drift.knocks
     return Outcome(
-        production_s=float(np.sum(shift.in_job)) * GRID_S,
-        out_of_tolerance_s=float(np.sum(shift.in_job & (error > THRESHOLD_M))) * GRID_S,
+        production_s=production_s,
+        out_of_tolerance_s=out_s,
+        calm_production_s=production_s if calm else 0.0,
+        calm_out_of_tolerance_s=out_s if calm else 0.0,
         calibrations=sum(r.kind == "calibration" for r in robot.runs),
         checks=sum(r.kind == "check" for r in robot.runs),
         cell_time_s=sum((r.end - r.start).total_seconds() for r in robot.runs),
@@ -271,13 +287,17 @@ def run(policy: str, cell: Cell, shift: Shift) -> Outcome:
 def table(rows: dict[str, Outcome], shifts: int) -> str:
     """Return the figures as a text table."""
     head = (
-        f"{'policy':<18} {'out of tol.':>11} {'calib.':>7} {'checks':>7} "
+        f"{'policy':<18} {'out of tol.':>11} {'no knock':>9} {'calib.':>7} {'checks':>7} "
         f"{'cell time':>10} {'overlaps':>8} {'wall':>7}"
     )
-    lines = [head, f"{'':<18} {'% of prod.':>11} {'':>7} {'':>7} {'h':>10} {'':>8} {'s':>7}"]
+    lines = [
+        head,
+        f"{'':<18} {'% of prod.':>11} {'% of prod':>9} {'':>7} {'':>7} {'h':>10} {'':>8} {'s':>7}",
+    ]
     for name, o in rows.items():
         lines.append(
-            f"{name:<18} {100 * o.share:>10.2f}% {o.calibrations:>7d} {o.checks:>7d} "
+            f"{name:<18} {100 * o.share:>10.2f}% {100 * o.calm_share:>8.2f}% "
+            f"{o.calibrations:>7d} {o.checks:>7d} "
             f"{o.cell_time_s / 3600:>10.2f} {o.overlaps:>8d} {o.wall_s:>7.1f}"
         )
     lines.append(f"({shifts} shifts, {rows[POLICIES[0]].production_s / 3600:.0f} h of production)")
@@ -347,9 +367,16 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--shifts", type=int, default=100)
     parser.add_argument("--physics", type=int, default=3, help="shifts run with full physics")
+    parser.add_argument(
+        "--check-every-h",
+        type=float,
+        default=SchedulerConfig().check_every.total_seconds() / 3600.0,
+        help="the policy's check_every [h] (default: the service's)",
+    )
     args = parser.parse_args(argv)
     started = time.perf_counter()
-    cell = build_cell(SchedulerConfig(risk=DEFAULT_RISK))
+    every = timedelta(hours=args.check_every_h)
+    cell = build_cell(SchedulerConfig(risk=DEFAULT_RISK, check_every=every))
     shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in range(args.shifts)]
     rows = {name: ZERO for name in POLICIES}
     for shift in shifts:

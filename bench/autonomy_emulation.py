@@ -227,16 +227,19 @@ class EmulatedRobot:
     def check(self, start: datetime) -> UpdateResult:
         """Make a check from ``start``; feed it to the filter; ask for a calibration on a knock."""
         end = start + self.duration("check")
-        e_true = self.shift.true_at(end) - self.active
-        rows, var = self.cell.check.rows, self.cell.check.variances
-        y = -rows @ e_true + self.rng.normal(0.0, np.sqrt(var))
-        update = self.filt.update_contacts(end, Measurement(y, rows, var))
+        update = self.filt.update_contacts(end, self.contacts(end))
         if update.knock_suspected:
             self.forced.append(ForcedRequest(kind="calibration", created_at=end, reason="knock"))
         self._ran(
             "check", start, end, self.cell.check_time_s - self.cell.scheduler.check_overhead_s
         )
         return update
+
+    def contacts(self, t: datetime) -> Measurement:
+        """Return the check poses' residuals at ``t``: ``-row . e_true + N(0, var)`` [m]."""
+        e_true = self.shift.true_at(t) - self.active
+        rows, var = self.cell.check.rows, self.cell.check.variances
+        return Measurement(-rows @ e_true + self.rng.normal(0.0, np.sqrt(var)), rows, var)
 
     def calibrate(self, start: datetime) -> None:
         """Make a calibration from ``start``: new active = true + N(0, design covariance)."""

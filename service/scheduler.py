@@ -20,22 +20,27 @@ The rule, in order:
    it. *A check first*: when the state has a curve after a check (the
    preposterior: the covariance after the check's information, the mean
    unchanged, :mod:`service.policy_state`) and that curve is under ``risk``
-   at the horizon for a check in some window before the calibration's (or
-   in its window, when that holds both), the check goes to the first such
-   window, at least ``recheck_after`` after the last check. The risk that
+   at the horizon (or, before the next window, within ``risk`` of what a
+   calibration would leave, when the state has that curve too) for a check in some window before
+   the calibration's (or in its window, when that holds both), the check
+   goes to the first such moment, at least ``recheck_after`` after the last
+   check. The risk that
    comes from uncertainty (a warm-up rate not yet seen, right after a
    calibration) is settled by a check; the risk that comes from the mean is
    not, and then:
 3. the calibration goes to the last window that holds it and ends before the
    predicted crossing (waiting longer would pass the risk before the next
    window that can hold it), a warm window (right after a job) preferred
-   over a cold one when one fits before the crossing. When none ends before
+   over a cold one when one fits before the crossing; in a warm window it
+   starts at once (the arm warm from production), in a cold one as late as
+   it fits with ``late_slack`` to spare (closest to the next job). When none ends before
    the crossing the decision is an ``alert`` (with the earliest window that
    fits, if any): overrunning a job is never an option. When the state has
    a curve after a calibration and the calibration would not lower the
-   probability at the horizon by more than ``risk`` (it was just made, and
-   the risk is the warm-up's still to come), it is not booked: the
-   decision falls to the check or idle;
+   probability at the next window's start by more than ``risk`` (it was just made, and
+   the risk is the warm-up's or the walk's still to come), it is not
+   booked: the robot is *watched* instead, one check a window (whatever
+   ``check_every`` says) until a calibration would help;
 4. a check goes to the first window that holds it (and comes before the
    booked calibration) when the probability at the horizon is at least
    ``check_band x risk`` (a check could change the decision) and the last
@@ -56,7 +61,7 @@ from __future__ import annotations
 
 import statistics
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 
 from apscheduler.schedulers.base import BaseScheduler
@@ -82,6 +87,7 @@ class SchedulerConfig:
     check_band: float = 0.25  # a check is worth it from check_band x risk on
     check_every: timedelta = timedelta(hours=4)  # no two unforced checks closer
     recheck_after: timedelta = timedelta(minutes=10)  # a settling check after the last check
+    late_slack: timedelta = timedelta(seconds=60)  # a cold window's calibration: before its end
     margin_fraction: float = 0.2
     margin_s: float = 10.0
     stop_s: float = 30.0  # a safe stop: finish the contact under way, retract
@@ -268,8 +274,8 @@ def decide(
         settling = _settling_check(state, slots, config, horizon_end, calibration)
         if settling is not None:
             return settling
-        if not _gains(state, calibration, config, horizon_end, at_horizon):
-            check = _check(now, state, slots, config, at_horizon, before=None)
+        if not _gains(state, slots, calibration, config, horizon_end):
+            check = _check(now, state, slots, config, at_horizon, before=None, watching=True)
             return check or Decision(
                 action="idle",
                 reason=f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g} > {config.risk:.3g},"
@@ -337,31 +343,47 @@ def _calibration(
         )
     warm = [s for s in in_time if s.window.warm]
     chosen = (warm or in_time)[-1]
-    return _in(
+    decision = _in(
         chosen,
         "calibrate",
         duration,
         f"P(exceed by the horizon) = {at_horizon:.3g} > {config.risk:.3g}; the last "
         f"{'warm ' if warm else ''}window that ends in time",
     )
+    if chosen.window.warm:
+        return decision
+    # A cold window: the arm is not warmer at its start; the calibration
+    # closest to the next job (one tick's slack before the last moment) keeps
+    # what it finds longest.
+    latest = chosen.deadline - duration - config.late_slack
+    return replace(decision, start=max(chosen.start, latest))
 
 
 def _gains(
     state: RobotSchedulingState,
+    slots: list[_Slot],
     calibration: Decision,
     config: SchedulerConfig,
     horizon_end: datetime,
-    at_horizon: float,
 ) -> bool:
-    """Return whether the calibration lowers P(exceed by the horizon) by more than ``risk``.
+    """Return whether the calibration lowers the risk before the next window by more than ``risk``.
 
-    True when the state has no curve after a calibration (nothing to judge by)
-    or the decision has no window.
+    Judged at the start of the first window after the calibration's (the
+    horizon when none): what the calibration protects is the production until
+    the next chance to run one. True when the state has no curve after a
+    calibration (nothing to judge by) or the decision has no window.
     """
     after = state.exceedance_after_calibration
     if after is None or calibration.start is None or calibration.duration is None:
         return True
-    return after(calibration.start + calibration.duration, horizon_end) < at_horizon - config.risk
+    end = calibration.start + calibration.duration
+    near = _next_start(slots, end, horizon_end)
+    return after(end, near) < state.exceedance(near) - config.risk
+
+
+def _next_start(slots: list[_Slot], after: datetime, horizon_end: datetime) -> datetime:
+    """Return the start of the first window after ``after`` (the horizon's end if none)."""
+    return next((s.window.start for s in slots if s.window.start > after), horizon_end)
 
 
 def _settling_check(
@@ -374,9 +396,11 @@ def _settling_check(
     """Return a check at the first moment one would bring the risk under ``risk``, if any.
 
     Searched in the windows up to the calibration's (in its window only when
-    the window holds both), from ``recheck_after`` after the last check; the
-    check must end before the predicted crossing. None when the state has no
-    curve after a check or no moment settles it.
+    the window holds both: a check that reads worse is followed by the
+    calibration before the next job), from ``recheck_after`` after the last
+    check; a check in an earlier window must end before the predicted
+    crossing. None when the state has no curve after a check or no moment
+    settles it.
     """
     after = state.exceedance_after_check
     if after is None:
@@ -393,10 +417,10 @@ def _settling_check(
         start = (
             None
             if first > latest
-            else _first_settling(after, first, latest, check, horizon_end, config.risk)
+            else _first_settling(_settles(state, slots, config, horizon_end), first, latest, check)
         )
         if start is not None:
-            if state.exceedance(start + check) > config.risk:
+            if not last and state.exceedance(start + check) > config.risk:
                 return None  # the crossing comes before the check could settle it
             return Decision(
                 action="check",
@@ -413,19 +437,43 @@ def _settling_check(
     return None
 
 
+def _settles(
+    state: RobotSchedulingState, slots: list[_Slot], config: SchedulerConfig, horizon_end: datetime
+) -> Callable[[datetime], bool]:
+    """Return whether a check ending at a time settles the risk.
+
+    It does when the probability at the horizon after it is under ``risk``;
+    or, with a curve after a calibration, when before the next window the
+    check leaves the probability within ``risk`` of what a calibration right
+    after it would, while that calibration would lower it by more than
+    ``risk`` (the check tells as much as the calibration would fix; one that
+    reads worse is followed by the calibration).
+    """
+    after, calibrated = state.exceedance_after_check, state.exceedance_after_calibration
+    assert after is not None
+
+    def settles(end: datetime) -> bool:
+        if after(end, horizon_end) <= config.risk:
+            return True
+        if calibrated is None:
+            return False
+        near = _next_start(slots, end, horizon_end)
+        fixed = calibrated(end + state.durations.calibration, near)
+        return (
+            fixed < state.exceedance(near) - config.risk and after(end, near) <= fixed + config.risk
+        )
+
+    return settles
+
+
 def _first_settling(
-    after: CheckedExceedance,
-    first: datetime,
-    latest: datetime,
-    check: timedelta,
-    horizon_end: datetime,
-    risk: float,
+    settles: Callable[[datetime], bool], first: datetime, latest: datetime, check: timedelta
 ) -> datetime | None:
     """Return the first start on a grid of ``[first, latest]`` whose check settles the risk."""
     span = latest - first
     for k in range(SETTLE_GRID + 1):
         start = first + span * (k / SETTLE_GRID)
-        if after(start + check, horizon_end) <= risk:
+        if settles(start + check):
             return start
     return None
 
@@ -438,23 +486,35 @@ def _check(
     at_horizon: float,
     *,
     before: _Slot | None,
+    watching: bool = False,
 ) -> Decision | None:
-    """Return a check in the first window that holds it when one could change the decision."""
+    """Return a check in the first window that holds it when one could change the decision.
+
+    ``watching``: the risk is over its level and no run would lower it now;
+    then one check a window, whatever ``check_every`` says.
+    """
     if at_horizon < config.check_band * config.risk:
         return None
-    if state.last_check is not None and now - state.last_check < config.check_every:
+    recent = state.last_check is not None and now - state.last_check < config.check_every
+    if recent and not watching:
         return None
     duration = state.durations.check
     for slot in slots:
         if before is not None and slot.start + duration > before.start:
             return None
+        if watching and state.last_check is not None and state.last_check >= slot.window.start:
+            continue  # this window had its check
         if slot.holds(duration):
+            why = (
+                "no run would lower it now: watched, one check a window"
+                if watching
+                else "a check could change the decision"
+            )
             return _in(
                 slot,
                 "check",
                 duration,
-                f"P(exceed by the horizon) = {at_horizon:.3g} (risk {config.risk:.3g}): a check "
-                "could change the decision",
+                f"P(exceed by the horizon) = {at_horizon:.3g} (risk {config.risk:.3g}): {why}",
             )
     return None
 

@@ -10,7 +10,7 @@ phase hook. No operation may ever overlap a planned job.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
@@ -309,27 +309,26 @@ def test_a_state_whose_mean_is_over_calibrates(example):
 
 
 def test_a_calibration_that_would_not_lower_the_risk_is_not_booked(example):
-    metric, check, covariance = example
-    windows = _windows(*SHIFT)
-    # The risk is the walk still to come (a fast walk, no warm-up): neither a
-    # calibration nor a check now removes it.
+    metric, _, covariance = example
+    windows = _windows((0, 30, "J0"), (90, 120, "J1"), (180, 210, "J2"))  # warm: at once
+    # The risk is the walk still to come (a fast walk, no warm-up): a
+    # calibration right after the last one buys nothing before the next window.
     model = DriftModel(walk_std=5e-6, rate_std=1e-12, learn=False)
     filt = DriftFilter(np.ones(6, dtype=bool), T0, model=model, covariance=covariance)
     judged = scheduling_state(
-        filt,
-        metric,
-        5e-4,
-        last_check=T0,
-        durations=DUR,
-        check=check,
-        calibration_covariance=covariance,
+        filt, metric, 5e-4, last_check=T0, durations=DUR, calibration_covariance=covariance
     )
     assert judged.exceedance(at(480)) > CONFIG.risk
     assert judged.exceedance_after_calibration is not None
-    gain = judged.exceedance(at(480)) - judged.exceedance_after_calibration(at(6), at(480))
-    assert gain < CONFIG.risk
+    gain = judged.exceedance(at(90)) - judged.exceedance_after_calibration(at(6), at(90))
+    assert gain < CONFIG.risk  # before the next window, what a calibration now would buy
     decision = decide(at(1), judged, windows, [], CONFIG, horizon_end=at(480))
-    assert decision.action == "idle" and "would not lower" in decision.reason
+    # Watched instead: one check a window, the next (this one had its calibration at T0).
+    assert decision.action == "check" and "watched" in decision.reason
+    assert decision.window == windows[1]
+    # The control: without the curve after a calibration, the calibration is booked now.
+    blind = replace(judged, exceedance_after_calibration=None)
+    assert decide(at(1), blind, windows, [], CONFIG, horizon_end=at(480)).action == "calibrate"
 
 
 # -- the guard ---------------------------------------------------------------

@@ -1,0 +1,65 @@
+"""The autonomy bench's fast emulation is honest: its contacts and calibrations match their models.
+
+Seeded statistical checks. A check's residuals, whitened by the noise
+model's variance after removing ``-row . e_true``, are N(0, 1): over 1,000
+contacts the mean square is 1 within 4 standard errors (sqrt(2/1000) each).
+A calibration's error ``active - true``, whitened by the design covariance,
+is N(0, I_6): over 300 calibrations the mean of ``e^T C^-1 e / 6`` is 1
+within 4 standard errors (sqrt(2/1800)).
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+
+import numpy as np
+import pytest
+
+from bench.autonomy_emulation import EmulatedRobot, build_cell, random_shift
+from service.scheduler import SchedulerConfig
+
+T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return build_cell(SchedulerConfig())
+
+
+def test_a_checks_residuals_have_the_noise_models_spread(cell):
+    shift = random_shift(0, T0, cell)
+    robot = EmulatedRobot(cell, shift, np.random.default_rng(1))
+    t = T0 + timedelta(minutes=30)
+    e_true = shift.true_at(t) - robot.active
+    z = []
+    for _ in range(200):
+        m = robot.contacts(t)
+        z.extend((m.residuals + m.rows @ e_true) / np.sqrt(m.variances))
+    assert len(z) == 1000
+    assert abs(np.mean(np.square(z)) - 1.0) < 4 * np.sqrt(2 / 1000)
+    assert abs(np.mean(z)) < 4 / np.sqrt(1000)
+
+
+def test_a_calibrations_error_is_drawn_from_the_designs_covariance(cell):
+    shift = random_shift(1, T0, cell)
+    robot = EmulatedRobot(cell, shift, np.random.default_rng(2))
+    inverse = np.linalg.inv(cell.design.covariance)
+    whitened = []
+    for k in range(300):
+        start = T0 + timedelta(seconds=10 * k)
+        robot.calibrate(start)
+        e = robot.active - shift.true_at(start + robot.duration("calibration"))
+        whitened.append(e @ inverse @ e / 6)
+    assert abs(np.mean(whitened) - 1.0) < 4 * np.sqrt(2 / 1800)
+    assert robot.filt.version_id == robot.version  # the filter restarted at every activation
+
+
+def test_the_shift_starts_from_its_initial_error_with_the_filter_at_its_start(cell):
+    shift = random_shift(2, T0, cell)
+    robot = EmulatedRobot(cell, shift, np.random.default_rng(3))
+    e = shift.true[0] - robot.active
+    np.testing.assert_allclose(e, shift.initial_error, atol=1e-15)
+    assert robot.filt.time == shift.start
+    error = robot.true_error()
+    assert error[0] == pytest.approx(float(np.sqrt(e @ cell.metric @ e)))
+    assert shift.in_job.any() and not shift.in_job[0]  # a window at the shift's start
