@@ -54,7 +54,15 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.autonomy_emulation import GRID_S, Cell, EmulatedRobot, Shift, build_cell, random_shift
+from bench.autonomy_emulation import (
+    EXAMPLE,
+    GRID_S,
+    Cell,
+    EmulatedRobot,
+    Shift,
+    build_cell,
+    random_shift,
+)
 from monitors.accuracy import current_error
 from service.config import DEFAULT_RISK, DEFAULT_THRESHOLD_MM
 from service.plan import Window
@@ -65,7 +73,7 @@ T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 THRESHOLD_M = DEFAULT_THRESHOLD_MM * 1e-3
 POLICIES = (
     "this policy",
-    "before",
+    "no new curves",
     "(a) shift start",
     "(b) every 2 h",
     "(c) check > thr",
@@ -160,7 +168,7 @@ def this_policy(robot: EmulatedRobot, now: datetime, *, settle: bool = True) -> 
     return None, min(later) if later else None
 
 
-def before_policy(robot: EmulatedRobot, now: datetime) -> Action:
+def without_curves(robot: EmulatedRobot, now: datetime) -> Action:
     """Return :func:`this_policy` without the curves after a check and after a calibration."""
     return this_policy(robot, now, settle=False)
 
@@ -242,7 +250,14 @@ def _next(robot: EmulatedRobot, now: datetime) -> datetime | None:
 POLICY: dict[str, Callable[[EmulatedRobot, datetime], Action]] = dict(
     zip(
         POLICIES,
-        (this_policy, before_policy, at_shift_start, every_two_hours, check_over_threshold, oracle),
+        (
+            this_policy,
+            without_curves,
+            at_shift_start,
+            every_two_hours,
+            check_over_threshold,
+            oracle,
+        ),
         strict=True,
     )
 )
@@ -344,6 +359,7 @@ def physics(shifts: list[Shift], cell: Cell) -> str:
             hours=(shift.end - shift.start).total_seconds() / 3600.0,
             jobs=shift.plan.jobs,
             drift=shift.drift,
+            setup=EXAMPLE,
             threshold_m=THRESHOLD_M,
             risk=DEFAULT_RISK,
         )
