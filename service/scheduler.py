@@ -19,7 +19,8 @@ The rule, in order:
    exceeds ``risk``, a calibration is *needed* unless a check could settle
    it. *A check first*: when the state has a curve after a check (the
    preposterior: the covariance after the check's information, the mean
-   unchanged, :mod:`service.policy_state`) and that curve is under ``risk``
+   unchanged, :mod:`service.policy_state`; the search is
+   :mod:`service.check_first`'s) and that curve is under ``risk``
    at the horizon (or, before the next window, within ``risk`` of what a
    calibration would leave, when the state has that curve too) for a check in some window before
    the calibration's (or in its window, when that holds both), the check
@@ -51,10 +52,8 @@ An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
 :class:`DeadlineGuard` stops a run that overruns (:class:`DeadlineReached`).
 
-The daemon's APScheduler 3.x triggers are not stored: :func:`wakeups`
-derives them from the store's truth (windows, the live booking) and
-:func:`install_triggers` puts them in the scheduler as one-off date triggers,
-at every start and after every change.
+The daemon's APScheduler 3.x triggers (derived from the store's truth, never
+stored) are :mod:`service.triggers`'.
 """
 
 from __future__ import annotations
@@ -64,10 +63,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 
-from apscheduler.schedulers.base import BaseScheduler
-from apscheduler.triggers.date import DateTrigger
-
 from calibration.errors import InputError, ZerocalError
+from service.check_first import calibration_gains, settling_moment
 from service.plan import Window
 
 SOURCE = "scheduler"
@@ -76,7 +73,6 @@ Clock = Callable[[], datetime]
 Exceedance = Callable[[datetime], float]
 CheckedExceedance = Callable[[datetime, datetime], float]  # (run's end, t) -> probability
 ACTIONS = ("calibrate", "check", "idle", "alert")
-SETTLE_GRID = 8  # moments of a window tried for a check that settles the risk
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -271,10 +267,21 @@ def decide(
     booked: _Slot | None = None
     if at_horizon > config.risk:
         calibration = _calibration(now, state, slots, config, at_horizon)
-        settling = _settling_check(state, slots, config, horizon_end, calibration)
+        settling = settling_moment(state, slots, config, horizon_end, calibration.window)
         if settling is not None:
-            return settling
-        if not _gains(state, slots, calibration, config, horizon_end):
+            slot, start = settling
+            return Decision(
+                action="check",
+                reason=f"P(exceed by the horizon) = {at_horizon:.3g} > {config.risk:.3g}: a check "
+                "first, it settles the risk",
+                window=slot.window,
+                start=start,
+                deadline=slot.deadline,
+                duration=state.durations.check,
+            )
+        if not calibration_gains(
+            state, slots, calibration.start, calibration.duration, config, horizon_end
+        ):
             check = _check(now, state, slots, config, at_horizon, before=None, watching=True)
             return check or Decision(
                 action="idle",
@@ -359,125 +366,6 @@ def _calibration(
     return replace(decision, start=max(chosen.start, latest))
 
 
-def _gains(
-    state: RobotSchedulingState,
-    slots: list[_Slot],
-    calibration: Decision,
-    config: SchedulerConfig,
-    horizon_end: datetime,
-) -> bool:
-    """Return whether the calibration lowers the risk before the next window by more than ``risk``.
-
-    Judged at the start of the first window after the calibration's (the
-    horizon when none): what the calibration protects is the production until
-    the next chance to run one. True when the state has no curve after a
-    calibration (nothing to judge by) or the decision has no window.
-    """
-    after = state.exceedance_after_calibration
-    if after is None or calibration.start is None or calibration.duration is None:
-        return True
-    end = calibration.start + calibration.duration
-    near = _next_start(slots, end, horizon_end)
-    return after(end, near) < state.exceedance(near) - config.risk
-
-
-def _next_start(slots: list[_Slot], after: datetime, horizon_end: datetime) -> datetime:
-    """Return the start of the first window after ``after`` (the horizon's end if none)."""
-    return next((s.window.start for s in slots if s.window.start > after), horizon_end)
-
-
-def _settling_check(
-    state: RobotSchedulingState,
-    slots: list[_Slot],
-    config: SchedulerConfig,
-    horizon_end: datetime,
-    calibration: Decision,
-) -> Decision | None:
-    """Return a check at the first moment one would bring the risk under ``risk``, if any.
-
-    Searched in the windows up to the calibration's (in its window only when
-    the window holds both: a check that reads worse is followed by the
-    calibration before the next job), from ``recheck_after`` after the last
-    check; a check in an earlier window must end before the predicted
-    crossing. None when the state has no curve after a check or no moment
-    settles it.
-    """
-    after = state.exceedance_after_check
-    if after is None:
-        return None
-    check = state.durations.check
-    booked = next((s for s in slots if s.window == calibration.window), None)
-    earliest = None if state.last_check is None else state.last_check + config.recheck_after
-    for slot in slots:
-        last = booked is not None and slot.window == booked.window
-        if booked is not None and slot.start > booked.start:
-            break
-        latest = slot.deadline - check - (state.durations.calibration if last else timedelta(0))
-        first = slot.start if earliest is None else max(slot.start, earliest)
-        start = (
-            None
-            if first > latest
-            else _first_settling(_settles(state, slots, config, horizon_end), first, latest, check)
-        )
-        if start is not None:
-            if not last and state.exceedance(start + check) > config.risk:
-                return None  # the crossing comes before the check could settle it
-            return Decision(
-                action="check",
-                reason=f"P(exceed by the horizon) = {state.exceedance(horizon_end):.3g} > "
-                f"{config.risk:.3g}, {after(start + check, horizon_end):.3g} after a check: "
-                "a check first",
-                window=slot.window,
-                start=start,
-                deadline=slot.deadline,
-                duration=check,
-            )
-        if last:
-            break
-    return None
-
-
-def _settles(
-    state: RobotSchedulingState, slots: list[_Slot], config: SchedulerConfig, horizon_end: datetime
-) -> Callable[[datetime], bool]:
-    """Return whether a check ending at a time settles the risk.
-
-    It does when the probability at the horizon after it is under ``risk``;
-    or, with a curve after a calibration, when before the next window the
-    check leaves the probability within ``risk`` of what a calibration right
-    after it would, while that calibration would lower it by more than
-    ``risk`` (the check tells as much as the calibration would fix; one that
-    reads worse is followed by the calibration).
-    """
-    after, calibrated = state.exceedance_after_check, state.exceedance_after_calibration
-    assert after is not None
-
-    def settles(end: datetime) -> bool:
-        if after(end, horizon_end) <= config.risk:
-            return True
-        if calibrated is None:
-            return False
-        near = _next_start(slots, end, horizon_end)
-        fixed = calibrated(end + state.durations.calibration, near)
-        return (
-            fixed < state.exceedance(near) - config.risk and after(end, near) <= fixed + config.risk
-        )
-
-    return settles
-
-
-def _first_settling(
-    settles: Callable[[datetime], bool], first: datetime, latest: datetime, check: timedelta
-) -> datetime | None:
-    """Return the first start on a grid of ``[first, latest]`` whose check settles the risk."""
-    span = latest - first
-    for k in range(SETTLE_GRID + 1):
-        start = first + span * (k / SETTLE_GRID)
-        if settles(start + check):
-            return start
-    return None
-
-
 def _check(
     now: datetime,
     state: RobotSchedulingState,
@@ -532,70 +420,6 @@ def _in(
         duration=duration,
         run_id=run_id,
     )
-
-
-@dataclass(frozen=True, kw_only=True)
-class Wakeup:
-    """When the daemon must act: decide at a window's start, or start a booked run.
-
-    ``grace``: how late it may still fire (APScheduler's ``misfire_grace_time``);
-    past that the moment is missed, not run late (a window's slack, or a
-    booking's time before its run would no longer fit).
-    """
-
-    id: str
-    at: datetime
-    grace: timedelta
-
-
-def wakeups(
-    now: datetime,
-    windows: Sequence[Window],
-    booking: tuple[datetime, datetime, timedelta] | None,
-    config: SchedulerConfig,
-) -> list[Wakeup]:
-    """Return the daemon's triggers from the store's truth: window starts and the booking.
-
-    ``booking``: the live booking's (start, deadline, duration), if any. A
-    window already open counts from ``now``. Rebuilt at every start and after
-    every change, never stored themselves.
-    """
-    stop = timedelta(seconds=config.stop_s)
-    found = []
-    for window in windows:
-        at = max(window.start, now)
-        if window.end - stop > at:
-            found.append(
-                Wakeup(id=f"window {_iso(window.start)}", at=at, grace=window.end - stop - at)
-            )
-    if booking is not None:
-        start, deadline, duration = booking
-        slack = deadline - duration - max(start, now)
-        if slack >= timedelta(0):
-            found.append(Wakeup(id=f"booking {_iso(start)}", at=max(start, now), grace=slack))
-    return sorted(found, key=lambda w: w.at)
-
-
-def install_triggers(
-    apscheduler: BaseScheduler, found: Sequence[Wakeup], call: Callable[[Wakeup], None]
-) -> None:
-    """Replace ``apscheduler``'s jobs by one-off date triggers at ``found`` (APScheduler 3.x).
-
-    ``coalesce`` and ``max_instances=1``: a trigger fires once, never twice
-    at a time; a restart after its grace reports it missed.
-    """
-    apscheduler.remove_all_jobs()
-    for wakeup in found:
-        apscheduler.add_job(
-            call,
-            DateTrigger(run_date=wakeup.at),
-            args=[wakeup],
-            id=wakeup.id,
-            misfire_grace_time=max(1, int(wakeup.grace.total_seconds())),
-            coalesce=True,
-            max_instances=1,
-            replace_existing=True,
-        )
 
 
 class DeadlineReached(ZerocalError):

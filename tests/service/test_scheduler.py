@@ -39,10 +39,9 @@ from service.scheduler import (
     decide,
     durations,
     estimate_duration,
-    install_triggers,
     seconds_per_contact,
-    wakeups,
 )
+from service.triggers import install_triggers, wakeups
 from tests.cells import EXAMPLE
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
