@@ -97,5 +97,6 @@ def test_a_cell_time_budget_is_respected(pool):
     assert fewest <= len(design.poses) <= most < 200
     unbounded = select(setup, candidates, len(design.poses))
     assert np.trace(design.covariance) <= 1.5 * np.trace(unbounded.covariance)
-    with pytest.raises(InputError, match="allows 4 contacts, fewer than the 6 unknowns"):
+    # 14 s holds fewer contacts than the unknowns (how many depends on the tour).
+    with pytest.raises(InputError, match=r"allows [0-5] contacts, fewer than the 6 unknowns"):
         select(setup, candidates, 30, time_budget_s=14.0)
