@@ -32,7 +32,7 @@ DEFAULT_FILE = "zerocal.db"
 # The backends and the one driver of each that zerocal installs (postgresql:// means psycopg 3).
 DRIVERS = {"sqlite": "pysqlite", "postgresql": "psycopg"}
 # The execution option that picks the statement opening a SQLite transaction:
-# migrations take the write lock at once ("BEGIN IMMEDIATE").
+# every transaction takes the write lock at once ("BEGIN IMMEDIATE", the default).
 SQLITE_BEGIN = "zerocal_sqlite_begin"
 
 
@@ -104,6 +104,9 @@ def make_engine(url: str) -> Engine:
     return engine
 
 
+SQLITE_BUSY_TIMEOUT_MS = 30_000  # a writer waits this long for another's transaction
+
+
 def _sqlite_setup(engine: Engine) -> None:
     @event.listens_for(engine, "connect")
     def connect(dbapi_connection: Any, _record: Any) -> None:
@@ -112,12 +115,20 @@ def _sqlite_setup(engine: Engine) -> None:
         cursor = dbapi_connection.cursor()
         try:
             cursor.execute("PRAGMA foreign_keys=ON")
+            cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
         finally:
             cursor.close()
 
+    # Every transaction takes the write lock at its start (BEGIN IMMEDIATE,
+    # waiting up to the busy timeout for it). A deferred one that read first
+    # and then writes while another connection (a lock's renewal thread) holds
+    # the write lock would fail at once with "database is locked": SQLite does
+    # not wait where waiting could deadlock. SQLite has one writer anyway.
     @event.listens_for(engine, "begin")
     def begin(connection: Connection) -> None:
-        connection.exec_driver_sql(connection.get_execution_options().get(SQLITE_BEGIN, "BEGIN"))
+        connection.exec_driver_sql(
+            connection.get_execution_options().get(SQLITE_BEGIN, "BEGIN IMMEDIATE")
+        )
 
 
 @contextmanager
