@@ -31,6 +31,9 @@ Keys of ``[sim]`` (all optional; units SI)::
     walk_std = 0.0                 # rad/sqrt(s), [0, 1e-3]: random-walk intensity
     walk_interval = 60.0           # s, [1, 1e6]: grid of the random walk
     seed = 0                       # integer >= 0: the walk's generator
+    knocks = [{time = 18000.0, delta = [0, 0, 0.005, 0, 0, 0]}]
+                                   # sudden steps: emulated time [s, >= 0] and the
+                                   # change of each offset [rad, each in [-0.1, 0.1]]
 
 The hidden offsets at time 0 are not in the setup: they are the experiment's
 (``--true-offsets``), given to :func:`drift_config`.
@@ -48,7 +51,7 @@ import numpy as np
 from calibration.errors import SetupError
 from calibration.setup import CellSetup
 from sim.arm import EmulatorConfig
-from sim.drift import N_JOINTS, DriftConfig, constant
+from sim.drift import N_JOINTS, DriftConfig, Knock, constant
 from sim.mjcf import SceneOptions
 
 # An e-Series controller: 500 Hz, encoder noise ~1e-5 rad and 20-bit
@@ -96,6 +99,7 @@ DRIFT_KEYS: dict[str, _Kind] = {
     "walk_interval": _Number(1.0, 1e6),
     "seed": int,
 }
+KNOCK_KEYS: dict[str, _Kind] = {"time": _Number(0.0, 1e9), "delta": _Vector(0.1)}
 
 
 class _Checker:
@@ -208,5 +212,24 @@ def drift_config(setup: CellSetup, true_offsets: np.ndarray) -> DriftConfig:
     start = constant(true_offsets)
     if "drift" not in setup.sim_table:
         return start
-    values = _Checker(setup).table(setup.sim_table["drift"], DRIFT_KEYS, "sim.drift")
+    checker = _Checker(setup)
+    table = setup.sim_table["drift"]
+    values = checker.table(table, DRIFT_KEYS, "sim.drift", tables=("knocks",))
+    if isinstance(table, Mapping) and "knocks" in table:
+        values["knocks"] = _knocks(checker, table["knocks"])
     return replace(start, **values)
+
+
+def _knocks(checker: _Checker, items: Any) -> tuple[Knock, ...]:
+    """Return the checked ``[sim.drift] knocks`` (a list of {time, delta} tables), by time."""
+    if not isinstance(items, list):
+        raise checker.fail("drift.knocks", "sim.drift.knocks must be a list of {time, delta}")
+    knocks = []
+    for k, item in enumerate(items):
+        where = f"sim.drift.knocks[{k}]"
+        values = checker.table(item, KNOCK_KEYS, where)
+        missing = sorted(set(KNOCK_KEYS) - set(values))
+        if missing:
+            raise checker.fail("drift.knocks", f"{where} needs {' and '.join(missing)}")
+        knocks.append(Knock(values["time"], values["delta"]))
+    return tuple(sorted(knocks, key=lambda knock: knock.time))

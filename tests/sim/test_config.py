@@ -130,3 +130,35 @@ def test_the_realistic_example_cell_is_the_example_cell_with_a_realistic_sim():
     assert config.sensing_rate == 125.0 and config.scene.compliance
     assert config.encoder_noise > 0 and config.scene.link_errors is not None
     assert max(abs(e) for e in config.scene.link_errors) <= 0.5e-3
+
+
+def test_knocks_in_the_drift_table_reach_the_arm_in_time_order(tmp_path):
+    extra = (
+        "\n[sim.drift]\nknocks = [{time = 7200.0, delta = [0, 0, 0.005, 0, 0, 0]},"
+        " {time = 600, delta = [-0.001, 0, 0, 0, 0, 0]}]\n"
+    )
+    _, setup = _setup(tmp_path, extra)
+    drift = drift_config(setup, OFFSETS)
+    assert [k.time for k in drift.knocks] == [600.0, 7200.0]
+    np.testing.assert_allclose(offsets_at(drift, 599.0), OFFSETS)
+    first, second = np.array([-0.001, 0, 0, 0, 0, 0]), np.array([0, 0, 0.005, 0, 0, 0])
+    np.testing.assert_allclose(offsets_at(drift, 601.0), OFFSETS + first)
+    np.testing.assert_allclose(offsets_at(drift, 7201.0), OFFSETS + first + second)
+
+
+@pytest.mark.parametrize(
+    ("knocks", "message"),
+    [
+        ("3", "sim.drift.knocks must be a list of {time, delta}"),
+        ("[{time = 60.0}]", r"sim.drift.knocks\[0\] needs delta"),
+        ("[{delta = [0, 0, 0, 0, 0, 0.01]}]", r"sim.drift.knocks\[0\] needs time"),
+        ("[{time = -1.0, delta = [0, 0, 0, 0, 0, 0]}]", r"knocks\[0\].time must be in \[0"),
+        ("[{time = 1.0, delta = [0.5, 0, 0, 0, 0, 0]}]", r"knocks\[0\].delta\[0\] must be in"),
+        ("[{time = 1.0, delta = [0, 0, 0]}]", r"knocks\[0\].delta must be a list of 6"),
+        ("[{time = 1.0, delta = [0, 0, 0, 0, 0, 0], size = 2}]", "unknown key 'size'"),
+    ],
+)
+def test_a_bad_knock_is_refused_naming_it(tmp_path, knocks, message):
+    _, setup = _setup(tmp_path, f"\n[sim.drift]\nknocks = {knocks}\n")
+    with pytest.raises(SetupError, match=message):
+        drift_config(setup, OFFSETS)
