@@ -30,13 +30,16 @@ from apscheduler.schedulers.blocking import BlockingScheduler
 from apscheduler.triggers.interval import IntervalTrigger
 
 from calibration.errors import ZerocalError
-from monitors.accuracy import cell_metric, exceedance_at
+from calibration.problem import N_OFFSETS
+from calibration.robot_protocol import Robot as RobotArm
+from monitors.accuracy import cell_metric, exceedance_at, tcp_error
 from monitors.drift import FORMAT, DriftFilter
 from service.commands.robot import Store
 from service.config import ServiceConfig
 from service.drivers.connect import load_stored_setup
 from service.monitoring import Monitor
 from service.operations import Operations
+from service.run_outcomes import CalibrationOutcome
 from service.run_records import Request, end_run_now
 from service.scheduler import (
     DeadlineGuard,
@@ -59,7 +62,15 @@ STOPPING = "service stopping"
 class Daemon:
     """One service process over an open store (see the module docstring)."""
 
-    def __init__(self, store: Store, config: ServiceConfig, *, clock: Clock) -> None:
+    def __init__(
+        self,
+        store: Store,
+        config: ServiceConfig,
+        *,
+        clock: Clock,
+        arm_hook: Callable[[RobotArm], None] | None = None,
+    ) -> None:
+        """``arm_hook``: called with each run's arm once connected (the demo's clock follows it)."""
         self.store, self.config, self.clock = store, config, clock
         self.guard = DeadlineGuard(clock)
         self.monitor = Monitor(store.sessions)
@@ -68,6 +79,7 @@ class Daemon:
             clock=clock,
             lease_s=config.lease_s,
             phase_hook=self.guard,
+            arm_hook=arm_hook,
             monitor=self.monitor,
         )
         self.stopping = threading.Event()
@@ -119,13 +131,28 @@ class Daemon:
     def _serve(self, name: str) -> Decision:
         now = self.clock()
         policy = self.config.policy(name)
+        self._record_jobs(name, now)
         scheduler = SchedulerConfig(risk=policy.risk)
-        with self.store.sessions() as session:
+        with self.store.sessions.begin() as session:
             state = self._state(session, name, now, policy.threshold_m, scheduler)
             windows = schedule.windows(session, name, since=now)
             requests = schedule.forced_requests(session, name)
             end = schedule.horizon_end(session, name)
+            held = schedule.calibration_hold(session, name, at=now)
+            if held is not None:  # only an operator's calibration runs until one acts
+                by = schedule.requested_by(session, [r.run_id for r in requests if r.run_id])
+                requests = [
+                    r
+                    for r in requests
+                    if r.kind == "check" or by.get(r.run_id or -1) == Requester.OPERATOR
+                ]
         decision = decide(now, state, windows, requests, scheduler, horizon_end=end)
+        if held is not None and decision.kind == "calibration" and decision.run_id is None:
+            decision = Decision(
+                action="idle",
+                reason=f"automatic calibrations held since {held.at.isoformat()} "
+                f"({held.reason}); an operator must act: force one, or activate a version",
+            )
         with self.store.sessions.begin() as session:
             booking = schedule.book(session, name, decision, clock=self.clock)
             if decision.action == "alert":
@@ -157,6 +184,37 @@ class Daemon:
             durations=durations(per_contact, config),
         )
 
+    def _record_jobs(self, name: str, now: datetime) -> None:
+        """Record on each job started by ``now`` the active version and its error bound.
+
+        The bound (mean + 2 std of the estimated TCP error) is the filter's
+        prediction for the job's end: the worst the job can be, as known at
+        its start (the uncertainty only grows until the next check).
+        """
+        with self.store.sessions.begin() as session:
+            started = schedule.unrecorded_jobs(session, name, until=now)
+            if not started:
+                return
+            row = registry.robot_row(session, name)
+            latest = history.latest_estimate(session, row.id)
+            filt = None
+            if latest is not None and latest.state_version == FORMAT and latest.filter_state:
+                filt = DriftFilter.from_state_dict(latest.filter_state)
+                metric = cell_metric(load_stored_setup(row), np.random.default_rng(0))
+            for job in started:
+                bound = None
+                if filt is not None:
+                    x, p = filt.predicted(max(job.end, filt.time))
+                    error = tcp_error(x[:N_OFFSETS], p[:N_OFFSETS, :N_OFFSETS], metric)
+                    bound = error.rms_m + schedule.BOUND_STDS * error.std_m
+                record = schedule.record_job_start(
+                    session, name, job.id, at=now, error_bound_m=bound
+                )
+                log.info(
+                    "job recorded",
+                    extra={"robot": name, "event": "job", "job": record.to_json()},
+                )
+
     def _run(self, name: str, decision: Decision, booking_id: int | None) -> None:
         """Run the decided operation with the guard armed for its window."""
         assert decision.deadline is not None and decision.window is not None
@@ -164,6 +222,7 @@ class Daemon:
         self.guard.arm(decision.deadline, decision.window.before_job or "horizon end")
         extra = {"robot": name, "event": "start", "kind": decision.kind}
         log.info("operation starts", extra=extra)
+        rejected: str | None = None  # why a calibration's candidate was not activated
         try:
             self._set_booking(booking_id, BookingState.STARTED)
             if decision.kind == "check":
@@ -172,6 +231,7 @@ class Daemon:
             else:
                 done = self.operations.run_calibration(name, request=request)
                 run_id, accuracy = done.run, done.accuracy
+                rejected = None if done.activated or _nothing_to_gain(done) else done.reason
                 if decision.run_id is not None:
                     end_run_now(
                         self.store.sessions,
@@ -190,11 +250,33 @@ class Daemon:
             self.guard.disarm()
             self._set_booking(booking_id, BookingState.DONE)
         log.info("operation ended", extra={"robot": name, "run": run_id, "event": "ended"})
+        if rejected is not None:
+            self._rejected(name, run_id, rejected)
         if accuracy is not None and accuracy.update.knock_suspected:
-            self._knocked(name, run_id)
+            self._knocked(name, run_id, request=rejected is None)
 
-    def _knocked(self, name: str, run_id: int) -> None:
-        """Raise the knock alert and ask for a calibration (a planned run)."""
+    def _rejected(self, name: str, run_id: int, reason: str) -> None:
+        """Hold automatic calibrations: a candidate the gates did not activate needs an operator.
+
+        Retrying at once would most likely meet the same gate (a wrong noise
+        model, a changed cell, a knock the jump gate parks).
+        """
+        with self.store.sessions.begin() as session:
+            schedule.raise_alert(
+                session,
+                name,
+                AlertKind.CALIBRATION_REJECTED,
+                f"run {run_id}: {reason}"[:500],
+                at=self.clock(),
+                run_id=run_id,
+            )
+        log.warning(
+            "calibration not activated",
+            extra={"robot": name, "run": run_id, "event": "rejected", "reason": reason},
+        )
+
+    def _knocked(self, name: str, run_id: int, *, request: bool = True) -> None:
+        """Raise the knock alert and (``request``) ask for a calibration (a planned run)."""
         now = self.clock()
         with self.store.sessions.begin() as session:
             schedule.raise_alert(
@@ -205,18 +287,19 @@ class Daemon:
                 at=now,
                 run_id=run_id,
             )
-            row = registry.robot_row(session, name)
-            session.add(
-                Run(
-                    robot_id=row.id,
-                    kind=RunKind.CALIBRATION.value,
-                    requested_by=Requester.SCHEDULER.value,
-                    requester="drift monitor",
-                    reason=f"knock suspected at run {run_id}",
-                    state=RunState.PLANNED.value,
-                    created_at=now,
+            if request:
+                row = registry.robot_row(session, name)
+                session.add(
+                    Run(
+                        robot_id=row.id,
+                        kind=RunKind.CALIBRATION.value,
+                        requested_by=Requester.SCHEDULER.value,
+                        requester="drift monitor",
+                        reason=f"knock suspected at run {run_id}",
+                        state=RunState.PLANNED.value,
+                        created_at=now,
+                    )
                 )
-            )
         log.warning("knock suspected", extra={"robot": name, "run": run_id, "event": "knock"})
 
     def _set_booking(self, booking_id: int | None, state: BookingState) -> None:
@@ -264,6 +347,20 @@ class Daemon:
         log.info("serving", extra={"event": "serving", "tick_s": self.config.tick_s})
         scheduler.start()
         self.release()
+
+
+def _nothing_to_gain(done: CalibrationOutcome) -> bool:
+    """Return whether the candidate lost only because the active version is already good.
+
+    The held-out gate then found the active version predicting the held-out
+    contacts within the noise: no fault to hold calibrations for.
+    """
+    deciding = done.gates.deciding
+    return (
+        deciding is not None
+        and deciding.name == "held_out"
+        and bool(deciding.figures.get("active_within_noise"))
+    )
 
 
 def _unknown(_t: datetime) -> float:

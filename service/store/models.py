@@ -340,6 +340,9 @@ class AlertKind(StrEnum):
     NO_WINDOW = "no_window"  # no idle window holds the operation before it is due
     KNOCK = "knock"  # the filter detected a knock (the parts since the last check are suspect)
     OVERRUN = "overrun"  # a run was stopped before the next job
+    # a calibration's candidate was not activated: no automatic calibration
+    # until an operator acts (a version activated clears it)
+    CALIBRATION_REJECTED = "calibration_rejected"
 
 
 class ProductionPlan(Base):

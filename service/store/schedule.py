@@ -31,6 +31,7 @@ from service.store.models import (
     Booking,
     BookingState,
     Contact,
+    EventKind,
     OffsetVersion,
     PlannedJob,
     ProductionPlan,
@@ -38,6 +39,7 @@ from service.store.models import (
     RunKind,
     RunState,
     ScheduleAlert,
+    VersionEvent,
 )
 from service.store.records import RegistryError
 
@@ -342,6 +344,34 @@ def raise_alert(
     return _alert(row, robot)
 
 
+def calibration_hold(session: Session, robot: str, *, at: datetime) -> AlertRecord | None:
+    """Return the standing ``calibration_rejected`` alert that holds automatic calibrations.
+
+    A version activated (or rolled back to) after it was raised clears it (at
+    ``at``): an operator has acted, or a calibration has passed its gates.
+    """
+    standing = [a for a in alerts(session, robot) if a.kind == AlertKind.CALIBRATION_REJECTED]
+    if not standing:
+        return None
+    robot_id = registry.robot_row(session, robot).id
+    moved = session.scalar(
+        select(func.max(VersionEvent.at))
+        .join(OffsetVersion, VersionEvent.version_id == OffsetVersion.id)
+        .where(OffsetVersion.robot_id == robot_id)
+        .where(VersionEvent.kind.in_([EventKind.ACTIVATE.value, EventKind.ROLLBACK.value]))
+    )
+    if moved is not None and moved > max(a.at for a in standing):
+        clear_alerts(session, robot, AlertKind.CALIBRATION_REJECTED, at=at)
+        return None
+    return standing[-1]
+
+
+def requested_by(session: Session, run_ids: Sequence[int]) -> dict[int, str]:
+    """Return who asked for each planned run (``operator``, ``scheduler``, ...)."""
+    rows = session.execute(select(Run.id, Run.requested_by).where(Run.id.in_(run_ids))).all()
+    return {int(i): str(by) for i, by in rows}
+
+
 def clear_alerts(session: Session, robot: str, kind: AlertKind, *, at: datetime) -> int:
     """Clear the robot's standing alerts of ``kind``; return how many."""
     robot_id = registry.robot_row(session, robot).id
@@ -414,6 +444,21 @@ def record_job_start(
     row.error_bound_m, row.recorded_at = error_bound_m, at
     session.flush()
     return _job(row, robot, active.version)
+
+
+def unrecorded_jobs(session: Session, robot: str, *, until: datetime) -> list[Job]:
+    """Return the robot's jobs started by ``until`` whose start is not recorded yet, by start."""
+    robot_id = registry.robot_row(session, robot).id
+    rows = session.scalars(
+        select(PlannedJob)
+        .where(
+            PlannedJob.robot_id == robot_id,
+            PlannedJob.start_at <= until,
+            PlannedJob.recorded_at.is_(None),
+        )
+        .order_by(PlannedJob.start_at, PlannedJob.id)
+    ).all()
+    return [Job(id=r.job, start=r.start_at, end=r.end_at) for r in rows]
 
 
 def jobs(session: Session, robot: str) -> list[JobRecord]:
