@@ -1,6 +1,10 @@
 """The autonomous service's policy against three baselines and an oracle, on 100 seeded shifts.
 
     .venv/bin/python -m bench.autonomy [--shifts 100] [--physics 3]
+        [--check-every-h 4] [--check-band 0.25]
+
+(the last two: the policy's ``check_every`` and ``check_band``, for a
+sensitivity run; the defaults are the service's.)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
@@ -389,10 +393,17 @@ def main(argv: list[str] | None = None) -> None:
         default=SchedulerConfig().check_every.total_seconds() / 3600.0,
         help="the policy's check_every [h] (default: the service's)",
     )
+    parser.add_argument(
+        "--check-band",
+        type=float,
+        default=SchedulerConfig().check_band,
+        help="the policy's check_band (default: the service's)",
+    )
     args = parser.parse_args(argv)
     started = time.perf_counter()
     every = timedelta(hours=args.check_every_h)
-    cell = build_cell(SchedulerConfig(risk=DEFAULT_RISK, check_every=every))
+    config = SchedulerConfig(risk=DEFAULT_RISK, check_every=every, check_band=args.check_band)
+    cell = build_cell(config)
     shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in range(args.shifts)]
     rows = {name: ZERO for name in POLICIES}
     for shift in shifts:
