@@ -17,9 +17,12 @@ DEMO := ZEROCAL_DATABASE_URL=sqlite:///$(CURDIR)/$(DEMO_DB) $(BIN)/zerocal
 
 demo: $(STAMP)
 	$(BIN)/zerocal solve examples/cell.toml examples/samples.csv --q-noise 0.0005 --p-noise 0.001
-	$(BIN)/zerocal calibrate examples/cell.toml
-	@echo "--- the service's memory: a robot in the store ($(DEMO_DB), made afresh)"
 	rm -rf demo && mkdir demo
+	@echo "--- the main job: an 8-hour shift served by the whole service (demo/shift: report, plot)"
+	$(BIN)/zerocal demo -o demo/shift
+	@echo "--- one calibration end to end on the emulated cell"
+	$(BIN)/zerocal calibrate examples/cell.toml
+	@echo "--- the service's memory by hand: a robot in the store ($(DEMO_DB))"
 	$(DEMO) robot add cell1 --setup examples/cell.toml --driver sim
 	$(DEMO) robot check cell1
 	$(DEMO) robot calibrate cell1 --reason "first calibration"

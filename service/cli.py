@@ -51,6 +51,7 @@ from calibration.errors import (
 from calibration.solver import CalibrationResult
 from service import cli_format
 from service.cli_console import Console
+from service.cli_demo import add_demo_command, demo
 from service.cli_options import add_commands
 from service.cli_robot import add_robot_command, robot
 from service.cli_serve import add_serve_command, serve
@@ -271,6 +272,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace, Console], Exit]] = {
     "db": _db,
     "robot": lambda args, console: Exit(robot(args, console)),
     "serve": lambda args, console: Exit(serve(args, console)),
+    "demo": lambda args, console: Exit(demo(args, console)),
 }
 
 
@@ -298,7 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the traceback of an error (also: environment ZEROCAL_DEBUG=1)",
     )
-    add_commands(parser, COMMANDS, extras=(add_robot_command, add_serve_command))
+    add_commands(parser, COMMANDS, extras=(add_robot_command, add_serve_command, add_demo_command))
     return parser
 
 

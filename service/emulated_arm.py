@@ -147,6 +147,17 @@ def knock(session: Session, robot: Robot, delta: np.ndarray, *, clock: Clock) ->
     return ArmState(t, offsets_at(knocked, t), len(knocked.knocks))
 
 
+def replace_drift(session: Session, robot: Robot, drift: DriftConfig) -> None:
+    """Give ``robot``'s arm the drift ``drift`` (its times from the arm's addition). Flushes.
+
+    For an experiment set up in code (the demo's shift, the benchmark's): the
+    arm's clock and session count are kept.
+    """
+    row = _arm_row(session, robot)
+    row.drift = drift_to_json(drift)
+    session.flush()
+
+
 @contextmanager
 def open_arm(
     sessions: sessionmaker[Session], robot_id: int, setup: CellSetup, *, clock: Clock
