@@ -19,7 +19,6 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +27,7 @@ from calibration.setup import load_setup
 from service.cli_console import Console
 from service.commands.cell import DEFAULT_TRUE_OFFSETS
 from service.plan import parse_plan
-from service.shift import ROBOT, ShiftSpec, generated_jobs, run_shift
+from service.shift import ROBOT, ShiftSpec, demo_data, generated_jobs, run_shift
 from service.shift_report import plot, report_json, report_text
 from sim.config import drift_config
 
@@ -37,11 +36,6 @@ DEFAULT_HOURS = 8.0
 DEFAULT_OUTPUT = Path("zerocal-demo")
 SHIFT_START_HOUR = 6  # the demo's shift starts at 06:00 UTC today
 RELATIVE = re.compile(r"^\+(\d+):([0-5]\d)(?::([0-5]\d(?:\.\d+)?))?$")
-
-
-def demo_data(name: str) -> Path:
-    """Return the path of an embedded demo file (``cell.toml``, ``robot.toml``)."""
-    return Path(str(resources.files("service").joinpath("demo_data", name)))
 
 
 def add_demo_command(command: Callable[..., argparse.ArgumentParser]) -> None:

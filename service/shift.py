@@ -27,6 +27,7 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,11 @@ COMMISSION_S = 900.0  # the arm is added and calibrated this long before the shi
 TICK_S = 60.0  # the daemon's tick [s of emulated time]
 TRUTH_STEP_S = 10.0  # grid of the true error [s]
 Progress = Callable[[float], None]  # the share of the shift done, 0..1
+
+
+def demo_data(name: str) -> Path:
+    """Return the path of an embedded demo file (``cell.toml``, ``robot.toml``)."""
+    return Path(str(resources.files("service").joinpath("demo_data", name)))
 
 
 class ShiftClock:
@@ -106,8 +112,9 @@ class ShiftSpec:
     hours: float
     jobs: tuple[Job, ...]
     drift: DriftConfig
-    setup: Path
-    robot_config: Path | None = None  # the robot's settings (``robot add --config``)
+    setup: Path = field(default_factory=lambda: demo_data("cell.toml"))
+    # the robot's settings (``robot add --config``); None: the defaults
+    robot_config: Path | None = field(default_factory=lambda: demo_data("robot.toml"))
     threshold_m: float = 5e-4
     risk: float = 0.05
 

@@ -16,8 +16,9 @@ import pytest
 from sqlalchemy import select
 
 from service import cli
-from service.cli_demo import demo_data, load_demo_plan
+from service.cli_demo import load_demo_plan
 from service.commands.robot import open_store, robot_runs
+from service.shift import demo_data
 from service.store import registry
 from service.store.models import OffsetVersion
 
