@@ -40,10 +40,12 @@ how). ``--physics N`` runs the first N shifts of this policy through
 prints its row beside the emulation's for those shifts.
 
 Columns: out-of-tolerance share of production time (the true RMS TCP error
-over the working volume above the threshold, 0.5 mm, judged every 30 s),
-the same over the shifts without a knock only,
-calibrations, checks, cell time of checks and calibrations [h], runs that
-overlap a job, wall time [s]. Then the targets, MET or MISSED with the figure.
+over the working volume above the threshold, 0.5 mm, judged every 30 s), the
+same over the shifts without a knock only, calibrations, checks, cell time
+of checks and calibrations (their probing, as the store's ``cell_time_s``)
+[h], the time they hold the robot (the probing and the overheads: connect,
+tare, solve) [h], runs that overlap a job, wall time [s]. Then the targets,
+MET or MISSED with the figure (their cell time: the robot time).
 """
 
 from __future__ import annotations
@@ -95,7 +97,8 @@ class Outcome:
     out_of_tolerance_s: float
     calibrations: int
     checks: int
-    cell_time_s: float
+    cell_time_s: float  # the runs' probing time
+    robot_s: float  # the time the runs hold the robot (probing and overheads)
     overlaps: int
     wall_s: float
     calm_production_s: float = 0.0  # in shifts without a knock
@@ -125,6 +128,7 @@ ZERO = Outcome(
     calibrations=0,
     checks=0,
     cell_time_s=0.0,
+    robot_s=0.0,
     overlaps=0,
     wall_s=0.0,
 )
@@ -296,7 +300,8 @@ def run(policy: str, cell: Cell, shift: Shift) -> Outcome:
         calm_out_of_tolerance_s=out_s if calm else 0.0,
         calibrations=sum(r.kind == "calibration" for r in robot.runs),
         checks=sum(r.kind == "check" for r in robot.runs),
-        cell_time_s=sum((r.end - r.start).total_seconds() for r in robot.runs),
+        cell_time_s=sum(r.cell_time_s for r in robot.runs),
+        robot_s=sum((r.end - r.start).total_seconds() for r in robot.runs),
         overlaps=robot.overlaps(),
         wall_s=time.perf_counter() - started,
     )
@@ -307,17 +312,19 @@ def table(rows: dict[str, Outcome], shifts: int) -> str:
     """Return the figures as a text table."""
     head = (
         f"{'policy':<18} {'out of tol.':>11} {'no knock':>9} {'calib.':>7} {'checks':>7} "
-        f"{'cell time':>10} {'overlaps':>8} {'wall':>7}"
+        f"{'cell time':>10} {'robot':>7} {'overlaps':>8} {'wall':>7}"
     )
     lines = [
         head,
-        f"{'':<18} {'% of prod.':>11} {'% of prod':>9} {'':>7} {'':>7} {'h':>10} {'':>8} {'s':>7}",
+        f"{'':<18} {'% of prod.':>11} {'% of prod':>9} {'':>7} {'':>7} {'h':>10} {'h':>7} "
+        f"{'':>8} {'s':>7}",
     ]
     for name, o in rows.items():
         lines.append(
             f"{name:<18} {100 * o.share:>10.2f}% {100 * o.calm_share:>8.2f}% "
             f"{o.calibrations:>7d} {o.checks:>7d} "
-            f"{o.cell_time_s / 3600:>10.2f} {o.overlaps:>8d} {o.wall_s:>7.1f}"
+            f"{o.cell_time_s / 3600:>10.2f} {o.robot_s / 3600:>7.2f} {o.overlaps:>8d} "
+            f"{o.wall_s:>7.1f}"
         )
     lines.append(f"({shifts} shifts, {rows[POLICIES[0]].production_s / 3600:.0f} h of production)")
     return "\n".join(lines)
@@ -339,11 +346,11 @@ def targets(rows: dict[str, Outcome]) -> list[str]:
     for name in POLICIES[2:5]:
         base = rows[name]
         better = ours.share < base.share
-        cheaper = ours.cell_time_s <= base.cell_time_s
+        cheaper = ours.robot_s <= base.robot_s
         lines.append(
             f"better than {name} at equal or lower cell time: {verdict(better and cheaper)} "
             f"({100 * ours.share:.2f} % vs {100 * base.share:.2f} %, "
-            f"{ours.cell_time_s / 3600:.2f} h vs {base.cell_time_s / 3600:.2f} h)"
+            f"robot time {ours.robot_s / 3600:.2f} h vs {base.robot_s / 3600:.2f} h)"
         )
     return lines
 
@@ -363,23 +370,37 @@ def physics(shifts: list[Shift], cell: Cell) -> str:
             hours=(shift.end - shift.start).total_seconds() / 3600.0,
             jobs=shift.plan.jobs,
             drift=shift.drift,
-            setup=EXAMPLE,
+            setup=EXAMPLE,  # the fast emulation's cell and robot settings
+            robot_config=None,
             threshold_m=THRESHOLD_M,
             risk=DEFAULT_RISK,
         )
         started = time.perf_counter()
         with tempfile.TemporaryDirectory() as directory:
             result = run_shift(spec, Path(directory))
+        calm = not shift.drift.knocks
+        held = [r for kind in ("check", "calibration") for r in result.runs_of(kind)]
         full = full + Outcome(
             production_s=result.production_s,
             out_of_tolerance_s=result.out_of_tolerance_s,
+            calm_production_s=result.production_s if calm else 0.0,
+            calm_out_of_tolerance_s=result.out_of_tolerance_s if calm else 0.0,
             calibrations=result.calibrations,
             checks=result.checks,
             cell_time_s=result.cell_time_s,
+            robot_s=sum(_held_s(r) for r in held),
             overlaps=result.overlaps,
             wall_s=time.perf_counter() - started,
         )
     return table({"this policy": fast, "physics": full}, len(shifts))
+
+
+def _held_s(run: dict[str, object]) -> float:
+    """Return how long a stored run (its JSON) held the robot [s]."""
+    start, end = run.get("started_at"), run.get("ended_at")
+    if not isinstance(start, str) or not isinstance(end, str):
+        return 0.0
+    return (datetime.fromisoformat(end) - datetime.fromisoformat(start)).total_seconds()
 
 
 def main(argv: list[str] | None = None) -> None:

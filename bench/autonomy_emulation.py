@@ -20,11 +20,11 @@ design covariance); the filter restarts from that covariance (as the monitor
 does after an activation). The gates are not emulated: every calibration is
 activated.
 
-Robot time of a run (its cell time here): the :class:`calibration.design.CellTime`
-estimate of its route plus the scheduler's overhead (connect, tare, solve:
-``check_overhead_s``, ``calibration_overhead_s``). The measured seconds per
-contact the daemon books with are the routes' (cell time / contacts), as the
-store keeps them.
+A run's cell time is the :class:`calibration.design.CellTime` estimate of its
+route (the probing, as the store's ``cell_time_s``); it holds the robot that
+plus the scheduler's overhead (connect, tare, solve: ``check_overhead_s``,
+``calibration_overhead_s``). The measured seconds per contact the daemon
+books with are the routes' (cell time / contacts), as the store keeps them.
 
 Each shift begins 16 h after the robot's last calibration (the end of the
 previous shift): the true error then is a calibration's error plus 16 h of
@@ -185,11 +185,12 @@ def random_shift(seed: int, start: datetime, cell: Cell, hours: float = 8.0) -> 
 
 @dataclass(frozen=True, kw_only=True)
 class RunRecord:
-    """One emulated run: its kind and robot interval."""
+    """One emulated run: its kind, the interval it holds the robot, its probing time."""
 
     kind: str
     start: datetime
     end: datetime
+    cell_time_s: float  # its route's probing time (the store's cell_time_s)
 
 
 @dataclass(eq=False)
@@ -254,7 +255,7 @@ class EmulatedRobot:
         self._ran("calibration", start, end, route)
 
     def _ran(self, kind: str, start: datetime, end: datetime, route_s: float) -> None:
-        self.runs.append(RunRecord(kind=kind, start=start, end=end))
+        self.runs.append(RunRecord(kind=kind, start=start, end=end, cell_time_s=route_s))
         self.last_check = end
         contacts = self.cell.check_contacts if kind == "check" else len(self.cell.design.poses)
         self.measured.append((route_s, contacts))
