@@ -19,29 +19,28 @@ The rule, in order:
    exceeds ``risk``, a calibration is *needed* unless a check could settle
    it. *A check first*: when the state has a curve after a check (the
    preposterior: the covariance after the check's information, the mean
-   unchanged, :mod:`service.policy_state`; the search is
-   :mod:`service.check_first`'s) and that curve is under ``risk``
-   at the horizon (or, before the next window, within ``risk`` of what a
-   calibration would leave, when the state has that curve too) for a check in some window before
-   the calibration's (or in its window, when that holds both), the check
-   goes to the first such moment, at least ``recheck_after`` after the last
-   check. The risk that
-   comes from uncertainty (a warm-up rate not yet seen, right after a
-   calibration) is settled by a check; the risk that comes from the mean is
-   not, and then:
+   unchanged; :mod:`service.policy_state`) and, for a check at some moment
+   before the calibration's window (or in it, when it holds both), that
+   curve is under ``risk`` at the horizon, or before the next window within
+   ``risk`` of what a calibration would leave (when the state has that curve
+   too), the check goes to the first such moment, at least
+   ``recheck_after`` after the last check (:mod:`service.check_first`). The
+   risk that comes from uncertainty (a warm-up rate not yet seen, right
+   after a calibration) is settled by a check; the risk that comes from the
+   mean is not, and then:
 3. the calibration goes to the last window that holds it and ends before the
    predicted crossing (waiting longer would pass the risk before the next
    window that can hold it), a warm window (right after a job) preferred
    over a cold one when one fits before the crossing; in a warm window it
    starts at once (the arm warm from production), in a cold one as late as
-   it fits with ``late_slack`` to spare (closest to the next job). When none ends before
-   the crossing the decision is an ``alert`` (with the earliest window that
-   fits, if any): overrunning a job is never an option. When the state has
-   a curve after a calibration and the calibration would not lower the
-   probability at the next window's start by more than ``risk`` (it was just made, and
-   the risk is the warm-up's or the walk's still to come), it is not
-   booked: the robot is *watched* instead, one check a window (whatever
-   ``check_every`` says) until a calibration would help;
+   it fits with ``late_slack`` to spare (closest to the next job). When none
+   ends before the crossing the decision is an ``alert`` (with the earliest
+   window that fits, if any): overrunning a job is never an option. When the
+   state has a curve after a calibration and the calibration would not lower
+   the probability at the next window's start by more than ``risk`` (one was
+   just made, and the risk is the warm-up's or the walk's still to come), it
+   is not booked: the robot is *watched* instead, one check a window
+   (whatever ``check_every`` says), until a calibration would help;
 4. a check goes to the first window that holds it (and comes before the
    booked calibration) when the probability at the horizon is at least
    ``check_band x risk`` (a check could change the decision) and the last
@@ -53,7 +52,7 @@ An operation starts only when its estimate fits before the window's
 :class:`DeadlineGuard` stops a run that overruns (:class:`DeadlineReached`).
 
 The daemon's APScheduler 3.x triggers (derived from the store's truth, never
-stored) are :mod:`service.triggers`'.
+stored) are in :mod:`service.triggers`.
 """
 
 from __future__ import annotations
