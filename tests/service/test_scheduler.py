@@ -1,5 +1,10 @@
 """The scheduler's pure parts with a frozen clock: plans, windows, durations, the policy, the guard.
 
+The check first and a calibration's gain are tested on real drift-filter
+states of the example cell (right after a calibration, a mean over the
+threshold, a fast walk), and the curves after a run against the filter's own
+update and restart.
+
 The property test simulates shifts: random plans, random risk curves, random
 forced requests and random overruns; every decision is "run" for a random
 multiple of its estimate, contact by contact, with the real
@@ -23,8 +28,8 @@ from calibration.check_design import choose_check_poses
 from calibration.design import candidate_pool
 from calibration.errors import InputError
 from calibration.setup import load_setup
-from monitors.accuracy import cell_metric
-from monitors.drift import DriftFilter, DriftModel
+from monitors.accuracy import cell_metric, exceedance_at
+from monitors.drift import DriftFilter, DriftModel, Measurement
 from service.plan import Job, Plan, Window, free_windows, idle_windows, parse_plan
 from service.policy_state import check_information, scheduling_state
 from service.robot_config import RobotConfig
@@ -328,6 +333,38 @@ def test_a_calibration_that_would_not_lower_the_risk_is_not_booked(example):
     # The control: without the curve after a calibration, the calibration is booked now.
     blind = replace(judged, exceedance_after_calibration=None)
     assert decide(at(1), blind, windows, [], CONFIG, horizon_end=at(480)).action == "calibrate"
+
+
+def test_the_curve_after_a_check_is_the_filters_update_by_a_reading_of_its_mean(example):
+    metric, check, covariance = example
+    model = DriftModel(learn=False)  # the learning would read a zero innovation as a slow walk
+    filt = DriftFilter(np.ones(6, dtype=bool), T0, model=model, covariance=covariance)
+    filt.x_[6:] = 1e-7  # a warm-up under way: the mean moves
+    judged = scheduling_state(filt, metric, 5e-4, last_check=T0, durations=DUR, check=check)
+    assert judged.exceedance_after_check is not None
+    checked = DriftFilter.from_state_dict(filt.state_dict())
+    x, _ = checked.predicted(at(40))
+    reading = Measurement(-check.rows @ x[:6], check.rows, check.variances)
+    assert not checked.update_contacts(at(40), reading).knock_suspected
+    np.testing.assert_allclose(checked.x_, x, atol=1e-15)  # the mean unchanged
+    for minutes in (40, 120, 480):
+        expected = exceedance_at(checked, at(minutes), metric, 5e-4)
+        assert judged.exceedance_after_check(at(40), at(minutes)) == pytest.approx(expected)
+    assert judged.exceedance_after_check(at(40), at(480)) < judged.exceedance(at(480))
+
+
+def test_the_curve_after_a_calibration_is_the_filter_restarted_from_its_covariance(example):
+    metric, _, covariance = example
+    filt = _calibrated(covariance, mean_rad=np.full(6, 2e-4))
+    judged = scheduling_state(
+        filt, metric, 5e-4, last_check=T0, durations=DUR, calibration_covariance=covariance
+    )
+    assert judged.exceedance_after_calibration is not None
+    restarted = DriftFilter.from_state_dict(filt.state_dict())
+    restarted.restart(at(30), filt.version_id, covariance)
+    for minutes in (30, 90, 480):
+        expected = exceedance_at(restarted, at(minutes), metric, 5e-4)
+        assert judged.exceedance_after_calibration(at(30), at(minutes)) == pytest.approx(expected)
 
 
 # -- the guard ---------------------------------------------------------------
