@@ -44,11 +44,15 @@ class JsonFormatter(logging.Formatter):
 
 def configure(level: str = "info", stream: TextIO | None = None) -> logging.Logger:
     """Send the ``zerocal`` loggers to ``stream`` (stderr) as JSON lines; return the root one."""
-    logger = logging.getLogger("zerocal")
-    logger.handlers.clear()
     handler = logging.StreamHandler(stream or sys.stderr)
     handler.setFormatter(JsonFormatter())
-    logger.addHandler(handler)
-    logger.setLevel(level.upper())
-    logger.propagate = False
+    logger = logging.getLogger("zerocal")
+    # APScheduler's own messages (a skipped or missed trigger) are lines of the
+    # same log, at warning and above: one JSON object a line, nothing else.
+    scheduler = logging.getLogger("apscheduler")
+    for each, each_level in ((logger, level.upper()), (scheduler, "WARNING")):
+        each.handlers.clear()
+        each.addHandler(handler)
+        each.setLevel(each_level)
+        each.propagate = False
     return logger
