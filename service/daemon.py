@@ -133,6 +133,13 @@ class Daemon:
         now = self.clock()
         policy = self.config.policy(name)
         self._record_jobs(name, now)
+        with self.store.sessions.begin() as session:
+            stale = schedule.close_started_bookings(session, name)
+        if stale:
+            log.warning(
+                "bookings of a dead process closed",
+                extra={"robot": name, "event": "recovered", "bookings": stale},
+            )
         scheduler = SchedulerConfig(risk=policy.risk)
         with self.store.sessions.begin() as session:
             state = self._state(session, name, now, policy.threshold_m, scheduler)

@@ -50,7 +50,7 @@ from service.store.registry import Clock
 
 __all__ = ["LOCK_NAMESPACE", "LockInfo", "RobotHold", "hold_robot", "holder_alive", "lock_status"]
 
-logger = logging.getLogger(__name__)
+logger = logging.getLogger("zerocal.locks")  # the service's JSON log (service.logs)
 
 # First key of zerocal's two-key advisory locks (ASCII "zero"); the second is the robot id.
 # The migration lock's one-key form lives in another key space (pg_locks objsubid 1, not 2).
@@ -467,6 +467,17 @@ def _takeover_reason(info: LockInfo, now: datetime) -> str | None:
         with _LIVE_GUARD:
             return None if info.holder in _LIVE_TOKENS else "an earlier process with our pid"
     return f"its process {pid} is gone" if _process_gone(pid) else None
+
+
+def process_gone(holder: str) -> bool:
+    """Return whether ``holder`` (``... pid N on HOST [token]``) names a gone process of this host.
+
+    Another host's process, or a name in another form, is never known gone.
+    """
+    match = _HOLDER.search(holder)
+    if match is None or match[2] != _host() or int(match[1]) == os.getpid():
+        return False
+    return _process_gone(int(match[1]))
 
 
 def _process_gone(pid: int) -> bool:

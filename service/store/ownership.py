@@ -3,7 +3,8 @@
 Several services on one database share the robots: each robot is served by
 the process whose lease on its ``robot_owners`` row has not passed. A process
 claims every robot at each tick and renews its own; a robot whose owner died
-is taken over once the lease has passed. The claim is one short write
+is taken over once the lease has passed, or at once when the owner was a
+process of this host that is gone (a service restarted after a crash). The claim is one short write
 transaction (SQLite: ``BEGIN IMMEDIATE``; PostgreSQL: the row locked with
 ``FOR UPDATE``, or inserted), so two processes cannot both own a robot.
 """
@@ -21,6 +22,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
 
 from service.store.engine import SQLITE_BEGIN, unavailable_as_store_error
+from service.store.locks import process_gone
 from service.store.models import RobotOwner
 
 Clock = Callable[[], datetime]
@@ -51,8 +53,8 @@ def claim(engine: Engine, robot_id: int, owner: str, *, clock: Clock, lease_s: f
                         )
                     )
                     return True
-                if row.owner != owner and row.lease_until > now:
-                    return False  # another live process serves it
+                if row.owner != owner and row.lease_until > now and not process_gone(row.owner):
+                    return False  # another live process serves it (or one of another host)
                 values: dict[str, object] = {"owner": owner, "lease_until": until}
                 if row.owner != owner:
                     values["taken_at"] = now

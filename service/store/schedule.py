@@ -254,6 +254,22 @@ def book(session: Session, robot: str, decision: Decision, *, clock: Clock) -> B
     return _booking(row, robot)
 
 
+def close_started_bookings(session: Session, robot: str) -> int:
+    """Mark the robot's ``started`` bookings ``done``; return how many there were.
+
+    For the process that serves the robot, between its own runs: a booking
+    still ``started`` then belongs to a run of a process that died (the run
+    itself is ``aborted`` by the recovery at start).
+    """
+    robot_id = registry.robot_row(session, robot).id
+    result = session.execute(
+        update(Booking)
+        .where(Booking.robot_id == robot_id, Booking.state == BookingState.STARTED)
+        .values(state=BookingState.DONE)
+    )
+    return int(result.rowcount or 0)  # type: ignore[attr-defined]
+
+
 def live_booking(session: Session, robot: str) -> BookingRecord | None:
     """Return the robot's booked operation waiting for its window, if any."""
     robot_id = registry.robot_row(session, robot).id
