@@ -5,8 +5,10 @@ point of its usable extent, the flange z axis (the probe's axis) within a cone
 about the inward normal, a random spin about it, solved by batched damped
 least-squares inverse kinematics from random seeds, so that different arm
 branches (shoulder, elbow, wrist) all occur. Poses outside the joint limits,
-near a singularity, where the arm would reach into the plate, or without the
-probing procedure's stand-off and clearance configurations are rejected. A
+near a singularity, where the arm would reach into the plate, without the
+probing procedure's stand-off and clearance configurations, or whose clearance
+configuration (where a transit ends, the arm then descends) fails the transit
+planner's own test (:func:`calibration.transit.clear_configurations`) are rejected. A
 requested pose that no try can place is skipped and counted per plate and
 reason (:attr:`ContactPoses.skipped`); only a plate left with no pose at all
 is an error. Inverse kinematics itself is :mod:`calibration.ik`; whole
@@ -29,6 +31,7 @@ from calibration.ik import DEFAULT_CLEARANCE, DEFAULT_STANDOFF, solve_ik, stando
 from calibration.kinematics import chain_state, tcp_along_normals, tcp_pose_jacobian
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
+from calibration.transit import clear_configurations
 
 FLOOR_CLEARANCE = 0.05  # [m] elbow, wrist and flange above the base's mounting plane
 SINGULAR_SIGMA = 1e-2  # smallest singular value of the TCP Jacobian a pose may have
@@ -45,6 +48,7 @@ SKIP_REASONS = (
     "arm would touch a plate or the floor",
     "near a singularity",
     "no stand-off",
+    "clearance configuration not clear",
 )
 
 
@@ -196,12 +200,32 @@ def _solve_batch(
     stage += ok
     # Only poses that pass everything else are worth the stand-off solves.
     rows = np.flatnonzero(ok)
-    approach = np.repeat(-normals, reps, 0)[rows]
-    for distance in standoffs:
-        _, reached = standoff_solutions(setup, q[rows], approach, distance)
-        ok[rows[~reached]] = False
+    reached, clear = _approach_checks(setup, q[rows], np.repeat(-normals, reps, 0)[rows], standoffs)
+    ok[rows[~reached]] = False
+    stage += ok
+    ok[rows[~clear]] = False
     stage += ok
     return _Batch(target=target, q=q.reshape(m, reps, 6), stage=stage.reshape(m, reps))
+
+
+def _approach_checks(
+    setup: CellSetup, q: np.ndarray, approach: np.ndarray, standoffs: tuple[float, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return bools ``reached`` and ``clear`` (n,) for contact poses ``q`` (n, 6) [rad].
+
+    ``reached``: a stand-off configuration at every distance of ``standoffs``
+    [m]. ``clear``: the one at the largest distance, the clearance the probing
+    transits to, passes :func:`calibration.transit.clear_configurations` (False
+    where not reached; all True when ``standoffs`` is empty).
+    """
+    reached = np.ones(len(q), dtype=bool)
+    clear = np.ones(len(q), dtype=bool)
+    for distance in sorted(standoffs):
+        q_off, ok = standoff_solutions(setup, q, approach, distance)
+        reached &= ok
+    if standoffs:
+        clear = reached & clear_configurations(setup, q_off)
+    return reached, clear
 
 
 def _check_sampling_inputs(n: int, cone_deg: float) -> None:
@@ -239,8 +263,10 @@ def sample_contact_poses(
     standoffs : tuple of float
         Distances from the calibration plane [m] at which each pose must have
         a stand-off configuration (:func:`calibration.ik.standoff_solutions`);
-        by default the probing procedure's stand-off and clearance. ``()``
-        skips the check (synthetic contacts that are never approached).
+        by default the probing procedure's stand-off and clearance. The
+        largest is the clearance: its configuration must also be clear
+        (:func:`calibration.transit.clear_configurations`). ``()`` skips
+        both checks (synthetic contacts that are never approached).
     progress : callable, optional
         Called as ``progress(done, n)`` after each batch of the first round
         with the number of requested poses tried so far, and ``(n, n)`` at the
@@ -322,7 +348,7 @@ def _placed_poses(
             )
     plate_index = plate_of[placed]
     ordered = {
-        name: MappingProxyType(dict(sorted(r.items(), key=lambda kv: SKIP_REASONS.index(kv[0]))))
+        name: MappingProxyType(dict(sorted(r.items(), key=_reason_order)))
         for name, r in sorted(skipped.items())
     }
     return ContactPoses(
@@ -339,34 +365,41 @@ def approachable(
     poses: ContactPoses,
     standoffs: tuple[float, ...] = (DEFAULT_STANDOFF, DEFAULT_CLEARANCE),
 ) -> ContactPoses:
-    """Return the poses that have a stand-off at every distance [m], the others counted.
+    """Return the poses that can be approached, the others counted.
 
+    A pose can be approached when it has a stand-off at every distance of
+    ``standoffs`` [m] and the one at the largest, its clearance configuration,
+    is clear for a transit (:func:`calibration.transit.clear_configurations`).
     The filter of :func:`sample_contact_poses` applied afterwards and without
     retries (a candidate pool needs no replacement for the few it drops, and
     its random stream stays as it was): the dropped poses are added to
-    ``skipped`` as "no stand-off".
+    ``skipped`` as "no stand-off" or "clearance configuration not clear".
 
     Raises
     ------
     IKFailed
         When a plate that had poses keeps none; the message names the plate.
     """
-    keep = np.ones(len(poses), dtype=bool)
-    for distance in standoffs:
-        _, reached = standoff_solutions(setup, poses.q, poses.approach, distance)
-        keep &= reached
+    reached, keep = _approach_checks(setup, poses.q, poses.approach, standoffs)
     if keep.all():
         return poses
     skipped = {plate: dict(reasons) for plate, reasons in poses.skipped.items()}
     for k in np.unique(poses.plate_index[~keep]):
         name = setup.plates[k].name
-        dropped = int(np.sum(~keep & (poses.plate_index == k)))
+        on_plate = poses.plate_index == k
+        dropped = {
+            "no stand-off": int(np.sum(~reached & on_plate)),
+            "clearance configuration not clear": int(np.sum(reached & ~keep & on_plate)),
+        }
         reasons = skipped.setdefault(name, {})
-        reasons["no stand-off"] = reasons.get("no stand-off", 0) + dropped
-        if not np.any(keep & (poses.plate_index == k)):
+        for reason, count in dropped.items():
+            if count:
+                reasons[reason] = reasons.get(reason, 0) + count
+        if not np.any(keep & on_plate):
+            why = ", ".join(f"{r} {c}" for r, c in dropped.items() if c)
             raise IKFailed(
-                f"plate {name!r}: none of its contact poses has a stand-off "
-                f"({dropped} without); check the plate's pose and size, and the cone angle"
+                f"plate {name!r}: none of its contact poses can be approached ({why}); "
+                "check the plate's pose and size, and the cone angle"
             )
     return ContactPoses(
         plate_index=poses.plate_index[keep],
@@ -374,10 +407,18 @@ def approachable(
         tcp=poses.tcp[keep],
         approach=poses.approach[keep],
         skipped=MappingProxyType(
-            {name: MappingProxyType(r) for name, r in sorted(skipped.items())}
+            {
+                name: MappingProxyType(dict(sorted(r.items(), key=_reason_order)))
+                for name, r in sorted(skipped.items())
+            }
         ),
         in_visiting_order=poses.in_visiting_order,
     )
+
+
+def _reason_order(item: tuple[str, int]) -> int:
+    """Return a (reason, count) item's place in :data:`SKIP_REASONS`, to sort by."""
+    return SKIP_REASONS.index(item[0])
 
 
 def _draw(rng: np.random.Generator, kind: str, level: float, shape: tuple[int, ...]):

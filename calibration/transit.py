@@ -19,24 +19,34 @@ FLOOR_HEIGHT = 0.0  # [m] the mounting surface, base z = 0
 PATH_RESOLUTION = 0.02  # [rad] joint-space spacing of the checked path samples
 
 
-def path_is_clear(setup: CellSetup, q_from: np.ndarray, q_to: np.ndarray) -> bool:
-    """Return True when the joint-space line between two model configurations (6,) is clear.
+def clear_configurations(setup: CellSetup, q: np.ndarray) -> np.ndarray:
+    """Return a bool per model configuration of ``q`` (n, 6) [rad]: clear for a transit.
 
-    Samples the line every :data:`PATH_RESOLUTION` and checks joint origins,
-    link midpoints, flange and probe tip against every plate's slab (its
-    extent plus margin, from its surface down) and the probe against the floor.
+    Joint origins, link midpoints, flange and probe tip against every plate's
+    slab (its extent plus margin, from its surface down) and the flange and
+    probe against the floor. The test :func:`path_is_clear` applies along a
+    path, and the sampler to a pose's clearance configuration (a pose whose
+    clearance fails it can never be reached by a transit).
     """
-    span = float(np.max(np.abs(q_to - q_from)))
-    count = max(2, int(np.ceil(span / PATH_RESOLUTION)) + 1)
-    q = q_from + np.linspace(0.0, 1.0, count)[:, None] * (q_to - q_from)
     state = chain_state(setup.robot, q)
     flange = state.flange2base[:, None, :3, 3]
     tip = state.point(setup.probe.tcp_in_flange)[:, None]
     radius = setup.probe.radius
-    if not np.all(clear_of_plates(setup, [*arm_points(state), (tip, radius + TIP_MARGIN)])):
-        return False
+    ok = clear_of_plates(setup, [*arm_points(state), (tip, radius + TIP_MARGIN)])
     low = np.concatenate([flange[..., 2], tip[..., 2] - radius], axis=1)
-    return bool(np.all(low > FLOOR_HEIGHT + TIP_MARGIN))
+    return ok & np.all(low > FLOOR_HEIGHT + TIP_MARGIN, axis=1)
+
+
+def path_is_clear(setup: CellSetup, q_from: np.ndarray, q_to: np.ndarray) -> bool:
+    """Return True when the joint-space line between two model configurations (6,) is clear.
+
+    Samples the line every :data:`PATH_RESOLUTION` and applies
+    :func:`clear_configurations` to every sample.
+    """
+    span = float(np.max(np.abs(q_to - q_from)))
+    count = max(2, int(np.ceil(span / PATH_RESOLUTION)) + 1)
+    q = q_from + np.linspace(0.0, 1.0, count)[:, None] * (q_to - q_from)
+    return bool(np.all(clear_configurations(setup, q)))
 
 
 def lowest_height(

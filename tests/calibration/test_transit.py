@@ -6,11 +6,16 @@ import itertools
 
 import numpy as np
 import pytest
-from cells import TILTED_OFF_AXIS, cell
+from cells import EXAMPLE, TILTED_OFF_AXIS, cell
 
-from calibration.ik import standoff_joints
+from calibration.check_design import choose_check_poses
+from calibration.design import CANDIDATE_CONE_DEG, candidate_pool
+from calibration.ik import DEFAULT_CLEARANCE, standoff_joints, standoff_solutions
 from calibration.sampler import sample_contact_poses
-from calibration.transit import path_is_clear, transit
+from calibration.setup import load_setup
+from calibration.transit import clear_configurations, path_is_clear, transit
+from service.operations import POOL
+from service.robot_config import RobotConfig
 
 
 @pytest.fixture(scope="module")
@@ -32,3 +37,44 @@ def test_transit_avoids_the_plate(setup):
             assert all(path_is_clear(setup, x, y) for x, y in itertools.pairwise(legs))
             turns = (waypoints[-1] - b) / (2 * np.pi)
             assert np.allclose(turns, np.round(turns), atol=1e-12)  # the same pose
+
+
+@pytest.fixture(scope="module")
+def example_pools():
+    """The example cell and the candidate pools the service draws for robots 1..3."""
+    example = load_setup(EXAMPLE)
+    # The service's check design: service.operations.Operations._check_poses.
+    return example, [
+        candidate_pool(example, POOL, np.random.default_rng([robot_id, 0xC4EC]))
+        for robot_id in (1, 2, 3)
+    ]
+
+
+def test_every_candidate_and_check_pose_of_the_example_cell_has_a_clear_clearance(example_pools):
+    example, pools = example_pools
+    sigma_m = RobotConfig().contact_sigma_m
+    for pool in pools:
+        q_clear = standoff_joints(example, pool.q, pool.approach, DEFAULT_CLEARANCE)
+        assert np.all(clear_configurations(example, q_clear))
+        chosen = choose_check_poses(example, pool, 6, sigma_m=sigma_m)
+        # The probing transits from one pose's clearance to the next one's.
+        for a, b in itertools.permutations(q_clear[chosen], 2):
+            assert transit(example, a, b) is not None
+
+
+def test_the_pool_counts_the_poses_whose_clearance_is_not_clear(example_pools):
+    example, pools = example_pools
+    # Control: the same draws before the stand-off filter do hold such poses.
+    raw = sample_contact_poses(
+        example,
+        POOL,
+        np.random.default_rng([2, 0xC4EC]),
+        cone_deg=CANDIDATE_CONE_DEG,
+        standoffs=(),
+    )
+    q_clear, reached = standoff_solutions(example, raw.q, raw.approach, DEFAULT_CLEARANCE)
+    unclear = int(np.sum(reached & ~clear_configurations(example, q_clear)))
+    assert unclear > 0
+    counted = pools[1].skipped["plate0"]["clearance configuration not clear"]
+    assert counted == unclear and len(pools[1]) + pools[1].n_skipped == POOL
+    assert "clearance configuration not clear" in pools[1].skipped_summary()
