@@ -112,7 +112,13 @@ def run(
         output_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(output_dir, f"cannot create the output folder: {exc.strerror}") from exc
-    rng = np.random.default_rng(seed)
+    # Three streams from the one seed: the emulator's own draws (contact
+    # noise, how many it takes) must not move the pool's poses or the
+    # study's noise and sub-samples, or any change in the emulator would
+    # change every figure of the study.
+    emulator_rng, poses_rng, study_rng = (
+        np.random.default_rng(stream) for stream in np.random.SeedSequence(seed).spawn(3)
+    )
     pool_size = 80 if quick else 300
     sizes = (20, 40, 70, 80) if quick else tuple(range(10, 301, 10))
     q_noises = PAPER_Q_NOISE[:1] if quick else PAPER_Q_NOISE
@@ -120,8 +126,10 @@ def run(
     runs_per = 3 if quick else 10
 
     start = time.perf_counter()
-    emulator = Emulator(setup, np.asarray(true_offsets, float), rng, emulator_config(setup))
-    poses = sample_contact_poses(setup, pool_size, rng)
+    emulator = Emulator(
+        setup, np.asarray(true_offsets, float), emulator_rng, emulator_config(setup)
+    )
+    poses = sample_contact_poses(setup, pool_size, poses_rng)
     probed = probe_contacts(emulator, setup, poses, progress=probe_progress)
     pool = probed.to_samples()
     probe_s = time.perf_counter() - start
@@ -131,7 +139,7 @@ def run(
         setup,
         pool,
         emulator.true_offsets(),
-        rng,
+        study_rng,
         sizes=tuple(s for s in sizes if s <= len(pool)),
         q_noises=q_noises,
         p_noises=p_noises,
