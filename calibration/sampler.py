@@ -5,15 +5,16 @@ point of its usable extent, the flange z axis (the probe's axis) within a cone
 about the inward normal, a random spin about it, solved by batched damped
 least-squares inverse kinematics from random seeds, so that different arm
 branches (shoulder, elbow, wrist) all occur. Poses outside the joint limits,
-near a singularity, where the arm would reach into the plate, without the
-probing procedure's stand-off and clearance configurations, or whose clearance
-configuration (where a transit ends, the arm then descends) fails the transit
-planner's own test (:func:`calibration.transit.clear_configurations`) are rejected. A
+near a singularity, where the arm would reach into the plate, or without the
+probing procedure's stand-off and clearance configurations are rejected. A
 requested pose that no try can place is skipped and counted per plate and
 reason (:attr:`ContactPoses.skipped`); only a plate left with no pose at all
-is an error. Inverse kinematics itself is :mod:`calibration.ik`; whole
-synthetic data sets (readings inside the limits, in chunks) are
-:mod:`calibration.synthetic`.
+is an error. :func:`approachable` filters a pool afterwards, and also drops
+the poses whose clearance configuration (where a transit ends; the arm
+descends from there) fails the transit planner's own test
+(:func:`calibration.transit.clear_configurations`). Inverse kinematics
+itself is :mod:`calibration.ik`; whole synthetic data sets (readings inside
+the limits, in chunks) are :mod:`calibration.synthetic`.
 """
 
 from __future__ import annotations
@@ -48,8 +49,9 @@ SKIP_REASONS = (
     "arm would touch a plate or the floor",
     "near a singularity",
     "no stand-off",
-    "clearance configuration not clear",
 )
+# Why approachable() dropped a pose beyond the sampler's reasons.
+UNCLEAR_CLEARANCE = "clearance configuration not clear"
 
 
 def _no_skips() -> Mapping[str, Mapping[str, int]]:
@@ -71,7 +73,8 @@ class ContactPoses:
         Unit approach direction (the inward plate normal), base frame.
     skipped : mapping of str to mapping of str to int
         Requested poses the sampler could not place, per plate name and
-        reason (one of :data:`SKIP_REASONS`): ``{"plate0": {"out of reach": 24}}``.
+        reason (one of :data:`SKIP_REASONS`, or :data:`UNCLEAR_CLEARANCE`
+        after :func:`approachable`): ``{"plate0": {"out of reach": 24}}``.
         Empty when every requested pose was placed. Keyword only.
     in_visiting_order : bool
         True when the order of the poses is the route to drive (the design's
@@ -200,10 +203,10 @@ def _solve_batch(
     stage += ok
     # Only poses that pass everything else are worth the stand-off solves.
     rows = np.flatnonzero(ok)
-    reached, clear = _approach_checks(setup, q[rows], np.repeat(-normals, reps, 0)[rows], standoffs)
-    ok[rows[~reached]] = False
-    stage += ok
-    ok[rows[~clear]] = False
+    approach = np.repeat(-normals, reps, 0)[rows]
+    for distance in standoffs:
+        _, reached = standoff_solutions(setup, q[rows], approach, distance)
+        ok[rows[~reached]] = False
     stage += ok
     return _Batch(target=target, q=q.reshape(m, reps, 6), stage=stage.reshape(m, reps))
 
@@ -263,10 +266,8 @@ def sample_contact_poses(
     standoffs : tuple of float
         Distances from the calibration plane [m] at which each pose must have
         a stand-off configuration (:func:`calibration.ik.standoff_solutions`);
-        by default the probing procedure's stand-off and clearance. The
-        largest is the clearance: its configuration must also be clear
-        (:func:`calibration.transit.clear_configurations`). ``()`` skips
-        both checks (synthetic contacts that are never approached).
+        by default the probing procedure's stand-off and clearance. ``()``
+        skips the check (synthetic contacts that are never approached).
     progress : callable, optional
         Called as ``progress(done, n)`` after each batch of the first round
         with the number of requested poses tried so far, and ``(n, n)`` at the
@@ -370,10 +371,12 @@ def approachable(
     A pose can be approached when it has a stand-off at every distance of
     ``standoffs`` [m] and the one at the largest, its clearance configuration,
     is clear for a transit (:func:`calibration.transit.clear_configurations`).
-    The filter of :func:`sample_contact_poses` applied afterwards and without
-    retries (a candidate pool needs no replacement for the few it drops, and
+    The stand-off filter of :func:`sample_contact_poses` applied afterwards and
+    without retries (a candidate pool needs no replacement for the few it drops, and
     its random stream stays as it was): the dropped poses are added to
-    ``skipped`` as "no stand-off" or "clearance configuration not clear".
+    ``skipped`` as "no stand-off" or :data:`UNCLEAR_CLEARANCE`. The
+    clearance test is this filter's only (not :func:`sample_contact_poses`'s:
+    there it would move the random stream of every seeded pool).
 
     Raises
     ------
@@ -389,7 +392,7 @@ def approachable(
         on_plate = poses.plate_index == k
         dropped = {
             "no stand-off": int(np.sum(~reached & on_plate)),
-            "clearance configuration not clear": int(np.sum(reached & ~keep & on_plate)),
+            UNCLEAR_CLEARANCE: int(np.sum(reached & ~keep & on_plate)),
         }
         reasons = skipped.setdefault(name, {})
         for reason, count in dropped.items():
@@ -417,8 +420,8 @@ def approachable(
 
 
 def _reason_order(item: tuple[str, int]) -> int:
-    """Return a (reason, count) item's place in :data:`SKIP_REASONS`, to sort by."""
-    return SKIP_REASONS.index(item[0])
+    """Return a (reason, count) item's place in the order of the checks, to sort by."""
+    return (*SKIP_REASONS, UNCLEAR_CLEARANCE).index(item[0])
 
 
 def _draw(rng: np.random.Generator, kind: str, level: float, shape: tuple[int, ...]):
