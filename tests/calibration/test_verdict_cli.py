@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from hostile import zerocal
 from verdict_cases import EXAMPLES, SAMPLES, hostile_setups, twice
 
 CELL = EXAMPLES / "cell.toml"
@@ -19,14 +19,8 @@ NOISE_ARGS = ("--q-noise", "0.0005", "--p-noise", "0.001")
 
 
 def zerocal_solve(setup: Path, samples: Path, *extra: str) -> subprocess.CompletedProcess:
-    exe = Path(sys.executable).parent / "zerocal"
-    return subprocess.run(
-        [str(exe), "solve", str(setup), str(samples), "--json", *extra],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=False,
-    )
+    # In-process through the entry point (the script as a process: test_cli_process.py).
+    return zerocal("solve", setup, samples, "--json", *extra)
 
 
 def verdict_of(run: subprocess.CompletedProcess) -> dict:

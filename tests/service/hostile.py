@@ -1,16 +1,25 @@
-"""The installed ``zerocal`` script as a hostile user meets it: run it, look at what it left.
+"""The ``zerocal`` command as a hostile user meets it: run it, look at what it left.
 
-Shared by the hostile-user tests: one process per command line (the real
-entry point, its real exit status, stdout and stderr), and the files a run
-left behind, so that "nothing written" includes no ``.tmp``.
+Shared by the hostile-user tests: a command line run through the entry point
+(its exit code, stdout and stderr), and the files a run left behind, so that
+"nothing written" includes no ``.tmp``. :func:`zerocal` runs it in-process
+(what the installed script's ``main`` runs, without the two seconds of imports
+a process pays each time); :func:`script` runs the installed script as a
+process, for what only a process shows (a limit set in the child, a closed
+stdout, a terminal, signals; see also test_cli_process.py).
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
 import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+
+from service.cli import run
 
 ROOT = Path(__file__).resolve().parents[2]
 CELL = ROOT / "examples" / "cell.toml"
@@ -21,7 +30,7 @@ NOISE = ("--q-noise", "0.0005", "--p-noise", "0.001")
 GUARD_S = 180  # only so that a broken build cannot hang the suite; never a speed check
 
 
-def zerocal(
+def script(
     *args: object,
     cwd: Path,
     preexec_fn: Callable[[], None] | None = None,
@@ -36,6 +45,38 @@ def zerocal(
         cwd=cwd,
         preexec_fn=preexec_fn,
     )
+
+
+def zerocal(*args: object, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """Run ``zerocal ARGS`` in-process in ``cwd``: the exit code the script would exit with.
+
+    :func:`service.cli.run` is what the script's ``main`` calls before
+    ``sys.exit``; argparse's own exits (usage errors 2, ``--help`` 0) are
+    caught. ``sys.stdout`` and ``sys.stderr`` are captured as text (not
+    terminals, as a process's pipes) and the working folder is ``cwd`` (when
+    given) for the call only.
+    """
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    before = Path.cwd()
+    os.chdir(cwd or before)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = run(argv)
+            except SystemExit as exc:
+                code = _exit_status(exc, err)
+    finally:
+        os.chdir(before)
+    return subprocess.CompletedProcess([str(EXE), *argv], code, out.getvalue(), err.getvalue())
+
+
+def _exit_status(exc: SystemExit, err: io.StringIO) -> int:
+    """Return the status ``sys.exit`` gives for ``exc`` (a message: printed, status 1)."""
+    if exc.code is None or isinstance(exc.code, int):
+        return int(exc.code or 0)
+    err.write(f"{exc.code}\n")
+    return 1
 
 
 def files_in(folder: Path) -> set[str]:

@@ -1,8 +1,9 @@
 """Files through the real command line: bad input exits 2 with the file and problem, writes nothing.
 
-Each case runs the installed ``zerocal`` console script in a subprocess (as
-``test_cli.test_console_script`` does) and checks the exit code, the message
-on stderr, and the folder afterwards: no output file, no temporary file.
+Each case runs the command line through its entry point, in-process
+(:func:`hostile.zerocal`; the installed script as a process is
+test_cli_process.py's), and checks the exit code, the message on stderr, and
+the folder afterwards: no output file, no temporary file.
 Option names are the common grammar's (``-n``, ``--true-offsets``, ``--cell sim``
 by default).
 """
@@ -13,11 +14,11 @@ import errno
 import os
 import re
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hostile import zerocal
 
 from calibration import atomic
 from calibration.export import calibrated_urdf
@@ -27,13 +28,6 @@ from service.cli import run
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 CELL_TEXT = (EXAMPLES / "cell.toml").read_text()
 SAMPLES_TEXT = (EXAMPLES / "samples.csv").read_text()
-ZEROCAL = Path(sys.executable).parent / "zerocal"
-
-
-def zerocal(*args: str | Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [str(ZEROCAL), *map(str, args)], capture_output=True, text=True, timeout=120, check=False
-    )
 
 
 def listing(folder: Path) -> list[str]:

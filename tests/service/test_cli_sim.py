@@ -83,8 +83,9 @@ def test_calibrate_uses_a_poses_file_from_plan(tmp_path, capsys):
 
 
 def test_study_quick_prints_the_table_its_own_runs_give(tmp_path):
-    # Through the installed script: the runs CSV is zerocal's own measurement,
-    # and the printed Table 1 must be what those runs give, not a constant.
+    # Through the entry point (in-process): the runs CSV is zerocal's own
+    # measurement, and the printed Table 1 must be what those runs give, not a
+    # constant.
     run = zerocal("study", "--quick", "--output-dir", "out", cwd=tmp_path)
     assert run.returncode == 0, run.stderr
     with (tmp_path / "out" / "study_runs.csv").open() as handle:

@@ -1,9 +1,10 @@
-"""Issue 7's hostile user, bullet by bullet, through the installed ``zerocal`` script.
+"""Issue 7's hostile user, bullet by bullet, through the ``zerocal`` command line.
 
-Each test runs the real entry point as a process and checks the exit code,
-the message (one line on stderr, naming what was wrong) and what the run
-left on disk: no output file, no ``.tmp``, inputs unchanged. The grammar
-(--help, --json, closed stdout) is in test_hostile_cli_grammar.py.
+Each test runs the entry point (in-process, :func:`hostile.zerocal`; as the
+installed script's process where a limit is set in the child) and checks the
+exit code, the message (one line on stderr, naming what was wrong) and what
+the run left on disk: no output file, no ``.tmp``, inputs unchanged. The
+grammar (--help, --json, closed stdout) is in test_hostile_cli_grammar.py.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import signal
 
 import numpy as np
 import pytest
-from hostile import CELL, NOISE, SAMPLES, error_line, files_in, setup_file, zerocal
+from hostile import CELL, NOISE, SAMPLES, error_line, files_in, script, setup_file, zerocal
 
 from calibration.noise import QUANTISATION_NOISE, NoiseModel
 from calibration.observability import predicted_covariance
@@ -257,7 +258,8 @@ def _full_disk_at_4_kib() -> None:
     ids=["synth", "probe"],
 )
 def test_a_disk_that_fills_half_way_is_a_clear_error_and_leaves_no_tmp(tmp_path, argv):
-    run = zerocal(*argv, "-o", "out.csv", cwd=tmp_path, preexec_fn=_full_disk_at_4_kib)
+    # A process: the limit is set in the child, not in the test's own process.
+    run = script(*argv, "-o", "out.csv", cwd=tmp_path, preexec_fn=_full_disk_at_4_kib)
     assert run.returncode == 2 and run.stdout == ""
     assert "out.csv: cannot write: File too large" in error_line(run, argv[0])
     assert files_in(tmp_path) == set()

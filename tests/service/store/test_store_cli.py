@@ -1,4 +1,9 @@
-"""``zerocal db upgrade`` and ``zerocal db current`` through the installed script, both backends."""
+"""``zerocal db upgrade`` and ``zerocal db current``, both backends.
+
+In-process through the entry point (:func:`hostile.zerocal`); the installed
+script as a process for its exit status on an unreachable database and for
+services that start at once.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from hostile import EXE, GUARD_S, error_line, zerocal
+from hostile import EXE, GUARD_S, error_line, script, zerocal
 from sqlalchemy import text
 
 from calibration.errors import InputError
@@ -117,7 +122,7 @@ def test_a_bad_or_unreachable_database_exits_10_naming_it(capsys, url, shown, pr
 
 def test_the_installed_script_exits_10_for_an_unreachable_database(tmp_path):
     url = "postgresql+psycopg://me:secret@127.0.0.1:1/x"
-    ran = zerocal("db", "upgrade", "--database-url", url, cwd=tmp_path)
+    ran = script("db", "upgrade", "--database-url", url, cwd=tmp_path)
     assert ran.returncode == 10
     line = error_line(ran, "db")
     assert "me:***@127.0.0.1:1/x" in line and "unavailable" in line and "secret" not in line
