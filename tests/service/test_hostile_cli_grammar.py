@@ -1,11 +1,13 @@
-"""Issue 7's consistent command line, through the installed ``zerocal`` script.
+"""Issue 7's consistent command line, through the ``zerocal`` entry point and its script.
 
 Every command that prints a result: ``--json`` is one JSON object on stdout
 and nothing else (nothing on stderr either when it is not a terminal); a
 stdout closed before the result is written ends quietly with the usual
 status; progress shows on stderr only when stderr is a terminal. Every
 command's ``--help`` shows every option's help and default; the exit codes
-the commands return are the ones ``zerocal --help`` documents.
+the commands return are the ones ``zerocal --help`` documents. What only a
+process shows (a closed stdout, a pipe to ``head``, a terminal) runs the
+installed script; the rest runs in-process (:func:`hostile.zerocal`).
 """
 
 from __future__ import annotations
