@@ -25,9 +25,18 @@ from tests.service.store.conftest import (  # the store's real-database fixtures
     engine,
     fresh_postgres_url,
     migrated,
+    postgres_template,
+    sqlite_template,
 )
 
-__all__ = ["database_url", "engine", "fresh_postgres_url", "migrated"]
+__all__ = [
+    "database_url",
+    "engine",
+    "fresh_postgres_url",
+    "migrated",
+    "postgres_template",
+    "sqlite_template",
+]
 
 
 def _robot(engine) -> int:
