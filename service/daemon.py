@@ -34,6 +34,7 @@ from calibration.problem import N_OFFSETS
 from calibration.robot_protocol import Robot as RobotArm
 from monitors.accuracy import cell_metric, tcp_error
 from monitors.drift import FORMAT, DriftFilter
+from monitors.knock_hazard import DEFAULT_PRIOR
 from service.commands.robot import Store
 from service.config import ServiceConfig
 from service.drivers.connect import load_stored_setup
@@ -168,7 +169,12 @@ class Daemon:
     def _state(
         self, session, name: str, now: datetime, threshold_m: float, config: SchedulerConfig
     ) -> RobotSchedulingState:
-        """Return what the policy needs of ``name``: its risk curves, last check, durations."""
+        """Return what the policy needs of ``name``: its risk curves, last check, durations.
+
+        The curves carry the robot's knock hazard: the default prior
+        (:data:`monitors.knock_hazard.DEFAULT_PRIOR`) updated by its knock
+        alerts over the wall time since it was added.
+        """
         row = registry.robot_row(session, name)
         latest = history.latest_estimate(session, row.id)
         per_contact = seconds_per_contact(schedule.measured_runs(session, name))
@@ -181,6 +187,8 @@ class Daemon:
             )
         setup = load_stored_setup(row)
         active = registry.active_version(session, name)  # what a calibration leaves, as the last
+        knocks, since = schedule.knock_history(session, name)
+        hazard = DEFAULT_PRIOR.posterior(knocks, max((now - since).total_seconds(), 0.0))
         return scheduling_state(
             DriftFilter.from_state_dict(latest.filter_state),
             cell_metric(setup, np.random.default_rng(0)),
@@ -189,6 +197,7 @@ class Daemon:
             durations=estimates,
             check=robot_check_information(row, setup),
             calibration_covariance=None if active.run is None else active.covariance,
+            knock=hazard,
         )
 
     def _record_jobs(self, name: str, now: datetime) -> None:

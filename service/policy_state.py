@@ -19,6 +19,16 @@ reads: three risk curves over time and the run estimates.
   (the warm-up rate not yet seen) falls under it; the risk that comes from
   the mean does not.
 
+With a knock hazard (:class:`monitors.knock_hazard.KnockHazard`, the
+posterior of the robot's knock rate) each curve is combined with the
+probability that a knock has happened since the last measurement ``t0``:
+``1 - (1 - p_drift(t)) (1 - p_knock(t0, t))``. ``t0`` is the last check or
+calibration (``last_check``; the filter's time when there is none) for
+``exceedance``; a check at ``t_check`` (it would see a knock) and a
+calibration ending at ``t_cal`` reset it there for their curves. So a calm
+robot gets a check about every ``-ln(1 - risk) / lambda`` of time, a robot
+knocked before sooner.
+
 The check's information: the rows of the robot's check poses
 (:func:`check_information`), those the operations use (stored with the
 robot after its first check, or designed by :func:`design_check_poses` the
@@ -42,6 +52,7 @@ from calibration.problem import N_OFFSETS, Problem
 from calibration.setup import CellSetup
 from monitors.accuracy import exceedance_at
 from monitors.drift import DriftFilter
+from monitors.knock_hazard import KnockHazard, combined
 from monitors.noise_learning import N_STATE
 from service.robot_config import RobotConfig
 from service.scheduler import Durations, RobotSchedulingState
@@ -134,6 +145,7 @@ def scheduling_state(
     durations: Durations,
     check: CheckInformation | None = None,
     calibration_covariance: np.ndarray | None = None,
+    knock: KnockHazard | None = None,
 ) -> RobotSchedulingState:
     """Return the policy's input from ``filt`` (see the module docstring).
 
@@ -142,11 +154,13 @@ def scheduling_state(
     it, no curve after a check: the policy then judges as before);
     ``calibration_covariance`` (6, 6) [rad^2]: the offset covariance a
     calibration leaves (the active version's; without it, no curve after a
-    calibration).
+    calibration); ``knock``: the robot's knock hazard (without it, the
+    drift alone, as before the hazard).
     """
     start = filt.time
+    measured = start if last_check is None else last_check
 
-    def exceedance(t: datetime) -> float:
+    def drift(t: datetime) -> float:
         return exceedance_at(filt, max(t, start), metric, threshold_m)
 
     after = None if check is None else _after_check(filt, metric, threshold_m, check)
@@ -155,6 +169,16 @@ def scheduling_state(
         if calibration_covariance is None
         else _after_calibration(filt, metric, threshold_m, calibration_covariance)
     )
+    if knock is not None:
+        hazard = knock
+
+        def exceedance(t: datetime) -> float:
+            return combined(drift(t), hazard.since(measured, t))
+
+        after = None if after is None else _with_knocks(after, hazard)
+        recalibrated = None if recalibrated is None else _with_knocks(recalibrated, hazard)
+    else:
+        exceedance = drift
     return RobotSchedulingState(
         exceedance=exceedance,
         exceedance_after_check=after,
@@ -162,6 +186,17 @@ def scheduling_state(
         last_check=last_check,
         durations=durations,
     )
+
+
+def _with_knocks(
+    curve: Callable[[datetime, datetime], float], hazard: KnockHazard
+) -> Callable[[datetime, datetime], float]:
+    """Return ``curve`` with the knock hazard from its run's end (the new ``t0``)."""
+
+    def probability(t_run: datetime, t: datetime) -> float:
+        return combined(curve(t_run, t), hazard.since(t_run, t))
+
+    return probability
 
 
 def _after_calibration(

@@ -40,7 +40,12 @@ The rule, in order:
    the probability at the next window's start by more than ``risk`` (one was
    just made, and the risk is the warm-up's or the walk's still to come), it
    is not booked: the robot is *watched* instead, one check a window
-   (whatever ``check_every`` says), until a calibration would help;
+   (whatever ``check_every`` says) in the windows after which the
+   probability at the next window's start is over ``risk`` (with a knock
+   hazard in the curves, :mod:`service.policy_state`, the risk at the
+   horizon is over its level all along: the check comes in the last window
+   before the knock probability since the last check passes the risk),
+   until a calibration would help;
 4. a check goes to the first window that holds it (and comes before the
    booked calibration) when the probability at the horizon is at least
    ``check_band x risk`` (a check could change the decision) and the last
@@ -63,7 +68,7 @@ from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 
 from calibration.errors import InputError, ZerocalError
-from service.check_first import calibration_gains, settling_moment
+from service.check_first import calibration_gains, next_start, settling_moment
 from service.plan import Window
 
 SOURCE = "scheduler"
@@ -281,7 +286,7 @@ def decide(
         if not calibration_gains(
             state, slots, calibration.start, calibration.duration, config, horizon_end
         ):
-            check = _check(now, state, slots, config, at_horizon, before=None, watching=True)
+            check = _check(now, state, slots, config, at_horizon, before=None, watching=horizon_end)
             return check or Decision(
                 action="idle",
                 reason=f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g} > {config.risk:.3g},"
@@ -373,24 +378,26 @@ def _check(
     at_horizon: float,
     *,
     before: _Slot | None,
-    watching: bool = False,
+    watching: datetime | None = None,
 ) -> Decision | None:
     """Return a check in the first window that holds it when one could change the decision.
 
-    ``watching``: the risk is over its level and no run would lower it now;
-    then one check a window, whatever ``check_every`` says.
+    ``watching`` (the horizon's end): the risk is over its level and no run
+    would lower it now; then one check a window, whatever ``check_every``
+    says, in the windows after which the probability at the next window's
+    start (the horizon's end after the last) is over ``risk``.
     """
     if at_horizon < config.check_band * config.risk:
         return None
     recent = state.last_check is not None and now - state.last_check < config.check_every
-    if recent and not watching:
+    if recent and watching is None:
         return None
     duration = state.durations.check
     for slot in slots:
         if before is not None and slot.start + duration > before.start:
             return None
-        if watching and state.last_check is not None and state.last_check >= slot.window.start:
-            continue  # this window had its check
+        if watching is not None and not _watched(state, slot, slots, config, watching):
+            continue  # this window had its check, or the risk holds until the next one
         if slot.holds(duration):
             why = (
                 "no run would lower it now: watched, one check a window"
@@ -404,6 +411,20 @@ def _check(
                 f"P(exceed by the horizon) = {at_horizon:.3g} (risk {config.risk:.3g}): {why}",
             )
     return None
+
+
+def _watched(
+    state: RobotSchedulingState,
+    slot: _Slot,
+    slots: list[_Slot],
+    config: SchedulerConfig,
+    horizon_end: datetime,
+) -> bool:
+    """Return whether a watched robot's check belongs in ``slot`` (see :func:`_check`)."""
+    if state.last_check is not None and state.last_check >= slot.window.start:
+        return False
+    near = next_start(slots, slot.start + state.durations.check, horizon_end)
+    return state.exceedance(near) > config.risk
 
 
 def _in(

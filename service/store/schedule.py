@@ -200,6 +200,21 @@ def measured_runs(session: Session, robot: str) -> list[tuple[float | None, int]
     return [(t, int(n)) for t, n in session.execute(counted).all()]
 
 
+def knock_history(session: Session, robot: str) -> tuple[int, datetime]:
+    """Return the robot's flagged knocks (its ``knock`` alerts, cleared or not) and since when.
+
+    The second item is when the robot was added to the store: the start of
+    the time its knocks have been observed over (:mod:`monitors.knock_hazard`).
+    """
+    row = registry.robot_row(session, robot)
+    count = session.scalar(
+        select(func.count(ScheduleAlert.id)).where(
+            ScheduleAlert.robot_id == row.id, ScheduleAlert.kind == AlertKind.KNOCK
+        )
+    )
+    return int(count or 0), row.created_at
+
+
 def last_check(session: Session, robot: str) -> datetime | None:
     """Return when the robot's last succeeded check or calibration ended."""
     robot_id = registry.robot_row(session, robot).id
