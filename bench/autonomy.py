@@ -1,6 +1,6 @@
 """The autonomous service's policy against three baselines and an oracle, on 100 seeded shifts.
 
-    .venv/bin/python -m bench.autonomy [--shifts 100] [--physics 3]
+    .venv/bin/python -m bench.autonomy [--shifts 100] [--per-robot 10] [--physics 3]
         [--check-every-h 4] [--check-band 0.25]
 
 (the last two: the policy's ``check_every`` and ``check_band``, for a
@@ -10,13 +10,25 @@ Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
 warm-up towards a plateau of up to 1 mrad a joint with tau 45-80 min, a walk
 of 3e-7..3e-6 rad/sqrt(s), 0-2 knocks of 2-8 mrad on a random joint at a
-random time). On the same shifts, in the same run:
+random time). The shifts are run as robots of ``--per-robot`` consecutive
+shifts (10 robots x 10 shifts by default; shift k of a robot starts 24 h
+after shift k - 1): each robot's true error, drift filter (its learned walk),
+pending requests, last check and flagged knocks are carried from one shift
+to the next over a night with a power cycle
+(:meth:`bench.autonomy_emulation.EmulatedRobot.next_shift`), so what a robot
+learns shows. On the same shifts, in the same run:
 
 - **this policy**: :func:`service.scheduler.decide`, fed as the daemon feeds
   it (:func:`service.policy_state.scheduling_state` from the drift filter,
   the idle windows from now on, the forced requests, the measured seconds per
   contact), decided at every window's start, at a booked start and after
-  every run (the daemon's ticks see nothing new in between);
+  every run (the daemon's ticks see nothing new in between); its curves
+  carry the knock hazard (:mod:`monitors.knock_hazard`: the default prior,
+  one knock in 40 h, updated by the robot's flagged knocks over the time
+  since its first shift's eve, nights included, as the daemon counts the
+  time since the robot was added);
+- **no hazard**: the same policy without the knock hazard (the curves of
+  the drift filter alone), to measure what the hazard changes;
 - **no new curves**: the same policy without its curves after a check and
   after a calibration (the rules before the check-first refinement of issue
   9, with the cold window's late calibration), to show what they change;
@@ -70,6 +82,7 @@ from bench.autonomy_emulation import (
     random_shift,
 )
 from monitors.accuracy import current_error
+from monitors.knock_hazard import DEFAULT_PRIOR
 from service.config import DEFAULT_RISK, DEFAULT_THRESHOLD_MM
 from service.plan import Window
 from service.policy_state import scheduling_state
@@ -79,6 +92,7 @@ T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 THRESHOLD_M = DEFAULT_THRESHOLD_MM * 1e-3
 POLICIES = (
     "this policy",
+    "no hazard",
     "no new curves",
     "(a) shift start",
     "(b) every 2 h",
@@ -156,9 +170,12 @@ def _next_start(robot: EmulatedRobot, now: datetime) -> datetime | None:
 
 
 # -- the policies -------------------------------------------------------------------
-def this_policy(robot: EmulatedRobot, now: datetime, *, settle: bool = True) -> Action:
+def this_policy(
+    robot: EmulatedRobot, now: datetime, *, settle: bool = True, hazard: bool = True
+) -> Action:
     """Return what :func:`service.scheduler.decide` does at ``now``, fed as the daemon feeds it."""
     cell, shift = robot.cell, robot.shift
+    observed_s = (now - robot.added).total_seconds()
     state = scheduling_state(
         robot.filt,
         cell.metric,
@@ -167,6 +184,7 @@ def this_policy(robot: EmulatedRobot, now: datetime, *, settle: bool = True) -> 
         durations=durations(seconds_per_contact(robot.measured), cell.scheduler),
         check=cell.check if settle else None,
         calibration_covariance=cell.design.covariance if settle else None,
+        knock=DEFAULT_PRIOR.posterior(robot.knocks, observed_s) if hazard else None,
     )
     windows = [w for w in shift.windows if w.end > now]
     decision = decide(now, state, windows, robot.forced, cell.scheduler, horizon_end=shift.end)
@@ -176,9 +194,14 @@ def this_policy(robot: EmulatedRobot, now: datetime, *, settle: bool = True) -> 
     return None, min(later) if later else None
 
 
+def without_hazard(robot: EmulatedRobot, now: datetime) -> Action:
+    """Return :func:`this_policy` without the knock hazard in its curves."""
+    return this_policy(robot, now, hazard=False)
+
+
 def without_curves(robot: EmulatedRobot, now: datetime) -> Action:
-    """Return :func:`this_policy` without the curves after a check and after a calibration."""
-    return this_policy(robot, now, settle=False)
+    """Return :func:`this_policy` without the hazard and the curves after a check or calibration."""
+    return this_policy(robot, now, settle=False, hazard=False)
 
 
 def at_shift_start(robot: EmulatedRobot, now: datetime) -> Action:
@@ -260,6 +283,7 @@ POLICY: dict[str, Callable[[EmulatedRobot, datetime], Action]] = dict(
         POLICIES,
         (
             this_policy,
+            without_hazard,
             without_curves,
             at_shift_start,
             every_two_hours,
@@ -273,9 +297,26 @@ POLICY: dict[str, Callable[[EmulatedRobot, datetime], Action]] = dict(
 
 # -- one shift --------------------------------------------------------------------
 def run(policy: str, cell: Cell, shift: Shift) -> Outcome:
-    """Return ``policy``'s outcome on ``shift`` (its own noise stream, the same drift)."""
+    """Return ``policy``'s outcome on ``shift`` alone (a robot's first shift)."""
+    return run_robot(policy, cell, [shift])
+
+
+def run_robot(policy: str, cell: Cell, shifts: list[Shift]) -> Outcome:
+    """Return ``policy``'s outcome on one robot's consecutive ``shifts`` (its own noise stream)."""
+    rng = np.random.default_rng([shifts[0].seed, POLICIES.index(policy)])
+    robot = EmulatedRobot(cell, shifts[0], rng)
+    total = ZERO
+    for k, shift in enumerate(shifts):
+        if k:
+            robot.next_shift(shift)
+        total = total + _shift(policy, robot)
+    return total
+
+
+def _shift(policy: str, robot: EmulatedRobot) -> Outcome:
+    """Run ``policy`` over the robot's current shift; return its outcome."""
     started = time.perf_counter()
-    robot = EmulatedRobot(cell, shift, np.random.default_rng([shift.seed, POLICIES.index(policy)]))
+    shift = robot.shift
     choose = POLICY[policy]
     now: datetime | None = shift.start
     while now is not None and now < shift.end:
@@ -343,7 +384,14 @@ def targets(rows: dict[str, Outcome]) -> list[str]:
         f"{ours.calibrations / max(best.calibrations, 1):.2f}x)",
         f"no overlaps: {verdict(ours.overlaps == 0)} ({ours.overlaps})",
     ]
-    for name in POLICIES[2:5]:
+    blind = rows["no hazard"]
+    lines.append(
+        f"(the hazard: {100 * ours.share:.2f} % vs {100 * blind.share:.2f} % without it, "
+        f"{ours.checks} checks vs {blind.checks}, {ours.calibrations} calibrations vs "
+        f"{blind.calibrations}, robot time {ours.robot_s / 3600:.2f} h vs "
+        f"{blind.robot_s / 3600:.2f} h)"
+    )
+    for name in POLICIES[3:6]:
         base = rows[name]
         better = ours.share < base.share
         cheaper = ours.robot_s <= base.robot_s
@@ -407,6 +455,7 @@ def main(argv: list[str] | None = None) -> None:
     """Run the bench and print the table, the targets and the physics subset."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--shifts", type=int, default=100)
+    parser.add_argument("--per-robot", type=int, default=10, help="consecutive shifts a robot")
     parser.add_argument("--physics", type=int, default=3, help="shifts run with full physics")
     parser.add_argument(
         "--check-every-h",
@@ -426,10 +475,13 @@ def main(argv: list[str] | None = None) -> None:
     config = SchedulerConfig(risk=DEFAULT_RISK, check_every=every, check_band=args.check_band)
     cell = build_cell(config)
     shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in range(args.shifts)]
+    if args.per_robot < 1:
+        parser.error("--per-robot must be at least 1")
+    robots = [shifts[k : k + args.per_robot] for k in range(0, len(shifts), args.per_robot)]
     rows = {name: ZERO for name in POLICIES}
-    for shift in shifts:
+    for robot in robots:
         for name in POLICIES:
-            rows[name] = rows[name] + run(name, cell, shift)
+            rows[name] = rows[name] + run_robot(name, cell, robot)
     print(table(rows, len(shifts)))
     print("\n".join(targets(rows)))
     if args.physics > 0:

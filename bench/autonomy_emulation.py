@@ -26,17 +26,23 @@ plus the scheduler's overhead (connect, tare, solve: ``check_overhead_s``,
 ``calibration_overhead_s``). The measured seconds per contact the daemon
 books with are the routes' (cell time / contacts), as the store keeps them.
 
-Each shift begins 16 h after the robot's last calibration (the end of the
-previous shift): the true error then is a calibration's error plus 16 h of
-the shift's walk, the filter that calibration's covariance propagated over
-16 h with its default walk, then a power cycle (the warm-up prior restored).
-The walk is learned within the shift only (a fresh filter per shift).
+A robot's first shift begins 16 h after its last calibration: the true
+error then is a calibration's error plus 16 h of the shift's walk, the
+filter that calibration's covariance propagated over 16 h with its default
+walk, then a power cycle (the warm-up prior restored). Its next shifts
+(:meth:`EmulatedRobot.next_shift`, 24 h after the previous shift's start)
+carry what the robot is: the true error at the previous shift's end, the
+warm-up gone (the arm cooled over the night), plus 16 h of the new shift's
+walk; the same drift filter (its learned walk, its state) propagated over
+the night and power-cycled at the start; the forced requests still
+pending, the last check, the measured times, and the knocks flagged so far
+(the knock hazard's history, :mod:`monitors.knock_hazard`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timedelta
 from pathlib import Path
 
@@ -104,7 +110,9 @@ class Shift:
     """One seeded shift: its plan, drift, and the true offsets on the judging grid.
 
     ``grid_s`` (n,) [s] from the start, ``true`` (n, 6) [rad] there,
-    ``in_job`` (n,) bool; ``initial_error`` (6,) [rad] the error at the start.
+    ``in_job`` (n,) bool; ``initial_error`` (6,) [rad] the error at the start
+    of a robot's first shift; ``overnight`` (6,) [rad] the walk of the night
+    before it (in ``initial_error``; what a carried error gains).
     """
 
     seed: int
@@ -115,6 +123,7 @@ class Shift:
     grid_s: np.ndarray
     true: np.ndarray
     in_job: np.ndarray
+    overnight: np.ndarray
 
     @property
     def start(self) -> datetime:
@@ -127,6 +136,12 @@ class Shift:
     def true_at(self, t: datetime) -> np.ndarray:
         """Return the true offsets (6,) [rad] at ``t`` (relative to the shift's drift)."""
         return offsets_at(self.drift, (t - self.start).total_seconds())
+
+    def warmed_at(self, t: datetime) -> np.ndarray:
+        """Return the warm-up's part (6,) [rad] of the true offsets at ``t`` (gone overnight)."""
+        calm = replace(self.drift, walk_std=0.0, knocks=())
+        seconds = (t - self.start).total_seconds()
+        return offsets_at(calm, seconds) - offsets_at(calm, 0.0)
 
 
 def random_plan(rng: np.random.Generator, start: datetime, hours: float) -> Plan:
@@ -180,6 +195,7 @@ def random_shift(seed: int, start: datetime, cell: Cell, hours: float = 8.0) -> 
         grid_s=grid,
         true=offsets_at(drift, grid),
         in_job=in_job,
+        overnight=overnight,
     )
 
 
@@ -195,7 +211,11 @@ class RunRecord:
 
 @dataclass(eq=False)
 class EmulatedRobot:
-    """One policy's robot in one shift: active offsets, drift filter, runs (see the module)."""
+    """One policy's robot, one shift at a time: active offsets, drift filter, runs (see the module).
+
+    ``runs``, ``changes`` and ``shift`` are the current shift's; ``knocks``
+    the knocks flagged since ``added`` (when the robot was put in service).
+    """
 
     cell: Cell
     shift: Shift
@@ -208,17 +228,31 @@ class EmulatedRobot:
     last_check: datetime = field(init=False)
     measured: list[tuple[float | None, int]] = field(init=False)
     version: int = 1
+    knocks: int = 0
+    added: datetime = field(init=False)
 
     def __post_init__(self) -> None:
         cell, shift = self.cell, self.shift
         self.active = shift.true[0] - shift.initial_error
         self.changes = [(0.0, self.active)]
-        self.last_check = shift.start - OVERNIGHT
+        self.last_check = self.added = shift.start - OVERNIGHT
         self.filt = DriftFilter(
             cell.identifiable, self.last_check, version_id=1, covariance=cell.design.covariance
         )
         self.filt.event(shift.start, "power_cycle")
         self.measured = [(cell.design.cell_time_s, len(cell.design.poses))]
+
+    def next_shift(self, shift: Shift) -> None:
+        """Carry the robot over the night into ``shift`` (see the module docstring)."""
+        if shift.start < self.shift.end:
+            raise ValueError("the next shift must start after the current one's end")
+        end = self.shift.end
+        error = self.shift.true_at(end) - self.active - self.shift.warmed_at(end)
+        self.shift = shift
+        self.active = shift.true[0] - (error + shift.overnight)
+        self.changes = [(0.0, self.active)]
+        self.runs = []
+        self.filt.event(shift.start, "power_cycle")
 
     def duration(self, kind: str) -> timedelta:
         """Return the robot time of a ``kind`` run."""
@@ -230,6 +264,7 @@ class EmulatedRobot:
         end = start + self.duration("check")
         update = self.filt.update_contacts(end, self.contacts(end))
         if update.knock_suspected:
+            self.knocks += 1
             self.forced.append(ForcedRequest(kind="calibration", created_at=end, reason="knock"))
         self._ran(
             "check", start, end, self.cell.check_time_s - self.cell.scheduler.check_overhead_s
