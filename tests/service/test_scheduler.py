@@ -5,6 +5,12 @@ states of the example cell (right after a calibration, a mean over the
 threshold, a fast walk), and the curves after a run against the filter's own
 update and restart.
 
+The knock hazard in the curves (:mod:`monitors.knock_hazard`) is tested on a
+calm filter (its drift risk ~0): the curves are the drift's and the closed
+form's combined, a calm robot's check comes in the last window before the
+knock probability since its last run passes the risk, a knocked robot's
+sooner.
+
 The property test simulates shifts: random plans, random risk curves, random
 forced requests and random overruns; every decision is "run" for a random
 multiple of its estimate, contact by contact, with the real
@@ -30,6 +36,7 @@ from calibration.errors import InputError
 from calibration.setup import load_setup
 from monitors.accuracy import cell_metric, exceedance_at
 from monitors.drift import DriftFilter, DriftModel, Measurement
+from monitors.knock_hazard import DEFAULT_PRIOR
 from service.plan import Job, Plan, Window, free_windows, idle_windows, parse_plan
 from service.policy_state import check_information, scheduling_state
 from service.robot_config import RobotConfig
@@ -365,6 +372,84 @@ def test_the_curve_after_a_calibration_is_the_filter_restarted_from_its_covarian
     for minutes in (30, 90, 480):
         expected = exceedance_at(restarted, at(minutes), metric, 5e-4)
         assert judged.exceedance_after_calibration(at(30), at(minutes)) == pytest.approx(expected)
+
+
+# -- the knock hazard ----------------------------------------------------------
+# Ten-minute windows every hour (a job between each two), a calibration at T0.
+HOURLY = ((0, 10, None), *((60 * k - 10, 60 * k, f"J{k}") for k in range(1, 9)))
+
+
+def _calm(covariance) -> DriftFilter:
+    """A filter right after a calibration at T0 whose drift risk stays ~0 over the shift."""
+    model = DriftModel(walk_std=1e-9, rate_std=1e-12, learn=False)
+    return DriftFilter(np.ones(6, dtype=bool), T0, model=model, covariance=covariance)
+
+
+def _hazard_state(example, hazard):
+    metric, check, covariance = example
+    return scheduling_state(
+        _calm(covariance),
+        metric,
+        5e-4,
+        last_check=T0,
+        durations=DUR,
+        check=check,
+        calibration_covariance=covariance,
+        knock=hazard,
+    )
+
+
+def test_the_curves_with_the_hazard_combine_the_drift_and_the_knocks_since_the_last_run(example):
+    hazard = DEFAULT_PRIOR.posterior(2, 30 * 3600.0)
+    judged = _hazard_state(example, hazard)
+    plain = _hazard_state(example, None)
+    assert judged.exceedance_after_check is not None and plain.exceedance_after_check is not None
+    after_cal, plain_cal = judged.exceedance_after_calibration, plain.exceedance_after_calibration
+    assert after_cal is not None and plain_cal is not None
+    for minutes in (30, 120, 480):
+        t = at(minutes)
+        knock = 1 - (hazard.beta_s / (hazard.beta_s + minutes * 60.0)) ** hazard.alpha
+        assert judged.exceedance(t) == pytest.approx(1 - (1 - plain.exceedance(t)) * (1 - knock))
+        # After a run at 20 min the knocks count from there.
+        since = 1 - (hazard.beta_s / (hazard.beta_s + (minutes - 20) * 60.0)) ** hazard.alpha
+        drift = plain.exceedance_after_check(at(20), t)
+        assert judged.exceedance_after_check(at(20), t) == pytest.approx(
+            1 - (1 - drift) * (1 - since)
+        )
+        drift = plain_cal(at(20), t)
+        assert after_cal(at(20), t) == pytest.approx(1 - (1 - drift) * (1 - since))
+    assert plain.exceedance(at(480)) < 1e-3  # the calm filter: the risk is the knocks'
+
+
+def _first_check(judged, windows) -> Window:
+    decision = decide(at(1), judged, windows, [], CONFIG, horizon_end=at(480))
+    assert decision.action == "check", decision.reason
+    assert decision.window is not None and decision.start is not None
+    return decision.window
+
+
+def test_a_calm_robot_checks_once_the_knock_probability_passes_the_risk(example):
+    windows = _windows(*HOURLY)
+    hazard = DEFAULT_PRIOR.posterior(0, 0.0)
+    judged = _hazard_state(example, hazard)
+    window = _first_check(judged, windows)
+    # The last window before the knock probability since the calibration
+    # passes the risk at the next window's start (~2.1 h at the prior).
+    after = windows[windows.index(window) + 1].start
+    assert hazard.since(T0, after) > CONFIG.risk
+    assert hazard.since(T0, window.start) <= CONFIG.risk
+    assert window == windows[2]  # 110-120 min: 6.6 % at 170 min, 4.4 % at 110 min
+    # The control: the same robot without the hazard is idle all shift long.
+    plain = _hazard_state(example, None)
+    assert decide(at(1), plain, windows, [], CONFIG, horizon_end=at(480)).action == "idle"
+
+
+def test_a_robot_knocked_often_checks_sooner(example):
+    windows = _windows(*HOURLY)
+    calm = _first_check(_hazard_state(example, DEFAULT_PRIOR.posterior(0, 40 * 3600.0)), windows)
+    knocked = _first_check(_hazard_state(example, DEFAULT_PRIOR.posterior(5, 40 * 3600.0)), windows)
+    assert knocked.start < calm.start
+    assert knocked == windows[1]  # 6 knocks in 80 h: 5 % after ~41 min
 
 
 # -- the guard ---------------------------------------------------------------
