@@ -63,3 +63,23 @@ def test_the_shift_starts_from_its_initial_error_with_the_filter_at_its_start(ce
     error = robot.true_error()
     assert error[0] == pytest.approx(float(np.sqrt(e @ cell.metric @ e)))
     assert shift.in_job.any() and not shift.in_job[0]  # a window at the shift's start
+
+
+def test_the_next_shift_carries_the_error_without_the_warm_up_and_the_robots_history(cell):
+    first = random_shift(3, T0, cell)
+    second = random_shift(4, T0 + timedelta(days=1), cell)
+    robot = EmulatedRobot(cell, first, np.random.default_rng(4))
+    robot.check(T0 + timedelta(minutes=30))
+    robot.knocks = 2  # as if two checks had flagged a knock
+    filt, last_check, measured = robot.filt, robot.last_check, len(robot.measured)
+    end = first.end
+    carried = first.true_at(end) - robot.active - first.warmed_at(end)
+    robot.next_shift(second)
+    e = second.true[0] - robot.active
+    np.testing.assert_allclose(e, carried + second.overnight, atol=1e-15)
+    assert np.linalg.norm(first.warmed_at(end)) > 0  # the warm-up was there and is gone
+    assert robot.filt is filt and robot.filt.time == second.start  # the power cycle
+    assert (robot.knocks, robot.last_check, len(robot.measured)) == (2, last_check, measured)
+    assert robot.runs == [] and robot.shift is second
+    with pytest.raises(ValueError, match="after"):
+        robot.next_shift(first)
