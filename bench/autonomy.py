@@ -49,11 +49,14 @@ before its window's deadline (end minus the safe-stop time), for every
 policy. Contacts are emulated (bench/autonomy_emulation.py's docstring says
 how). ``--physics N`` runs the first N shifts of this policy through
 ``service.shift.run_shift`` (the real daemon, store and MuJoCo arm) and
-prints its row beside the emulation's for those shifts.
+prints its row beside the emulation's for those shifts, each run as a
+robot's first shift on both sides (the physics shift carries nothing over
+a night).
 
 Columns: out-of-tolerance share of production time (the true RMS TCP error
 over the working volume above the threshold, 0.5 mm, judged every 30 s), the
-same over the shifts without a knock only, calibrations, checks, cell time
+same over the shifts without a knock of their own only (a knock of an earlier
+shift not yet corrected carries into them), calibrations, checks, cell time
 of checks and calibrations (their probing, as the store's ``cell_time_s``)
 [h], the time they hold the robot (the probing and the overheads: connect,
 tare, solve) [h], runs that overlap a job, wall time [s]. Then the targets,
