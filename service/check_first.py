@@ -8,7 +8,11 @@ check and after a calibration (:mod:`service.policy_state`):
 - :func:`settling_moment`: is there a moment, before the calibration's
   window or in it with room for both, where a check would settle the risk?
   A check settles it when the probability at the horizon after it is under
-  ``risk``; or, with the curve after a calibration, when before the next
+  ``risk``; or when the probability at the next window's start, over
+  ``risk`` without it, is under ``risk`` after it (the production until the
+  next chance to run one is covered: with a knock hazard in the curves, the
+  check in the last window before the knock probability since the last run
+  passes the risk); or, with the curve after a calibration, when before the next
   window it leaves the probability within ``risk`` of what a calibration
   right after it would, while that calibration would lower it by more than
   ``risk`` (the check tells as much as the calibration would fix; one that
@@ -88,9 +92,12 @@ def settling_moment(
 
     Searched in the windows up to the calibration's ``booked`` (in it only
     when it holds both the check and the calibration after it), from
-    ``recheck_after`` after the last check; a check in an earlier window
-    must end before the predicted crossing. None when the state has no
-    curve after a check or no moment settles it.
+    ``recheck_after`` after the last check. A check there may end after the
+    predicted crossing: it still settles what it settles (a knock
+    probability since the last run that has passed the risk, a warm-up rate
+    not yet seen), and a mean over the threshold is not settled by any
+    check (:func:`_settles`), so that case goes to the calibration. None
+    when the state has no curve after a check or no moment settles it.
     """
     if state.exceedance_after_check is None:
         return None
@@ -106,8 +113,6 @@ def settling_moment(
         first = slot.start if earliest is None else max(slot.start, earliest)
         start = None if first > latest else _first_settling(settles, first, latest, check)
         if start is not None:
-            if not last and state.exceedance(start + check) > config.risk:
-                return None  # the crossing comes before the check could settle it
             return slot, start
         if last:
             break
@@ -127,9 +132,11 @@ def _settles(
     def settles(end: datetime) -> bool:
         if after(end, horizon_end) <= config.risk:
             return True
+        near = next_start(slots, end, horizon_end)
+        if after(end, near) <= config.risk < state.exceedance(near):
+            return True  # without it over the risk by the next window, with it under
         if calibrated is None:
             return False
-        near = next_start(slots, end, horizon_end)
         fixed = calibrated(end + state.durations.calibration, near)
         return (
             fixed < state.exceedance(near) - config.risk and after(end, near) <= fixed + config.risk
