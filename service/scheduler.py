@@ -21,13 +21,14 @@ The rule, in order:
    preposterior: the covariance after the check's information, the mean
    unchanged; :mod:`service.policy_state`) and, for a check at some moment
    before the calibration's window (or in it, when it holds both), that
-   curve is under ``risk`` at the horizon, or before the next window within
+   curve is under ``risk`` at the horizon, or under it at the next window's
+   start where the state is over it, or before the next window within
    ``risk`` of what a calibration would leave (when the state has that curve
    too), the check goes to the first such moment, at least
    ``recheck_after`` after the last check (:mod:`service.check_first`). The
    risk that comes from uncertainty (a warm-up rate not yet seen, right
-   after a calibration) is settled by a check; the risk that comes from the
-   mean is not, and then:
+   after a calibration, a knock since the last run) is settled by a check;
+   the risk that comes from the mean is not, and then:
 3. the calibration goes to the last window that holds it and ends before the
    predicted crossing (waiting longer would pass the risk before the next
    window that can hold it), a warm window (right after a job) preferred
