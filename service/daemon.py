@@ -52,7 +52,7 @@ from service.scheduler import (
     durations,
     seconds_per_contact,
 )
-from service.store import history, registry, schedule
+from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, BookingState, Requester, Run, RunKind, RunState
 from service.store.ownership import claim, owner_name, release
 
@@ -215,7 +215,7 @@ class Daemon:
         its start (the uncertainty only grows until the next check).
         """
         with self.store.sessions.begin() as session:
-            started = schedule.unrecorded_jobs(session, name, until=now)
+            started = traceability.unrecorded_jobs(session, name, until=now)
             if not started:
                 return
             row = registry.robot_row(session, name)
@@ -229,8 +229,8 @@ class Daemon:
                 if filt is not None:
                     x, p = filt.predicted(max(job.end, filt.time))
                     error = tcp_error(x[:N_OFFSETS], p[:N_OFFSETS, :N_OFFSETS], metric)
-                    bound = error.rms_m + schedule.BOUND_STDS * error.std_m
-                record = schedule.record_job_start(
+                    bound = error.rms_m + traceability.BOUND_STDS * error.std_m
+                record = traceability.record_job_start(
                     session, name, job.id, at=now, error_bound_m=bound
                 )
                 log.info(

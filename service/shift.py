@@ -46,7 +46,7 @@ from service.drivers.connect import load_stored_setup
 from service.emulated_arm import drift_from_json, replace_drift
 from service.plan import Job, Plan
 from service.run_records import Request
-from service.store import history, registry, schedule
+from service.store import history, registry, schedule, traceability
 from service.store.models import EmulatedArm, EventKind, Requester
 from sim.drift import DriftConfig, Knock, offsets_at
 
@@ -300,8 +300,8 @@ def _result(store: Store, spec: ShiftSpec, directory: Path, samples: list[Sample
     runs: list[dict[str, Any]] = [r.to_json() for r in robot_runs(store, ROBOT)]
     versions: list[dict[str, Any]] = versions_json(robot_versions(store, ROBOT))
     with store.sessions() as session:
-        jobs = [j.to_json() for j in schedule.jobs(session, ROBOT)]
-        suspect = [j.to_json() for j in schedule.suspect_jobs(session, ROBOT, spec.threshold_m)]
+        jobs = [j.to_json() for j in traceability.jobs(session, ROBOT)]
+        suspect = [j.to_json() for j in traceability.suspect_jobs(session, ROBOT, spec.threshold_m)]
         alerts = [
             {
                 "time": a.at.isoformat(),

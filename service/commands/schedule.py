@@ -18,8 +18,9 @@ from calibration.errors import InputError
 from service.commands.robot import Store
 from service.plan import Plan, Window, parse_plan
 from service.scheduler import Decision, SchedulerConfig
-from service.store import schedule
-from service.store.schedule import BookingRecord, JobRecord
+from service.store import schedule, traceability
+from service.store.schedule import BookingRecord
+from service.store.traceability import JobRecord
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -111,5 +112,5 @@ def robot_jobs(
     with store.sessions() as session:
         if suspect:
             assert threshold_m is not None
-            return schedule.suspect_jobs(session, name, threshold_m)
-        return schedule.jobs(session, name)
+            return traceability.suspect_jobs(session, name, threshold_m)
+        return traceability.jobs(session, name)

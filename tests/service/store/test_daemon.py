@@ -20,7 +20,7 @@ from service.commands.schedule import robot_plan
 from service.config import ServiceConfig
 from service.daemon import Daemon
 from service.drivers.connect import load_stored_setup
-from service.store import history, registry, schedule
+from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, Robot, Run
 from tests.cells import EXAMPLE
 
@@ -88,13 +88,13 @@ def test_a_due_calibration_runs_in_its_window_and_a_short_window_is_left_alone(t
         assert second.deadline is not None and second.deadline <= T0 + timedelta(minutes=180)
         # Traceability: each job's start is recorded at the first tick after it.
         with store.sessions() as session:
-            (j1, j2) = schedule.jobs(session, "cell1")
+            (j1, j2) = traceability.jobs(session, "cell1")
         assert (j1.version, j1.error_bound_m) == (0, None)  # never measured: bound unknown
         assert j2.version is None  # not started yet
         clock.now = T0 + timedelta(minutes=181)
         daemon.tick()
         with store.sessions() as session:
-            (j1, j2) = schedule.jobs(session, "cell1")
+            (j1, j2) = traceability.jobs(session, "cell1")
         assert j2.version == 1  # the calibration's version, active when J2 started
         # The bound is the filter's mean + 2 std predicted for the job's end.
         with store.sessions() as session:

@@ -34,7 +34,7 @@ from service.scheduler import (
     decide,
     durations,
 )
-from service.store import history, registry, schedule
+from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, Booking, BookingState, Requester, Run, RunState
 from tests.cells import EXAMPLE
 
@@ -107,7 +107,7 @@ def test_a_newer_plan_replaces_the_older_from_its_horizon_start(store: Store, cl
     assert windows(store, T0) == [(at(60), at(120)), (at(180), at(300)), (at(360), at(480))]
     store_plan(store, clock, plan([("D", 200, 240)], start=150, end=600))
     with store.sessions() as session:
-        assert [j.job for j in schedule.jobs(session, "arm")] == ["A", "B", "D"]
+        assert [j.job for j in traceability.jobs(session, "arm")] == ["A", "B", "D"]
     # B (kept: it started before 150) runs into the new horizon; C is gone.
     assert windows(store, T0) == [(at(60), at(120)), (at(180), at(200)), (at(240), at(600))]
     assert windows(store, at(250)) == [(at(240), at(600))]
@@ -196,10 +196,10 @@ def test_jobs_carry_their_version_and_bound_and_the_suspect_ones_are_listed(
     with store.sessions.begin() as session:
         robot_id = registry.robot_row(session, "arm").id
         history.add_estimates(session, robot_id, [(at(-1), 1e-4, 2e-5, {})], 1)
-        first = schedule.record_job_start(session, "arm", "A", at=at(0))
-        schedule.record_job_start(session, "arm", "B", at=at(90), error_bound_m=6e-4)
-        schedule.record_job_start(session, "arm", "C", at=at(200), error_bound_m=1e-4)
-        listed = schedule.suspect_jobs(session, "arm", threshold_m=5e-4)
+        first = traceability.record_job_start(session, "arm", "A", at=at(0))
+        traceability.record_job_start(session, "arm", "B", at=at(90), error_bound_m=6e-4)
+        traceability.record_job_start(session, "arm", "C", at=at(200), error_bound_m=1e-4)
+        listed = traceability.suspect_jobs(session, "arm", threshold_m=5e-4)
     assert first.version == 0 and first.error_bound_m == pytest.approx(1.4e-4)
     assert [(j.job, "error bound" in (j.suspect or "")) for j in listed] == [("B", True)]
 
@@ -210,9 +210,9 @@ def test_a_knock_makes_the_jobs_since_the_check_before_it_suspect(store: Store, 
     store.operations.run_check("arm", request=SCHEDULER)  # ends at 06:70: before B
     with store.sessions.begin() as session:
         for job, start in (("A", 0), ("B", 90), ("C", 200)):
-            schedule.record_job_start(session, "arm", job, at=at(start), error_bound_m=1e-4)
+            traceability.record_job_start(session, "arm", job, at=at(start), error_bound_m=1e-4)
         schedule.raise_alert(session, "arm", AlertKind.KNOCK, "knock suspected", at=at(170))
-        listed = schedule.suspect_jobs(session, "arm", threshold_m=5e-4)
+        listed = traceability.suspect_jobs(session, "arm", threshold_m=5e-4)
     assert [j.job for j in listed] == ["B"]
     assert "knock detected" in (listed[0].suspect or "")
 
@@ -274,3 +274,17 @@ def test_the_plan_command_stores_a_file_and_refuses_a_bad_one_naming_the_job(
     with pytest.raises(InputError, match="threshold"):
         robot_jobs(store, "arm", suspect=True)
     assert robot_jobs(store, "arm", suspect=True, threshold_m=5e-4) == []
+
+
+def test_the_knock_history_counts_the_knock_alerts_since_the_robot_was_added(
+    store: Store, clock: Clock
+):
+    with store.sessions.begin() as session:
+        added = registry.robot_row(session, "arm").created_at
+        assert schedule.knock_history(session, "arm") == (0, added)
+        schedule.raise_alert(session, "arm", AlertKind.KNOCK, "run 3: a knock", at=clock())
+        schedule.raise_alert(session, "arm", AlertKind.NO_WINDOW, "no window", at=clock())
+        schedule.raise_alert(session, "arm", AlertKind.KNOCK, "run 9: a knock", at=clock())
+        schedule.clear_alerts(session, "arm", AlertKind.KNOCK, at=clock())
+        # Cleared or not, a knock happened: both count; other alerts do not.
+        assert schedule.knock_history(session, "arm") == (2, added)
