@@ -39,8 +39,13 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
+# Two workers (the CI machine's two cores); the tests that bind ur-rtde's fixed
+# ports (marker ur_ports) run after them, one at a time.
+PYTEST_WORKERS ?= 2
+
 test: lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n $(PYTEST_WORKERS) -m "not ur_ports"
+	$(BIN)/pytest -q -m ur_ports
 
 bench: $(STAMP)
 	$(BIN)/python bench/solve.py

@@ -78,8 +78,7 @@ def add_demo_command(command: Callable[..., argparse.ArgumentParser]) -> None:
         type=Path,
         default=DEFAULT_OUTPUT,
         metavar="DIR",
-        help=f"folder of the store, report and plot (default {DEFAULT_OUTPUT}; must not hold a "
-        "store yet)",
+        help="folder of the store, report and plot; it must not hold a store yet",
     )
 
 

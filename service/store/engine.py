@@ -123,7 +123,9 @@ def _sqlite_setup(engine: Engine) -> None:
     # waiting up to the busy timeout for it). A deferred one that read first
     # and then writes while another connection (a lock's renewal thread) holds
     # the write lock would fail at once with "database is locked": SQLite does
-    # not wait where waiting could deadlock. SQLite has one writer anyway.
+    # not wait where waiting could deadlock. SQLite has one writer anyway. A
+    # reader that must not wait for a writer (one paused inside its
+    # transaction) asks for a deferred "BEGIN" by the SQLITE_BEGIN option.
     @event.listens_for(engine, "begin")
     def begin(connection: Connection) -> None:
         connection.exec_driver_sql(

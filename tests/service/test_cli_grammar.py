@@ -26,6 +26,7 @@ COMMANDS = (
     "db",
     "robot",
     "serve",
+    "demo",
 )
 
 

@@ -32,7 +32,7 @@ from sqlalchemy.orm import Session
 from service.commands.robot import open_store, robot_add
 from service.run_records import Request
 from service.store import registry
-from service.store.engine import make_engine
+from service.store.engine import SQLITE_BEGIN, make_engine
 from service.store.locks import lock_status
 from service.store.models import Contact, OffsetVersion, Requester, Run, RunState, VersionEvent
 
@@ -160,7 +160,10 @@ def test_a_calibration_killed_at_any_step_is_aborted_and_the_versions_stay_as_th
 
 def _kill(url: str, runner: RunnerProcess, step: Step, before: History) -> int:
     """Kill the runner at its step; check what it left; return its run's id."""
-    engine = make_engine(url)
+    base = make_engine(url)
+    # The test reads while the runner may be paused inside its write
+    # transaction: deferred transactions (SQLite), which do not wait for it.
+    engine = base.execution_options(**{SQLITE_BEGIN: "BEGIN"})
     try:
         run_id = running_run(engine, "arm")
         if step.stop_at.endswith("in transaction"):
@@ -168,7 +171,7 @@ def _kill(url: str, runner: RunnerProcess, step: Step, before: History) -> int:
         runner.kill()
         _assert_left_as_the_crash_left_it(engine, run_id, step.phase, runner.pid)
     finally:
-        engine.dispose()
+        base.dispose()
     return run_id
 
 

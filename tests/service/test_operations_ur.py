@@ -15,6 +15,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+import pytest
 from sqlalchemy import select
 
 from service.commands.robot import open_store, robot_add
@@ -26,6 +27,9 @@ from service.store.models import Contact, Requester
 from tests.cells import EXAMPLE, OFFSETS
 from tests.service.ur_loopback import StandInControl, StandInDashboard, emulated_ur
 from tests.service.ur_rtde_required import require_rtde_receive
+
+# ur-rtde's ports are fixed (RTDE 30004): make test runs these after the others, serially.
+pytestmark = pytest.mark.ur_ports
 
 rtde_receive = require_rtde_receive()
 T0 = datetime(2026, 12, 15, 8, 0, tzinfo=UTC)

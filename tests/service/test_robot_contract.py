@@ -35,6 +35,9 @@ from sim.faults import (
     obstacle_before_contact,
 )
 
+# ur-rtde's ports are fixed (RTDE 30004): make test runs these after the others, serially.
+pytestmark = pytest.mark.ur_ports
+
 IN_ORDER = ProbingConfig(reorder=False)
 
 

@@ -28,6 +28,9 @@ from service.drivers.ur import RECEIVE_VARIABLES, UrRobot
 from sim import rtde_protocol
 from sim.rtde_protocol import RtdeProtocolServer, message
 
+# ur-rtde's ports are fixed (RTDE 30004): make test runs these after the others, serially.
+pytestmark = pytest.mark.ur_ports
+
 rtde_receive = require_rtde_receive()
 
 HOME = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]

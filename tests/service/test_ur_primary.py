@@ -24,6 +24,9 @@ from calibration.kinematics import tcp_positions
 from service.cli import run
 from service.drivers.ur_primary import read_controller_kinematics
 
+# ur-rtde's ports are fixed (RTDE 30004): make test runs these after the others, serially.
+pytestmark = pytest.mark.ur_ports
+
 # A calibrated UR10e as a controller reports it: small a/alpha corrections and
 # large, mutually cancelling d and theta corrections on the parallel axes.
 THETA = np.array([-2.4e-07, 1.6023395, -1.6860719, 0.0837331, -1.0e-07, 3.9e-08])
