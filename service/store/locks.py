@@ -28,13 +28,11 @@ import logging
 import os
 import re
 import secrets
-import socket
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from pathlib import Path
 
 from sqlalchemy import Delete, Update, delete, insert, select, text, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
@@ -45,6 +43,7 @@ from sqlalchemy.orm import Session
 from service.store.engine import SQLITE_BEGIN, unavailable_as_store_error
 from service.store.errors import LockLost, RobotBusy
 from service.store.models import Robot, RobotLock, Run
+from service.store.processes import HOLDER, host_name, pid_gone
 from service.store.records import UnknownRobot
 from service.store.registry import Clock
 
@@ -56,7 +55,6 @@ logger = logging.getLogger("zerocal.locks")  # the service's JSON log (service.l
 # The migration lock's one-key form lives in another key space (pg_locks objsubid 1, not 2).
 LOCK_NAMESPACE = 0x7A65726F
 HOLDER_LENGTH = 255  # robot_locks.holder
-_HOLDER = re.compile(r"pid (\d+) on (\S+) \[([0-9a-f]+)\]$")
 _TOKEN = re.compile(r" \[[0-9a-f]+\]$")
 # Tokens of the holds this process has now: a row with our pid but another
 # token was left by an earlier process that had our pid (a restarted container).
@@ -459,51 +457,19 @@ def _takeover_reason(info: LockInfo, now: datetime) -> str | None:
     """Return why the row's holder may be replaced at ``now``, or None while it holds (SQLite)."""
     if info.lease_until <= now:
         return f"its lease ended at {info.lease_until.isoformat()}"
-    match = _HOLDER.search(info.holder)
-    if match is None or match[2] != _host():
+    match = HOLDER.search(info.holder)
+    if match is None or match[2] != host_name():
         return None  # another host: only its lease can tell
     pid = int(match[1])
     if pid == os.getpid():
         with _LIVE_GUARD:
             return None if info.holder in _LIVE_TOKENS else "an earlier process with our pid"
-    return f"its process {pid} is gone" if _process_gone(pid) else None
-
-
-def process_gone(holder: str) -> bool:
-    """Return whether ``holder`` (``... pid N on HOST [token]``) names a gone process of this host.
-
-    Another host's process, or a name in another form, is never known gone.
-    """
-    match = _HOLDER.search(holder)
-    if match is None or match[2] != _host() or int(match[1]) == os.getpid():
-        return False
-    return _process_gone(int(match[1]))
-
-
-def _process_gone(pid: int) -> bool:
-    """Return whether no live process of this host has ``pid`` (a zombie is gone)."""
-    if pid <= 0:  # 0 and negatives name process groups to os.kill
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:  # it exists, another user's
-        return False
-    try:  # killed but not yet reaped by its parent: dead all the same
-        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()
-    except OSError:
-        return False
-    return bool(state) and state[0] == "Z"
-
-
-def _host() -> str:
-    return (socket.gethostname() or "unknown")[:100]  # a host name has no spaces
+    return f"its process {pid} is gone" if pid_gone(pid) else None
 
 
 def _holder_text(label: str | None) -> str:
     """Return the holder to store: ``[label: ]pid N on HOST [token]``; refuse an overlong one."""
-    me = f"pid {os.getpid()} on {_host()} [{secrets.token_hex(8)}]"
+    me = f"pid {os.getpid()} on {host_name()} [{secrets.token_hex(8)}]"
     holder = me if label is None else f"{label}: {me}"
     if len(holder) > HOLDER_LENGTH:
         raise ValueError(f"holder label longer than {HOLDER_LENGTH - len(me) - 2} characters")

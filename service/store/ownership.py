@@ -22,8 +22,8 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
 
 from service.store.engine import SQLITE_BEGIN, unavailable_as_store_error
-from service.store.locks import process_gone
 from service.store.models import RobotOwner
+from service.store.processes import process_gone
 
 Clock = Callable[[], datetime]
 
