@@ -26,7 +26,7 @@ from calibration.errors import InputError
 from calibration.setup import load_setup
 from service.cli_console import Console
 from service.commands.cell import DEFAULT_TRUE_OFFSETS
-from service.plan import parse_plan
+from service.plan import Plan, parse_plan
 from service.shift import ROBOT, ShiftSpec, demo_data, generated_jobs, run_shift
 from service.shift_report import plot, report_json, report_text
 from sim.config import drift_config
@@ -141,7 +141,7 @@ def demo_spec(
     )
 
 
-def load_demo_plan(path: Path, start: datetime) -> Any:
+def load_demo_plan(path: Path, start: datetime) -> Plan:
     """Return the plan in ``path`` with relative times (``"+H:MM[:SS]"``) from ``start``."""
     source = str(path)
     try:
