@@ -25,14 +25,13 @@ from collections.abc import Callable
 from datetime import UTC, datetime
 from types import FrameType
 
-import numpy as np
 from apscheduler.schedulers.blocking import BlockingScheduler
 from apscheduler.triggers.interval import IntervalTrigger
 
 from calibration.errors import ZerocalError
 from calibration.problem import N_OFFSETS
 from calibration.robot_protocol import Robot as RobotArm
-from monitors.accuracy import cell_metric, tcp_error
+from monitors.accuracy import tcp_error
 from monitors.drift import FORMAT, DriftFilter
 from monitors.knock_hazard import DEFAULT_PRIOR
 from service.commands.robot import Store
@@ -198,7 +197,7 @@ class Daemon:
         hazard = DEFAULT_PRIOR.posterior(knocks, max((now - since).total_seconds(), 0.0))
         return scheduling_state(
             DriftFilter.from_state_dict(latest.filter_state),
-            cell_metric(setup, np.random.default_rng(0)),
+            self.monitor.metric(row.setup_sha256, setup),
             threshold_m,
             last_check=last_check,
             durations=estimates,
@@ -223,7 +222,7 @@ class Daemon:
             filt = None
             if latest is not None and latest.state_version == FORMAT and latest.filter_state:
                 filt = DriftFilter.from_state_dict(latest.filter_state)
-                metric = cell_metric(load_stored_setup(row), np.random.default_rng(0))
+                metric = self.monitor.metric(row.setup_sha256, load_stored_setup(row))
             for job in started:
                 bound = None
                 if filt is not None:

@@ -96,7 +96,7 @@ class Monitor:
                 update = filt.update_contacts(t, measurement)
             else:
                 update = UpdateResult(kind="restart" if fitted else "none")
-            error = current_error(filt, self._metric(row.setup_sha256, setup))
+            error = current_error(filt, self.metric(row.setup_sha256, setup))
             history.add_estimates(
                 session,
                 row.id,
@@ -126,7 +126,8 @@ class Monitor:
         mask = _identified(active) if active.run is not None else _setup_identifies(setup)
         return DriftFilter(mask, t, version_id=active.version, covariance=active.covariance), True
 
-    def _metric(self, key: str, setup: CellSetup) -> np.ndarray:
+    def metric(self, key: str, setup: CellSetup) -> np.ndarray:
+        """Return the working-volume metric of ``setup`` (cached by ``key``, its sha256)."""
         if key not in self._metrics:
             self._metrics[key] = cell_metric(setup, np.random.default_rng(0))
         return self._metrics[key]
