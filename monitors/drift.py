@@ -244,6 +244,10 @@ class DriftFilter:
         """Return the state mean (12,) and covariance (12, 12) at ``t`` (no update)."""
         return self._predicted(self._at(t))[:2]
 
+    def advance(self, t: datetime) -> None:
+        """Propagate the state to ``t`` without a measurement (refuses a time before it)."""
+        self._advance(self._at(t))
+
     def offset_error(self) -> tuple[np.ndarray, np.ndarray]:
         """Return the current offset error mean (6,) [rad] and covariance (6, 6) [rad^2]."""
         return self.x_[:N_OFFSETS].copy(), self.P_[:N_OFFSETS, :N_OFFSETS].copy()

@@ -55,6 +55,7 @@ from service.cli_demo import add_demo_command, demo
 from service.cli_options import add_commands
 from service.cli_robot import add_robot_command, robot
 from service.cli_serve import add_serve_command, serve
+from service.cli_token import add_token_command, token
 from service.commands import cell, files, store, study
 from service.drivers.errors import DriverUnavailable
 from service.store.errors import RobotLockError, StoreError
@@ -273,6 +274,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace, Console], Exit]] = {
     "robot": lambda args, console: Exit(robot(args, console)),
     "serve": lambda args, console: Exit(serve(args, console)),
     "demo": lambda args, console: Exit(demo(args, console)),
+    "token": lambda args, console: Exit(token(args, console)),
 }
 
 
@@ -300,7 +302,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the traceback of an error (also: environment ZEROCAL_DEBUG=1)",
     )
-    add_commands(parser, COMMANDS, extras=(add_robot_command, add_serve_command, add_demo_command))
+    add_commands(
+        parser,
+        COMMANDS,
+        extras=(add_robot_command, add_serve_command, add_demo_command, add_token_command),
+    )
     return parser
 
 

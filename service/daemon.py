@@ -254,14 +254,14 @@ class Daemon:
                 done = self.operations.run_calibration(name, request=request)
                 run_id, accuracy = done.run, done.accuracy
                 rejected = None if done.activated or _nothing_to_gain(done) else done.reason
-                if decision.run_id is not None:
-                    end_run_now(
-                        self.store.sessions,
-                        decision.run_id,
-                        RunState.SUCCEEDED,
-                        f"served by run {run_id}",
-                        clock=self.clock,
-                    )
+            if decision.run_id is not None:  # the request (operator's, controller's) is served
+                end_run_now(
+                    self.store.sessions,
+                    decision.run_id,
+                    RunState.SUCCEEDED,
+                    f"served by run {run_id}",
+                    clock=self.clock,
+                )
         except ZerocalError as exc:
             log.error(
                 "operation ended early",

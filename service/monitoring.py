@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from datetime import datetime
 
 import numpy as np
+from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from calibration.design import candidate_pool
@@ -32,7 +33,7 @@ from service.drivers.connect import load_stored_setup
 from service.robot_config import RobotConfig
 from service.run_records import stored_samples
 from service.store import history, registry
-from service.store.models import ContactRole, Run
+from service.store.models import ContactRole, Robot, Run
 from service.store.records import VersionRecord
 from service.version_solve import planes_of
 
@@ -76,7 +77,7 @@ class Monitor:
     def after_run(self, robot: str, run_id: int) -> MonitorUpdate:
         """Update ``robot``'s filter with run ``run_id``'s contacts; store the new estimate."""
         with self.sessions.begin() as session:
-            row = registry.robot_row(session, robot)
+            row = locked_robot(session, robot)
             setup = load_stored_setup(row)
             config = RobotConfig.from_thresholds(row.thresholds, f"robot {robot!r} config")
             active = registry.active_version(session, robot)
@@ -112,6 +113,39 @@ class Monitor:
             restarted=restarted,
         )
 
+    def apply(
+        self,
+        session: Session,
+        robot: str,
+        t: datetime,
+        update: Callable[[DriftFilter, np.ndarray, datetime], UpdateResult],
+    ) -> MonitorUpdate:
+        """Apply ``update(filter, metric, t)`` to ``robot``'s filter at ``t``; store the estimate.
+
+        For what the cell controller reports (:mod:`service.controller_inputs`):
+        an event or an observed TCP error. In the caller's transaction, the
+        robot's row locked (on PostgreSQL) so that no run's update is lost.
+        ``t`` before the filter's state is taken as the state's time.
+        """
+        row = locked_robot(session, robot)
+        setup = load_stored_setup(row)
+        active = registry.active_version(session, robot)
+        filt, restarted = self._filter(session, row.id, setup, active, t)
+        metric = self.metric(row.setup_sha256, setup)
+        result = update(filt, metric, max(t, filt.time))
+        error = current_error(filt, metric)
+        history.add_estimates(
+            session, row.id, [(filt.time, error.rms_m, error.std_m, filt.state_dict())], FORMAT
+        )
+        return MonitorUpdate(
+            robot=robot,
+            t=filt.time,
+            tcp_error_m=error.rms_m,
+            tcp_error_std_m=error.std_m,
+            update=result,
+            restarted=restarted,
+        )
+
     def _filter(
         self, session: Session, robot_id: int, setup: CellSetup, active: VersionRecord, t: datetime
     ) -> tuple[DriftFilter, bool]:
@@ -131,6 +165,18 @@ class Monitor:
         if key not in self._metrics:
             self._metrics[key] = cell_metric(setup, np.random.default_rng(0))
         return self._metrics[key]
+
+
+def locked_robot(session: Session, name: str) -> Robot:
+    """Return robot ``name``'s row, locked for this transaction on PostgreSQL.
+
+    Every filter update reads the latest estimate and appends the next: two at
+    once (a run's and a reported event's) would lose one. SQLite's
+    transactions are serial already (BEGIN IMMEDIATE); FOR UPDATE is not
+    emitted there.
+    """
+    row = session.scalar(select(Robot).where(Robot.name == name).with_for_update())
+    return row if row is not None else registry.robot_row(session, name)  # raises UnknownRobot
 
 
 def _identified(version: VersionRecord) -> np.ndarray:

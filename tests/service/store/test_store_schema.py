@@ -32,6 +32,9 @@ TABLES = {
     "bookings",
     "schedule_alerts",
     "robot_owners",
+    "api_tokens",
+    "controller_events",
+    "audit_log",
 }
 
 
@@ -221,6 +224,10 @@ GUARDS = {
     "version_events_no_delete",
     "offset_versions_no_delete",
     "offset_versions_immutable",
+    "audit_log_no_update",
+    "audit_log_no_delete",
+    "controller_events_no_update",
+    "controller_events_no_delete",
 }
 
 

@@ -64,6 +64,9 @@ ORDER = {
     "bookings": "id",
     "schedule_alerts": "id",
     "robot_owners": "robot_id",
+    "api_tokens": "id",
+    "controller_events": "id",
+    "audit_log": "id",
 }
 
 

@@ -1,0 +1,199 @@
+"""A robot's status as the interfaces show it: state, active version, accuracy now.
+
+One read model for the HTTP API, the OPC UA server and the metrics, so the
+three never disagree. The accuracy is the stored filter state propagated to
+now without a measurement (the uncertainty grows with the time since the
+last check): the TCP error over the working volume with its std, the
+probability that it exceeds the robot's threshold now, and the predicted
+crossing (the first time that probability passes the robot's risk within
+its horizon; :func:`monitors.accuracy.predicted_crossing`).
+
+The state, first that applies: ``calibrating`` or ``checking`` (a run of the
+robot is running), ``alert`` (a standing scheduler alert), ``in_production``
+(now is inside a planned job), ``idle``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from enum import StrEnum
+
+import numpy as np
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from monitors.accuracy import predicted_crossing, tcp_error
+from monitors.drift import FORMAT, DriftFilter
+from service.config import RobotPolicy
+from service.drivers.connect import load_stored_setup
+from service.monitoring import Monitor
+from service.store import history, registry, schedule
+from service.store.models import PlannedJob, Run, RunState
+from service.store.records import VersionRecord
+from service.store.schedule import AlertRecord, BookingRecord
+
+
+class RobotState(StrEnum):
+    """What a robot is doing, as an interface shows it."""
+
+    IDLE = "idle"
+    IN_PRODUCTION = "in_production"
+    CHECKING = "checking"
+    CALIBRATING = "calibrating"
+    ALERT = "alert"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Accuracy:
+    """The estimated TCP error now: SI units, times aware UTC.
+
+    ``estimated_at`` is the time of the last stored state (the last update);
+    ``upper_bound_m`` is mean + 2 std, the bound traceability records.
+    """
+
+    t: datetime
+    estimated_at: datetime
+    tcp_error_m: float
+    tcp_error_std_m: float
+    upper_bound_m: float
+    threshold_m: float
+    risk: float
+    probability_over_threshold: float
+    predicted_crossing: datetime | None  # None: not within the horizon
+    horizon_s: float
+    version: int | None  # the version the filter's error is relative to
+    monitored: tuple[bool, ...]
+
+    @property
+    def seconds_to_crossing(self) -> float | None:
+        """Return the time from ``t`` to the predicted crossing [s] (0 once passed)."""
+        if self.predicted_crossing is None:
+            return None
+        return max((self.predicted_crossing - self.t).total_seconds(), 0.0)
+
+    def to_json(self) -> dict[str, object]:
+        """Return the estimate as JSON (m, s, ISO 8601 UTC)."""
+        crossing = self.predicted_crossing
+        return {
+            "t": self.t.isoformat(),
+            "estimated_at": self.estimated_at.isoformat(),
+            "tcp_error_m": self.tcp_error_m,
+            "tcp_error_std_m": self.tcp_error_std_m,
+            "upper_bound_m": self.upper_bound_m,
+            "threshold_m": self.threshold_m,
+            "risk": self.risk,
+            "probability_over_threshold": self.probability_over_threshold,
+            "predicted_crossing": None if crossing is None else crossing.isoformat(),
+            "seconds_to_crossing": self.seconds_to_crossing,
+            "horizon_s": self.horizon_s,
+            "version": self.version,
+            "monitored": list(self.monitored),
+        }
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotStatus:
+    """A robot now: its state, active version, accuracy (None before its first run)."""
+
+    name: str
+    driver: str
+    state: RobotState
+    active: VersionRecord
+    accuracy: Accuracy | None
+    alerts: tuple[AlertRecord, ...]
+    booking: BookingRecord | None
+    running_run: int | None
+
+    def to_json(self) -> dict[str, object]:
+        """Return the status as JSON."""
+        booking = self.booking
+        return {
+            "name": self.name,
+            "driver": self.driver,
+            "state": self.state.value,
+            "active_version": {
+                "version": self.active.version,
+                "hash": self.active.hash,
+                "offsets_rad": [float(v) for v in self.active.offsets],
+            },
+            "accuracy": None if self.accuracy is None else self.accuracy.to_json(),
+            "alerts": [
+                {"kind": a.kind, "at": a.at.isoformat(), "reason": a.reason} for a in self.alerts
+            ],
+            "booking": None
+            if booking is None
+            else {
+                "kind": booking.kind,
+                "start": booking.start.isoformat(),
+                "deadline": booking.deadline.isoformat(),
+                "reason": booking.reason,
+            },
+            "running_run": self.running_run,
+        }
+
+
+def accuracy_now(
+    session: Session, monitor: Monitor, name: str, policy: RobotPolicy, now: datetime
+) -> Accuracy | None:
+    """Return robot ``name``'s accuracy at ``now`` (None before any stored estimate)."""
+    row = registry.robot_row(session, name)
+    latest = history.latest_estimate(session, row.id)
+    if latest is None or latest.state_version != FORMAT or not latest.filter_state:
+        return None
+    filt = DriftFilter.from_state_dict(latest.filter_state)
+    estimated_at = filt.time
+    filt.advance(max(now, filt.time))
+    metric = monitor.metric(row.setup_sha256, load_stored_setup(row))
+    mean, cov = filt.offset_error()
+    error = tcp_error(mean, cov, metric)
+    horizon = timedelta(seconds=policy.horizon_s)
+    crossing = predicted_crossing(filt, metric, policy.threshold_m, policy.risk, horizon)
+    return Accuracy(
+        t=filt.time,
+        estimated_at=estimated_at,
+        tcp_error_m=error.rms_m,
+        tcp_error_std_m=error.std_m,
+        upper_bound_m=error.rms_m + 2.0 * error.std_m,
+        threshold_m=policy.threshold_m,
+        risk=policy.risk,
+        probability_over_threshold=crossing.probability_now,
+        predicted_crossing=crossing.time,
+        horizon_s=policy.horizon_s,
+        version=filt.version_id,
+        monitored=tuple(bool(m) for m in np.asarray(filt.monitored)),
+    )
+
+
+def robot_status(
+    session: Session, monitor: Monitor, name: str, policy: RobotPolicy, now: datetime
+) -> RobotStatus:
+    """Return robot ``name``'s status at ``now`` (see the module docstring)."""
+    row = registry.robot_row(session, name)
+    running = session.execute(
+        select(Run.id, Run.kind).where(Run.robot_id == row.id, Run.state == RunState.RUNNING)
+    ).first()
+    alerts = tuple(schedule.alerts(session, name))
+    in_job = session.scalar(
+        select(PlannedJob.id).where(
+            PlannedJob.robot_id == row.id, PlannedJob.start_at <= now, PlannedJob.end_at > now
+        )
+    )
+    if running is not None:
+        state = RobotState.CALIBRATING if running.kind == "calibration" else RobotState.CHECKING
+    elif alerts:
+        state = RobotState.ALERT
+    elif in_job is not None:
+        state = RobotState.IN_PRODUCTION
+    else:
+        state = RobotState.IDLE
+    return RobotStatus(
+        name=name,
+        driver=row.driver,
+        state=state,
+        active=registry.active_version(session, name),
+        accuracy=accuracy_now(session, monitor, name, policy, now),
+        alerts=alerts,
+        booking=schedule.live_booking(session, name),
+        running_run=None if running is None else int(running.id),
+    )
