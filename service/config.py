@@ -9,6 +9,19 @@ tick_s = 60         # how often the scheduler decides [s]
 lease_s = 30        # the robot leases (run lock, fleet ownership) [s]
 log_level = "info"  # debug, info, warning, error
 
+[api]
+host = "127.0.0.1"  # the HTTP API (service/api); 0.0.0.0 to serve the cell network
+port = 8470
+tls_cert = "/etc/zerocal/cert.pem"  # optional: HTTPS with both files (PEM)
+tls_key = "/etc/zerocal/key.pem"
+max_body_kb = 1024  # a larger request body is refused (413)
+
+[opcua]
+enabled = true
+host = "127.0.0.1"
+port = 4840
+anonymous = "read"  # "read": anonymous clients browse and read; "off": refused
+
 [robots.cell1]
 threshold_mm = 0.5  # the TCP error over the working volume the cell tolerates [mm]
 risk = 0.05         # the probability of being over it the service accepts
@@ -40,6 +53,9 @@ DEFAULT_THRESHOLD_MM = 0.5
 DEFAULT_RISK = 0.05
 DEFAULT_HORIZON_H = 24.0
 LOG_LEVELS = ("debug", "info", "warning", "error")
+DEFAULT_API_PORT = 8470
+DEFAULT_OPCUA_PORT = 4840  # IANA's port of OPC UA TCP
+ANONYMOUS = ("read", "off")
 
 
 class ServiceConfigError(InputError):
@@ -57,6 +73,33 @@ class RobotPolicy:
 
 
 @dataclass(frozen=True)
+class ApiConfig:
+    """The HTTP API's listener: loopback unless configured, HTTPS with both TLS files."""
+
+    enabled: bool = True
+    host: str = "127.0.0.1"
+    port: int = DEFAULT_API_PORT
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    max_body_bytes: int = 1024 * 1024
+
+
+@dataclass(frozen=True)
+class OpcuaConfig:
+    """The OPC UA server's endpoint and what anonymous clients may do."""
+
+    enabled: bool = True
+    host: str = "127.0.0.1"
+    port: int = DEFAULT_OPCUA_PORT
+    anonymous: str = "read"
+
+    @property
+    def endpoint(self) -> str:
+        """Return the server's endpoint URL."""
+        return f"opc.tcp://{self.host}:{self.port}/zerocal/"
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     """The parsed config file; ``store`` is its ``[store]`` table for the URL resolution."""
 
@@ -65,6 +108,8 @@ class ServiceConfig:
     lease_s: float = 30.0
     log_level: str = "info"
     robots: Mapping[str, RobotPolicy] = field(default_factory=dict)
+    api: ApiConfig = field(default_factory=ApiConfig)
+    opcua: OpcuaConfig = field(default_factory=OpcuaConfig)
 
     def policy(self, robot: str) -> RobotPolicy:
         """Return ``robot``'s policy (the defaults when the file does not name it)."""
@@ -86,7 +131,7 @@ class ServiceConfig:
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any], source: str) -> ServiceConfig:
         """Return the config of a parsed document; ServiceConfigError naming the key."""
-        _known(doc, {"store", "service", "robots"}, source, "")
+        _known(doc, {"store", "service", "robots", "api", "opcua"}, source, "")
         store = _table(doc, "store", source)
         _known(store, {"url"}, source, "store.")
         service = _table(doc, "service", source)
@@ -104,7 +149,74 @@ class ServiceConfig:
             lease_s=_number(service, "lease_s", 30.0, (2.0, 3600.0), source, "service."),
             log_level=level,
             robots=robots,
+            api=_api(_table(doc, "api", source), source),
+            opcua=_opcua(_table(doc, "opcua", source), source),
         )
+
+
+def _api(table: Mapping[str, Any], source: str) -> ApiConfig:
+    keys = {"enabled", "host", "port", "tls_cert", "tls_key", "max_body_kb"}
+    _known(table, keys, source, "api.")
+    cert, key = (_path(table, k, source, "api.") for k in ("tls_cert", "tls_key"))
+    if (cert is None) != (key is None):
+        raise ServiceConfigError(source, "api.tls_cert and api.tls_key go together: give both")
+    return ApiConfig(
+        enabled=_flag(table, "enabled", source, "api."),
+        host=_host(table, source, "api."),
+        port=_port(table, DEFAULT_API_PORT, source, "api.", low=0),  # 0: any free port
+        tls_cert=cert,
+        tls_key=key,
+        max_body_bytes=int(_number(table, "max_body_kb", 1024, (1, 1024 * 64), source, "api."))
+        * 1024,
+    )
+
+
+def _opcua(table: Mapping[str, Any], source: str) -> OpcuaConfig:
+    _known(table, {"enabled", "host", "port", "anonymous"}, source, "opcua.")
+    anonymous = table.get("anonymous", "read")
+    if anonymous not in ANONYMOUS:
+        raise ServiceConfigError(
+            source, f"opcua.anonymous must be one of {ANONYMOUS}, got {anonymous!r}"
+        )
+    return OpcuaConfig(
+        enabled=_flag(table, "enabled", source, "opcua."),
+        host=_host(table, source, "opcua."),
+        port=_port(table, DEFAULT_OPCUA_PORT, source, "opcua."),
+        anonymous=anonymous,
+    )
+
+
+def _flag(table: Mapping[str, Any], key: str, source: str, prefix: str) -> bool:
+    value = table.get(key, True)
+    if not isinstance(value, bool):
+        raise ServiceConfigError(source, f"{prefix}{key} must be true or false, got {value!r}")
+    return value
+
+
+def _host(table: Mapping[str, Any], source: str, prefix: str) -> str:
+    value = table.get("host", "127.0.0.1")
+    if not isinstance(value, str) or not value.strip() or any(c.isspace() for c in value):
+        raise ServiceConfigError(source, f"{prefix}host must be a host name or address")
+    return value
+
+
+def _port(table: Mapping[str, Any], default: int, source: str, prefix: str, low: int = 1) -> int:
+    value = table.get("port", default)
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= 65535:
+        raise ServiceConfigError(source, f"{prefix}port must be an integer in [{low}, 65535]")
+    return value
+
+
+def _path(table: Mapping[str, Any], key: str, source: str, prefix: str) -> Path | None:
+    value = table.get(key)
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value:
+        raise ServiceConfigError(source, f"{prefix}{key} must be a file path")
+    path = Path(value)
+    if not path.is_file():
+        raise ServiceConfigError(source, f"{prefix}{key}: no file {value!r}")
+    return path
 
 
 def _policy(table: Any, source: str, where: str) -> RobotPolicy:

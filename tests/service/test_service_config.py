@@ -21,6 +21,25 @@ def test_the_example_config_parses_to_its_documented_values():
     other = config.policy("not-in-the-file")
     assert other.risk == DEFAULT_RISK and other.gates is None
     assert ServiceConfig.load(None) == ServiceConfig()
+    assert (config.api.host, config.api.port, config.api.tls_cert) == ("127.0.0.1", 8470, None)
+    assert config.api.max_body_bytes == 1024 * 1024
+    assert config.opcua.endpoint == "opc.tcp://127.0.0.1:4840/zerocal/"
+    assert config.opcua.anonymous == "read"
+
+
+def test_tls_takes_both_files(tmp_path: Path):
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    cert.write_text("x", encoding="utf-8")
+    key.write_text("y", encoding="utf-8")
+    doc = {"api": {"tls_cert": str(cert), "tls_key": str(key), "port": 0}}
+    api = ServiceConfig.from_dict(doc, "zerocal.toml").api
+    assert (api.tls_cert, api.tls_key, api.port) == (cert, key, 0)
+    with pytest.raises(ServiceConfigError, match="go together"):
+        ServiceConfig.from_dict({"api": {"tls_cert": str(cert)}}, "zerocal.toml")
+    with pytest.raises(ServiceConfigError, match=r"api\.tls_key: no file"):
+        ServiceConfig.from_dict(
+            {"api": {"tls_cert": str(cert), "tls_key": str(tmp_path / "none")}}, "zerocal.toml"
+        )
 
 
 @pytest.mark.parametrize(
@@ -35,6 +54,13 @@ def test_the_example_config_parses_to_its_documented_values():
         ("[robots.a.gates]\nmax_jump = 1\n", "robots.a.gates.max_jump"),
         ("[robots]\na = 3\n", "robots.a must be a table"),
         ("[store\n", "not valid TOML"),
+        ("[api]\nport = 70000\n", "api.port must be an integer in [0, 65535]"),
+        ("[opcua]\nport = 0\n", "opcua.port must be an integer in [1, 65535]"),
+        ('[opcua]\nanonymous = "write"\n', "opcua.anonymous must be one of"),
+        ('[api]\nhost = "a b"\n', "api.host must be a host name"),
+        ('[api]\nenabled = "yes"\n', "api.enabled must be true or false"),
+        ("[api]\nmax_body_kb = 0\n", "api.max_body_kb must be in"),
+        ("[api]\nbind = 1\n", "unknown key api.bind"),
     ],
 )
 def test_a_bad_config_is_refused_naming_the_file_and_the_key(tmp_path: Path, text: str, words: str):
