@@ -26,6 +26,7 @@ anonymous = "read"  # "read": anonymous clients browse and read; "off": refused
 threshold_mm = 0.5  # the TCP error over the working volume the cell tolerates [mm]
 risk = 0.05         # the probability of being over it the service accepts
 horizon_h = 24      # how far ahead the crossing is predicted [h]
+knock_every_h = 40  # the knock rate's prior mean interval (monitors/knock_hazard.py) [h]
 [robots.cell1.gates]  # optional: overrides the robot's stored gate settings
 max_jump_rad = 0.02
 ```
@@ -45,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from calibration.errors import InputError
+from monitors.knock_hazard import KnockPrior
 from service.gates import GateConfig
 
 # 0.5 mm: a quarter of a typical 2 mm assembly tolerance, and 20x the UR5's
@@ -52,6 +54,7 @@ from service.gates import GateConfig
 DEFAULT_THRESHOLD_MM = 0.5
 DEFAULT_RISK = 0.05
 DEFAULT_HORIZON_H = 24.0
+DEFAULT_KNOCK_EVERY_H = 40.0  # monitors.knock_hazard.DEFAULT_PRIOR's mean interval
 LOG_LEVELS = ("debug", "info", "warning", "error")
 DEFAULT_API_PORT = 8470
 DEFAULT_OPCUA_PORT = 4840  # IANA's port of OPC UA TCP
@@ -70,6 +73,12 @@ class RobotPolicy:
     risk: float = DEFAULT_RISK
     horizon_s: float = DEFAULT_HORIZON_H * 3600.0
     gates: GateConfig | None = None  # None: the robot's stored gate settings
+    knock_every_s: float = DEFAULT_KNOCK_EVERY_H * 3600.0  # the knock prior's mean interval
+
+    @property
+    def knock_prior(self) -> KnockPrior:
+        """Return the prior of the robot's knock rate (exponential, of mean 1 / knock_every)."""
+        return KnockPrior(alpha0=1.0, beta0_s=self.knock_every_s)
 
 
 @dataclass(frozen=True)
@@ -222,7 +231,8 @@ def _path(table: Mapping[str, Any], key: str, source: str, prefix: str) -> Path 
 def _policy(table: Any, source: str, where: str) -> RobotPolicy:
     if not isinstance(table, Mapping):
         raise ServiceConfigError(source, f"{where} must be a table")
-    _known(table, {"threshold_mm", "risk", "horizon_h", "gates"}, source, f"{where}.")
+    keys = {"threshold_mm", "risk", "horizon_h", "gates", "knock_every_h"}
+    _known(table, keys, source, f"{where}.")
     gates = None
     if "gates" in table:
         try:
@@ -239,6 +249,10 @@ def _policy(table: Any, source: str, where: str) -> RobotPolicy:
         horizon_s=_number(table, "horizon_h", DEFAULT_HORIZON_H, (0.1, 24.0 * 30), source, prefix)
         * 3600.0,
         gates=gates,
+        knock_every_s=_number(
+            table, "knock_every_h", DEFAULT_KNOCK_EVERY_H, (0.1, 24.0 * 3650), source, prefix
+        )
+        * 3600.0,
     )
 
 

@@ -33,9 +33,8 @@ from calibration.problem import N_OFFSETS
 from calibration.robot_protocol import Robot as RobotArm
 from monitors.accuracy import tcp_error
 from monitors.drift import FORMAT, DriftFilter
-from monitors.knock_hazard import DEFAULT_PRIOR
 from service.commands.robot import Store
-from service.config import ServiceConfig
+from service.config import RobotPolicy, ServiceConfig
 from service.drivers.connect import load_stored_setup
 from service.monitoring import Monitor
 from service.operations import Operations
@@ -142,7 +141,7 @@ class Daemon:
             )
         scheduler = SchedulerConfig(risk=policy.risk)
         with self.store.sessions.begin() as session:
-            state = self._state(session, name, now, policy.threshold_m, scheduler)
+            state = self._state(session, name, now, policy, scheduler)
             windows = schedule.windows(session, name, since=now)
             requests = schedule.forced_requests(session, name)
             end = schedule.horizon_end(session, name)
@@ -173,12 +172,12 @@ class Daemon:
         return decision
 
     def _state(
-        self, session, name: str, now: datetime, threshold_m: float, config: SchedulerConfig
+        self, session, name: str, now: datetime, policy: RobotPolicy, config: SchedulerConfig
     ) -> RobotSchedulingState:
         """Return what the policy needs of ``name``: its risk curves, last check, durations.
 
-        The curves carry the robot's knock hazard: the default prior
-        (:data:`monitors.knock_hazard.DEFAULT_PRIOR`) updated by its knock
+        The curves carry the robot's knock hazard: its prior (``knock_every_h``
+        of the service config, one in 40 h by default) updated by its knock
         alerts over the wall time since it was added.
         """
         row = registry.robot_row(session, name)
@@ -194,11 +193,11 @@ class Daemon:
         setup = load_stored_setup(row)
         active = registry.active_version(session, name)  # what a calibration leaves, as the last
         knocks, since = schedule.knock_history(session, name)
-        hazard = DEFAULT_PRIOR.posterior(knocks, max((now - since).total_seconds(), 0.0))
+        hazard = policy.knock_prior.posterior(knocks, max((now - since).total_seconds(), 0.0))
         return scheduling_state(
             DriftFilter.from_state_dict(latest.filter_state),
             self.monitor.metric(row.setup_sha256, setup),
-            threshold_m,
+            policy.threshold_m,
             last_check=last_check,
             durations=estimates,
             check=robot_check_information(row, setup),

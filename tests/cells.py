@@ -107,3 +107,8 @@ def go_above(robot, setup: CellSetup, q_contact: np.ndarray, approach: np.ndarra
     q_stand = q_stand + waypoints[-1] - q_clear
     robot.move_joints(q_stand, speed=1.5, acceleration=2.5)
     return q_stand
+
+
+# A service config's interfaces for a test process: the API on any free port,
+# no OPC UA (its port is fixed), so processes and test workers never collide.
+FREE_PORTS = "\n[api]\nport = 0\n\n[opcua]\nenabled = false\n"

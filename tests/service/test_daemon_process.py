@@ -22,7 +22,7 @@ from service.commands.robot import open_store, robot_add
 from service.commands.schedule import robot_plan
 from service.store.engine import make_engine
 from service.store.models import OffsetVersion, Run
-from tests.cells import EXAMPLE
+from tests.cells import EXAMPLE, FREE_PORTS
 
 ROOT = Path(__file__).resolve().parents[2]
 ZEROCAL = Path(sys.executable).with_name("zerocal")
@@ -59,7 +59,7 @@ def test_sigterm_during_a_calibration_aborts_it_and_the_service_exits_0(tmp_path
         robot_add(store, "cell1", setup=EXAMPLE, driver="sim", who="test")
         robot_plan(store, "cell1", plan)
     config = tmp_path / "zerocal.toml"
-    config.write_text("[service]\ntick_s = 1\n", encoding="utf-8")
+    config.write_text("[service]\ntick_s = 1\n" + FREE_PORTS, encoding="utf-8")
     env = {**os.environ, "ZEROCAL_DATABASE_URL": url}
     process = subprocess.Popen(
         [str(ZEROCAL), "serve", "--config", str(config)],

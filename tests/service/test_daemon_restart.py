@@ -32,7 +32,7 @@ from service.run_records import Request
 from service.store import history, registry
 from service.store.engine import make_engine
 from service.store.models import Booking, Contact, Requester, Run
-from tests.cells import EXAMPLE
+from tests.cells import EXAMPLE, FREE_PORTS
 
 ROOT = Path(__file__).resolve().parents[2]
 ZEROCAL = Path(sys.executable).with_name("zerocal")
@@ -132,7 +132,7 @@ def test_a_killed_service_restarts_from_the_store(tmp_path: Path):
             row = registry.robot_row(session, "cell1")
             before = history.latest_estimate(session, row.id)
     config = tmp_path / "zerocal.toml"
-    config.write_text("[service]\ntick_s = 1\n", encoding="utf-8")
+    config.write_text("[service]\ntick_s = 1\n" + FREE_PORTS, encoding="utf-8")
 
     first = _Service(config, url)
     try:

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from service.commands.robot import open_store, robot_add
-from tests.cells import EXAMPLE
+from tests.cells import EXAMPLE, FREE_PORTS
 
 ROOT = Path(__file__).resolve().parents[2]
 ZEROCAL = Path(sys.executable).with_name("zerocal")
@@ -51,7 +51,7 @@ def test_a_robot_has_one_owner_and_the_other_takes_over_when_it_dies(
     with open_store(database_url, environ={}, config={}) as store:
         robot_add(store, "cell1", setup=EXAMPLE, driver="sim", who="test")
     config = tmp_path / "zerocal.toml"
-    config.write_text("[service]\ntick_s = 1\nlease_s = 3\n", encoding="utf-8")
+    config.write_text("[service]\ntick_s = 1\nlease_s = 3\n" + FREE_PORTS, encoding="utf-8")
     first_log, second_log = tmp_path / "a.log", tmp_path / "b.log"
     first = _serve(config, database_url, first_log)
     second = None

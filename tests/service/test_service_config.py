@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from monitors.knock_hazard import DEFAULT_PRIOR
 from service.config import DEFAULT_RISK, ServiceConfig, ServiceConfigError
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "zerocal.toml"
@@ -18,6 +19,7 @@ def test_the_example_config_parses_to_its_documented_values():
     cell = config.policy("cell1")
     assert (cell.threshold_m, cell.risk, cell.horizon_s) == (0.5e-3, 0.05, 24 * 3600.0)
     assert cell.gates is not None and cell.gates.max_jump_rad == 0.02
+    assert cell.knock_prior == DEFAULT_PRIOR  # the documented default, 40 h
     other = config.policy("not-in-the-file")
     assert other.risk == DEFAULT_RISK and other.gates is None
     assert ServiceConfig.load(None) == ServiceConfig()
@@ -61,6 +63,7 @@ def test_tls_takes_both_files(tmp_path: Path):
         ('[api]\nenabled = "yes"\n', "api.enabled must be true or false"),
         ("[api]\nmax_body_kb = 0\n", "api.max_body_kb must be in"),
         ("[api]\nbind = 1\n", "unknown key api.bind"),
+        ("[robots.a]\nknock_every_h = 0\n", "robots.a.knock_every_h must be in"),
     ],
 )
 def test_a_bad_config_is_refused_naming_the_file_and_the_key(tmp_path: Path, text: str, words: str):
