@@ -24,9 +24,9 @@ learns shows. On the same shifts, in the same run:
   contact), decided at every window's start, at a booked start and after
   every run (the daemon's ticks see nothing new in between); its curves
   carry the knock hazard (:mod:`monitors.knock_hazard`: the default prior,
-  one knock in 40 h, updated by the robot's flagged knocks over the time
-  since its first shift's eve, nights included, as the daemon counts the
-  time since the robot was added);
+  one knock in 40 h, updated by the robot's flagged knocks over its
+  exposure since its first shift's eve: the job time of its shifts, nights
+  and gaps not counted, as the daemon counts its stored plans' jobs);
 - **no hazard**: the same policy without the knock hazard (the curves of
   the drift filter alone), to measure what the hazard changes;
 - **no new curves**: the same policy without its curves after a check and
@@ -178,7 +178,7 @@ def this_policy(
 ) -> Action:
     """Return what :func:`service.scheduler.decide` does at ``now``, fed as the daemon feeds it."""
     cell, shift = robot.cell, robot.shift
-    observed_s = (now - robot.added).total_seconds()
+    exposure = robot.exposure()
     state = scheduling_state(
         robot.filt,
         cell.metric,
@@ -187,7 +187,9 @@ def this_policy(
         durations=durations(seconds_per_contact(robot.measured), cell.scheduler),
         check=cell.check if settle else None,
         calibration_covariance=cell.design.covariance if settle else None,
-        knock=DEFAULT_PRIOR.posterior(robot.knocks, observed_s) if hazard else None,
+        knock=DEFAULT_PRIOR.exposed(robot.knocks, exposure(robot.added, now), exposure)
+        if hazard
+        else None,
     )
     windows = [w for w in shift.windows if w.end > now]
     decision = decide(now, state, windows, robot.forced, cell.scheduler, horizon_end=shift.end)

@@ -24,6 +24,15 @@ the Gamma-Poisson predictive, exact:
 over the posterior; for ``dt << beta`` it is ``~ alpha dt / beta``. At the
 default prior, 5 % is reached after ``dt = beta0 * 0.05 / 0.95 ~ 2.1 h``.
 
+**Exposure.** A robot is knocked when it moves: in production, not at night
+or in a long stop. So time is counted as *exposure* where the production plan
+is known: the job time inside the plans' span (:func:`job_exposure`), and
+the wall time outside it (where nothing is known, all of it, erring on the
+side of checking). The posterior's observed time and every span ``dt`` above
+are exposures; without a plan (:data:`WALL_TIME`) they are wall time. Counted
+in wall time, a robot running one 8 h shift a day would be credited with 24
+knock-free hours a day and its rate underestimated three times.
+
 A knock is taken as putting the robot over its threshold: the knocks that
 matter do (a few mrad on a joint is millimetres at the TCP, far over a
 0.5 mm threshold); the small ones that do not are counted as well, which
@@ -35,7 +44,8 @@ the filter's drift probability as independent causes
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from datetime import datetime
 
 from calibration.errors import InputError
@@ -67,16 +77,59 @@ class KnockPrior:
             )
         return KnockHazard(alpha=self.alpha0 + knocks, beta_s=self.beta0_s + observed_s)
 
+    def exposed(self, knocks: int, observed_s: float, exposure: Exposure) -> KnockHazard:
+        """Return :meth:`posterior` with spans counted by ``exposure`` (``observed_s`` is one)."""
+        hazard = self.posterior(knocks, observed_s)
+        return KnockHazard(alpha=hazard.alpha, beta_s=hazard.beta_s, exposure=exposure)
+
 
 DEFAULT_PRIOR = KnockPrior()
 
 
+Exposure = Callable[[datetime, datetime], float]  # (t0, t) -> exposed seconds in [t0, t]
+
+
+def wall_time(t0: datetime, t: datetime) -> float:
+    """Return the wall time from ``t0`` to ``t`` [s] (0 when ``t`` is not later)."""
+    return max((t - t0).total_seconds(), 0.0)
+
+
+WALL_TIME: Exposure = wall_time
+
+
+def job_exposure(
+    jobs: Sequence[tuple[datetime, datetime]], known_from: datetime, known_until: datetime
+) -> Exposure:
+    """Return the exposure of a plan: job time inside ``[known_from, known_until]``, wall outside.
+
+    ``jobs``: (start, end) of the planned jobs (any order; they do not overlap).
+    """
+    if known_until < known_from:
+        raise InputError(SOURCE, "the plan's span ends before it starts")
+    spans = sorted(jobs)
+
+    def exposure(t0: datetime, t: datetime) -> float:
+        if t <= t0:
+            return 0.0
+        outside = wall_time(t0, min(t, known_from)) + wall_time(max(t0, known_until), t)
+        lo, hi = max(t0, known_from), min(t, known_until)
+        inside = sum(wall_time(max(a, lo), min(b, hi)) for a, b in spans if a < hi and b > lo)
+        return outside + inside
+
+    return exposure
+
+
 @dataclass(frozen=True, kw_only=True)
 class KnockHazard:
-    """The posterior Gamma(``alpha``, ``beta_s``) of a robot's knock rate (see the module)."""
+    """The posterior Gamma(``alpha``, ``beta_s``) of a robot's knock rate (see the module).
+
+    ``exposure`` turns a span of time into the exposed seconds in it (the
+    job time of the plan; wall time by default).
+    """
 
     alpha: float
     beta_s: float
+    exposure: Exposure = field(default=WALL_TIME, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("alpha", "beta_s"):
@@ -100,10 +153,10 @@ class KnockHazard:
         return -math.expm1(-self.alpha * math.log1p(dt / self.beta_s))
 
     def since(self, t0: datetime, t: datetime) -> float:
-        """Return P(a knock between the measurement at ``t0`` and ``t``) (aware times)."""
+        """Return P(a knock between the measurement at ``t0`` and ``t``), in exposed time."""
         if t0.tzinfo is None or t.tzinfo is None:
             raise InputError(SOURCE, "the knock hazard's times must be aware")
-        return self.probability((t - t0).total_seconds())
+        return self.probability(self.exposure(t0, t))
 
 
 def combined(p_drift: float, p_knock: float) -> float:

@@ -178,7 +178,8 @@ class Daemon:
 
         The curves carry the robot's knock hazard: its prior (``knock_every_h``
         of the service config, one in 40 h by default) updated by its knock
-        alerts over the wall time since it was added.
+        alerts over its exposure since it was added (the job time of its
+        plans, wall time where no plan covers; :func:`schedule.plan_exposure`).
         """
         row = registry.robot_row(session, name)
         latest = history.latest_estimate(session, row.id)
@@ -193,7 +194,8 @@ class Daemon:
         setup = load_stored_setup(row)
         active = registry.active_version(session, name)  # what a calibration leaves, as the last
         knocks, since = schedule.knock_history(session, name)
-        hazard = policy.knock_prior.posterior(knocks, max((now - since).total_seconds(), 0.0))
+        exposure = schedule.plan_exposure(session, name)
+        hazard = policy.knock_prior.exposed(knocks, exposure(since, now), exposure)
         return scheduling_state(
             DriftFilter.from_state_dict(latest.filter_state),
             self.monitor.metric(row.setup_sha256, setup),

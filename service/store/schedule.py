@@ -20,6 +20,7 @@ from datetime import datetime, timedelta
 from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
+from monitors.knock_hazard import WALL_TIME, Exposure, job_exposure
 from service.plan import Job, Plan, Window, free_windows
 from service.scheduler import Decision, ForcedRequest
 from service.store import registry
@@ -183,6 +184,26 @@ def knock_history(session: Session, robot: str) -> tuple[int, datetime]:
         )
     )
     return int(count or 0), row.created_at
+
+
+def plan_exposure(session: Session, robot: str) -> Exposure:
+    """Return the robot's knock exposure: job time inside its plans' span, wall time outside.
+
+    The span is from its first plan's horizon start to its last one's end
+    (:func:`monitors.knock_hazard.job_exposure`); no plan: wall time.
+    """
+    robot_id = registry.robot_row(session, robot).id
+    first, last = session.execute(
+        select(func.min(ProductionPlan.horizon_start), func.max(ProductionPlan.horizon_end)).where(
+            ProductionPlan.robot_id == robot_id
+        )
+    ).one()
+    if first is None or last is None:
+        return WALL_TIME
+    jobs = session.execute(
+        select(PlannedJob.start_at, PlannedJob.end_at).where(PlannedJob.robot_id == robot_id)
+    ).all()
+    return job_exposure([(a, b) for a, b in jobs], first, last)
 
 
 def last_check(session: Session, robot: str) -> datetime | None:

@@ -18,7 +18,15 @@ import pytest
 from scipy import integrate, stats
 
 from calibration.errors import InputError
-from monitors.knock_hazard import DEFAULT_PRIOR, HOUR_S, KnockHazard, KnockPrior, combined
+from monitors.knock_hazard import (
+    DEFAULT_PRIOR,
+    HOUR_S,
+    WALL_TIME,
+    KnockHazard,
+    KnockPrior,
+    combined,
+    job_exposure,
+)
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 
@@ -96,3 +104,27 @@ def test_the_hazard_and_the_drift_combine_as_independent_causes():
 def test_bad_input_is_refused_naming_what(make, words):
     with pytest.raises(InputError, match=words):
         make()
+
+
+def test_exposure_counts_job_time_inside_the_plan_and_wall_time_outside():
+    h = timedelta(hours=1)
+    jobs = [(T0 + 1 * h, T0 + 2 * h), (T0 + 3 * h, T0 + 5 * h)]
+    exposure = job_exposure(jobs, T0, T0 + 8 * h)
+    assert exposure(T0, T0 + 8 * h) == 3 * HOUR_S  # the two jobs, no gap
+    assert exposure(T0 + 1.5 * h, T0 + 4 * h) == 1.5 * HOUR_S  # half of each
+    assert exposure(T0 - 2 * h, T0 + 10 * h) == (2 + 3 + 2) * HOUR_S  # unknown: all of it
+    assert exposure(T0 + 2 * h, T0 + 3 * h) == 0.0  # a gap
+    assert exposure(T0 + 4 * h, T0 + 1 * h) == 0.0
+    assert WALL_TIME(T0, T0 + h) == HOUR_S
+
+
+def test_an_exposed_hazard_rises_in_jobs_only():
+    h = timedelta(hours=1)
+    exposure = job_exposure([(T0 + h, T0 + 3 * h)], T0, T0 + 12 * h)
+    hazard = DEFAULT_PRIOR.exposed(0, 0.0, exposure)
+    assert hazard.since(T0, T0 + h) == 0.0  # idle before the job
+    in_job = hazard.since(T0, T0 + 3 * h)
+    assert in_job == pytest.approx(DEFAULT_PRIOR.posterior(0, 0.0).probability(2 * HOUR_S))
+    assert hazard.since(T0, T0 + 12 * h) == in_job  # the night after it adds nothing
+    with pytest.raises(InputError, match="ends before it starts"):
+        job_exposure([], T0 + h, T0)
