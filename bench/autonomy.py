@@ -25,8 +25,8 @@ learns shows. On the same shifts, in the same run:
   every run (the daemon's ticks see nothing new in between); its curves
   carry the knock hazard (:mod:`monitors.knock_hazard`: the default prior,
   one knock in 40 h, updated by the robot's flagged knocks over its
-  exposure since its first shift's eve: the job time of its shifts, nights
-  and gaps not counted, as the daemon counts its stored plans' jobs);
+  exposure since its first shift's eve: the time of its shifts, nights not
+  counted, as the daemon counts its stored plans' horizons);
 - **no hazard**: the same policy without the knock hazard (the curves of
   the drift filter alone), to measure what the hazard changes;
 - **no new curves**: the same policy without its curves after a check and

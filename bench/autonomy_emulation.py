@@ -231,7 +231,7 @@ class EmulatedRobot:
     version: int = 1
     knocks: int = 0
     added: datetime = field(init=False)
-    production: list[tuple[datetime, datetime]] = field(default_factory=list)  # every job so far
+    operated: list[tuple[datetime, datetime]] = field(default_factory=list)  # every shift so far
 
     def __post_init__(self) -> None:
         cell, shift = self.cell, self.shift
@@ -243,7 +243,7 @@ class EmulatedRobot:
         )
         self.filt.event(shift.start, "power_cycle")
         self.measured = [(cell.design.cell_time_s, len(cell.design.poses))]
-        self.production = [(job.start, job.end) for job in shift.plan.jobs]
+        self.operated = [(shift.start, shift.end)]
 
     def next_shift(self, shift: Shift) -> None:
         """Carry the robot over the night into ``shift`` (see the module docstring)."""
@@ -252,15 +252,15 @@ class EmulatedRobot:
         end = self.shift.end
         error = self.shift.true_at(end) - self.active - self.shift.warmed_at(end)
         self.shift = shift
-        self.production += [(job.start, job.end) for job in shift.plan.jobs]
+        self.operated.append((shift.start, shift.end))
         self.active = shift.true[0] - (error + shift.overnight)
         self.changes = [(0.0, self.active)]
         self.runs = []
         self.filt.event(shift.start, "power_cycle")
 
     def exposure(self) -> Exposure:
-        """Return the knock exposure the daemon would count: the jobs of every shift so far."""
-        return job_exposure(self.production, self.added, self.shift.end)
+        """Return the knock exposure the daemon would count: the plans (shifts) so far."""
+        return job_exposure(self.operated, self.added, self.shift.end)
 
     def duration(self, kind: str) -> timedelta:
         """Return the robot time of a ``kind`` run."""

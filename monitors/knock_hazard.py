@@ -24,14 +24,15 @@ the Gamma-Poisson predictive, exact:
 over the posterior; for ``dt << beta`` it is ``~ alpha dt / beta``. At the
 default prior, 5 % is reached after ``dt = beta0 * 0.05 / 0.95 ~ 2.1 h``.
 
-**Exposure.** A robot is knocked when it moves: in production, not at night
-or in a long stop. So time is counted as *exposure* where the production plan
-is known: the job time inside the plans' span (:func:`job_exposure`), and
-the wall time outside it (where nothing is known, all of it, erring on the
-side of checking). The posterior's observed time and every span ``dt`` above
-are exposures; without a plan (:data:`WALL_TIME`) they are wall time. Counted
-in wall time, a robot running one 8 h shift a day would be credited with 24
-knock-free hours a day and its rate underestimated three times.
+**Exposure.** A robot is knocked when it moves: while its cell runs, not at
+night or over a weekend. So time is counted as *exposure*: the time the
+production plans cover (their horizons: the jobs and the moves between
+them) inside the plans' span, and the wall time outside it (where nothing
+is known, all of it, erring on the side of checking; :func:`job_exposure`).
+The posterior's observed time and every span ``dt`` above are exposures;
+without a plan (:data:`WALL_TIME`) they are wall time. Counted in wall time,
+a robot running one 8 h shift a day would be credited with 24 knock-free
+hours a day and its rate underestimated three times.
 
 A knock is taken as putting the robot over its threshold: the knocks that
 matter do (a few mrad on a joint is millimetres at the TCP, far over a
@@ -100,9 +101,10 @@ WALL_TIME: Exposure = wall_time
 def job_exposure(
     jobs: Sequence[tuple[datetime, datetime]], known_from: datetime, known_until: datetime
 ) -> Exposure:
-    """Return the exposure of a plan: job time inside ``[known_from, known_until]``, wall outside.
+    """Return the exposure of ``jobs``: their time in ``[known_from, known_until]``, wall outside.
 
-    ``jobs``: (start, end) of the planned jobs (any order; they do not overlap).
+    ``jobs``: (start, end) of the exposed spans (plans' horizons, or jobs; any
+    order; they do not overlap).
     """
     if known_until < known_from:
         raise InputError(SOURCE, "the plan's span ends before it starts")

@@ -178,8 +178,8 @@ class Daemon:
 
         The curves carry the robot's knock hazard: its prior (``knock_every_h``
         of the service config, one in 40 h by default) updated by its knock
-        alerts over its exposure since it was added (the job time of its
-        plans, wall time where no plan covers; :func:`schedule.plan_exposure`).
+        alerts over its exposure since it was added (the time its plans
+        cover; :func:`schedule.plan_exposure`).
         """
         row = registry.robot_row(session, name)
         latest = history.latest_estimate(session, row.id)

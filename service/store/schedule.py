@@ -187,23 +187,24 @@ def knock_history(session: Session, robot: str) -> tuple[int, datetime]:
 
 
 def plan_exposure(session: Session, robot: str) -> Exposure:
-    """Return the robot's knock exposure: job time inside its plans' span, wall time outside.
+    """Return the robot's knock exposure: the time its plans cover, wall time outside them all.
 
-    The span is from its first plan's horizon start to its last one's end
+    A plan's horizon is when its cell runs (jobs, and the moves between
+    them); between the first plan's start and the last one's end the time no
+    plan covers (a night, a weekend) is not exposed
     (:func:`monitors.knock_hazard.job_exposure`); no plan: wall time.
     """
     robot_id = registry.robot_row(session, robot).id
-    first, last = session.execute(
-        select(func.min(ProductionPlan.horizon_start), func.max(ProductionPlan.horizon_end)).where(
+    spans = session.execute(
+        select(ProductionPlan.horizon_start, ProductionPlan.horizon_end).where(
             ProductionPlan.robot_id == robot_id
         )
-    ).one()
-    if first is None or last is None:
-        return WALL_TIME
-    jobs = session.execute(
-        select(PlannedJob.start_at, PlannedJob.end_at).where(PlannedJob.robot_id == robot_id)
     ).all()
-    return job_exposure([(a, b) for a, b in jobs], first, last)
+    if not spans:
+        return WALL_TIME
+    return job_exposure(
+        [(a, b) for a, b in spans], min(a for a, _ in spans), max(b for _, b in spans)
+    )
 
 
 def last_check(session: Session, robot: str) -> datetime | None:

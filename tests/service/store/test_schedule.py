@@ -290,7 +290,7 @@ def test_the_knock_history_counts_the_knock_alerts_since_the_robot_was_added(
         assert schedule.knock_history(session, "arm") == (2, added)
 
 
-def test_the_knock_exposure_is_the_job_time_of_the_stored_plans(store: Store, clock: Clock):
+def test_the_knock_exposure_is_the_time_the_stored_plans_cover(store: Store, clock: Clock):
     with store.sessions() as session:
         wall = schedule.plan_exposure(session, "arm")
         assert wall(T0, at(60)) == 3600.0  # no plan yet: wall time
@@ -298,6 +298,6 @@ def test_the_knock_exposure_is_the_job_time_of_the_stored_plans(store: Store, cl
     store_plan(store, clock, plan([("C", 1440, 1500)], start=1440, end=1920))  # the next day
     with store.sessions() as session:
         exposure = schedule.plan_exposure(session, "arm")
-    assert exposure(T0, at(1920)) == 3 * 3600.0  # three jobs; gaps and the night not counted
+    assert exposure(T0, at(1920)) == 16 * 3600.0  # the two 8 h plans; the night not counted
     assert exposure(at(-60), T0) == 3600.0  # before the first plan: wall time
     assert exposure(at(1920), at(1980)) == 3600.0  # after the last: wall time
