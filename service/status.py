@@ -104,6 +104,7 @@ class RobotStatus:
     alerts: tuple[AlertRecord, ...]
     booking: BookingRecord | None
     running_run: int | None
+    job: str | None = None  # the planned job now is inside, if any (in production, or not)
 
     def to_json(self) -> dict[str, object]:
         """Return the status as JSON."""
@@ -175,7 +176,7 @@ def robot_status(
     ).first()
     alerts = tuple(schedule.alerts(session, name))
     in_job = session.scalar(
-        select(PlannedJob.id).where(
+        select(PlannedJob.job).where(
             PlannedJob.robot_id == row.id, PlannedJob.start_at <= now, PlannedJob.end_at > now
         )
     )
@@ -196,4 +197,5 @@ def robot_status(
         alerts=alerts,
         booking=schedule.live_booking(session, name),
         running_run=None if running is None else int(running.id),
+        job=in_job,
     )

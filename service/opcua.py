@@ -1,0 +1,282 @@
+"""The OPC UA server of ``zerocal serve``: one object per robot, its accuracy, two methods.
+
+Cell controllers and PLCs speak OPC UA more often than HTTP. The server
+(asyncua) shows every robot in the store as an object under
+``Objects/Machines`` (:mod:`service.opcua_model`: the address space, after
+OPC 40001-1), refreshed from the store every ``refresh_s`` through the same
+read model as the HTTP API (:func:`service.status.robot_status`), so the two
+never disagree; a robot added to the store appears at the next refresh. It
+sends a ``CalibrationDueEventType`` event when a calibration is booked or
+needed (:mod:`service.opcua_events`) and serves ``ForceCalibration`` and
+``ReportEvent`` (:mod:`service.opcua_methods`) to the users of the API
+tokens, with the tokens' roles (:mod:`service.opcua_access`).
+
+Security: without a certificate only the ``None`` security policy is served
+(messages neither signed nor encrypted, passwords in clear on the wire): bind
+to loopback or a trusted cell network. With ``certificate`` and
+``private_key`` (PEM or DER files) the server serves Basic256Sha256 and
+Aes256Sha256RsaPss, sign and encrypt, and no longer ``None``.
+
+The server runs in an asyncio loop; :class:`OpcuaThread` gives it a thread
+of its own for the synchronous ``zerocal serve``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+from collections.abc import Coroutine
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any
+
+from asyncua import Server, ua
+from sqlalchemy.exc import SQLAlchemyError
+
+from calibration.errors import ZerocalError
+from service.commands.robot import Store
+from service.config import ServiceConfig
+from service.monitoring import Monitor
+from service.opcua_access import ANONYMOUS_MODES, RoleRuleset, TokenUserManager
+from service.opcua_events import DueEmitter, DueWatch, declare_event_type
+from service.opcua_methods import RobotMethods
+from service.opcua_model import (
+    RobotNodes,
+    Types,
+    add_robot,
+    declare_types,
+    machinery_of,
+    machinery_values,
+    values_of,
+)
+from service.status import RobotStatus, robot_status
+from service.store import registry
+from service.store.errors import StoreError
+
+log = logging.getLogger("zerocal.opcua")
+SECURE = (
+    ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt,
+    ua.SecurityPolicyType.Aes256Sha256RsaPss_SignAndEncrypt,
+)
+Statuses = dict[str, RobotStatus | None]  # None: this robot's status could not be read
+
+
+class OpcuaServer:
+    """The OPC UA server over ``store`` (see the module docstring)."""
+
+    def __init__(
+        self,
+        store: Store,
+        config: ServiceConfig,
+        *,
+        monitor: Monitor,
+        host: str = "127.0.0.1",
+        port: int = 4840,
+        anonymous: str = "read",
+        refresh_s: float = 1.0,
+        certificate: Path | None = None,
+        private_key: Path | None = None,
+    ) -> None:
+        """``port`` 0 takes a free port (see :attr:`port` once started).
+
+        ``anonymous``: ``"read"`` lets anonymous sessions browse, read and
+        subscribe; ``"off"`` refuses them.
+        """
+        if anonymous not in ANONYMOUS_MODES:
+            raise ValueError(f"anonymous must be one of {ANONYMOUS_MODES}, got {anonymous!r}")
+        if (certificate is None) != (private_key is None):
+            raise ValueError("a certificate needs its private key, and a key its certificate")
+        if not refresh_s > 0:
+            raise ValueError(f"refresh_s must be > 0, got {refresh_s!r}")
+        self.store, self.config, self.monitor = store, config, monitor
+        self.host, self.port, self.anonymous = host, port, anonymous
+        self.refresh_s = refresh_s
+        self.certificate, self.private_key = certificate, private_key
+        self._server: Server | None = None
+        self._types: Types | None = None
+        self._emitter: DueEmitter | None = None
+        self._robots: dict[str, RobotNodes] = {}
+        self._written: dict[ua.NodeId, ua.DataValue] = {}
+        self._watch = DueWatch()
+        self._methods = RobotMethods(store, monitor, after_write=self._refresh_soon)
+        self._lock = asyncio.Lock()
+        self._tasks: set[asyncio.Task[None]] = set()
+
+    @property
+    def endpoint(self) -> str:
+        """The endpoint URL clients connect to (the real port once started)."""
+        return f"opc.tcp://{self.host}:{self.port}/"
+
+    async def start(self) -> None:
+        """Build the address space from the store and listen; errors of the bind raise."""
+        server = Server(user_manager=TokenUserManager(self.store.sessions, self.anonymous))
+        await server.init()
+        server.set_server_name("zerocal")
+        await server.set_application_uri("urn:zerocal:server")
+        server.set_endpoint(self.endpoint)
+        if self.certificate is not None and self.private_key is not None:
+            await server.load_certificate(str(self.certificate))
+            await server.load_private_key(str(self.private_key))
+            policies = list(SECURE)
+        else:
+            policies = [ua.SecurityPolicyType.NoSecurity]
+        server.set_security_policy(policies, permission_ruleset=RoleRuleset())
+        tokens: list[type] = [ua.UserNameIdentityToken]
+        if self.anonymous == "read":
+            tokens.insert(0, ua.AnonymousIdentityToken)
+        server.set_identity_tokens(tokens)
+        self._types = await declare_types(server)
+        self._emitter = DueEmitter(server, await declare_event_type(server, self._types.index))
+        self._server = server
+        await self.refresh()  # the robots are there when start returns
+        try:
+            await server.start()
+        except BaseException:  # asyncua has stopped what it started: nothing more to stop
+            self._server = None
+            raise
+        if self.port == 0 and server.bserver is not None:
+            self.port = server.bserver.port
+        self._spawn(self._refresh_loop())
+        log.info(
+            "OPC UA server listening",
+            extra={
+                "event": "opcua_started",
+                "endpoint": self.endpoint,
+                "robots": len(self._robots),
+            },
+        )
+
+    async def stop(self) -> None:
+        """Stop refreshing and close every session and the listening socket."""
+        for task in list(self._tasks):
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        if self._server is not None:
+            await self._server.stop()
+            self._server = None
+        log.info("OPC UA server stopped", extra={"event": "opcua_stopped"})
+
+    async def refresh(self) -> None:
+        """Read every robot's status from the store now; write the variables; send the events."""
+        async with self._lock:
+            statuses = await asyncio.to_thread(self._read)
+            if statuses is None:  # the store is unavailable: every robot NotAvailable
+                statuses = dict.fromkeys(self._robots)
+            for name, status in statuses.items():
+                await self._show(name, status)
+            for name in set(self._robots) - set(statuses):  # gone from the store
+                await self._show(name, None)
+
+    def _read(self) -> Statuses | None:
+        """Return every robot's status at the store's now (None: the store is unavailable)."""
+        now = self.store.clock()
+        out: Statuses = {}
+        try:
+            with self.store.sessions() as session:
+                for record in registry.robots(session):
+                    name = record.name
+                    try:
+                        policy = self.config.policy(name)
+                        out[name] = robot_status(session, self.monitor, name, policy, now)
+                    except ZerocalError as exc:  # one robot's trouble: that robot NotAvailable
+                        log.error(
+                            "robot status unreadable",
+                            extra={"robot": name, "event": "opcua_refresh", "error": str(exc)},
+                        )
+                        out[name] = None
+        except (StoreError, SQLAlchemyError) as exc:
+            log.error("store unavailable", extra={"event": "opcua_refresh", "error": str(exc)})
+            return None
+        return out
+
+    async def _show(self, name: str, status: RobotStatus | None) -> None:
+        assert self._server is not None and self._types is not None and self._emitter is not None
+        nodes = self._robots.get(name)
+        if nodes is None:
+            nodes = await add_robot(self._server, self._types, name)
+            self._server.link_method(nodes.force_calibration, self._methods.force_calibration(name))
+            self._server.link_method(nodes.report_event, self._methods.report_event(name))
+            await self._emitter.add_robot(name, nodes.object)
+            self._robots[name] = nodes
+        values = machinery_values(self._types, machinery_of(status))
+        if status is not None:
+            values |= values_of(status, self.config.policy(name).threshold_m)
+            for due in self._watch.changes(status):
+                await self._emitter.emit(due)
+        for key, value in values.items():
+            await self._write(nodes.variables[key], value)
+
+    async def _write(self, node: ua.NodeId, value: ua.DataValue) -> None:
+        """Write ``value`` to ``node`` unless it holds it already (no change, no notification)."""
+        last = self._written.get(node)
+        if last is not None and (last.Value, last.StatusCode) == (value.Value, value.StatusCode):
+            return
+        assert self._server is not None
+        await self._server.write_attribute_value(node, value)
+        self._written[node] = value
+
+    async def _refresh_loop(self) -> None:
+        while True:
+            await asyncio.sleep(self.refresh_s)
+            try:
+                await self.refresh()
+            except Exception:  # the loop must outlive any one refresh; logged with its trace
+                log.exception("OPC UA refresh failed", extra={"event": "opcua_refresh"})
+
+    def _refresh_soon(self) -> None:
+        """Refresh at once after a write (the event loop's thread): its events go out now."""
+        self._spawn(self.refresh())
+
+    def _spawn(self, coroutine: Coroutine[Any, Any, None]) -> None:
+        task = asyncio.get_running_loop().create_task(coroutine)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+
+class OpcuaThread:
+    """Runs an :class:`OpcuaServer` in an asyncio loop of its own, in a daemon thread."""
+
+    def __init__(self, server: OpcuaServer) -> None:
+        self.server = server
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._run, name="zerocal-opcua", daemon=True)
+        self._started: Future[None] = Future()
+
+    def start(self, timeout_s: float = 60.0) -> OpcuaThread:
+        """Start the server; return once it listens, or raise its startup error."""
+        self._thread.start()
+        try:
+            self._started.result(timeout=timeout_s)
+        except BaseException:
+            self._thread.join(timeout=timeout_s)
+            raise
+        return self
+
+    def refresh(self, timeout_s: float = 60.0) -> None:
+        """Refresh from the store now (e.g. right after a scheduler tick); wait until done."""
+        asyncio.run_coroutine_threadsafe(self.server.refresh(), self._loop).result(timeout_s)
+
+    def stop(self, timeout_s: float = 60.0) -> None:
+        """Stop the server cleanly and join the thread."""
+        if self._thread.is_alive():
+            stopping = asyncio.run_coroutine_threadsafe(self.server.stop(), self._loop)
+            try:
+                stopping.result(timeout_s)
+            finally:
+                self._loop.call_soon_threadsafe(self._loop.stop)
+                self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self.server.start())
+        except BaseException as exc:  # handed to start(), which raises it in the caller
+            self._started.set_exception(exc)
+            self._loop.close()
+            return
+        self._started.set_result(None)
+        try:
+            self._loop.run_forever()
+        finally:
+            self._loop.close()
