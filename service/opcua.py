@@ -32,9 +32,10 @@ from pathlib import Path
 from typing import Any
 
 from asyncua import Server, ua
+from asyncua.crypto import uacrypto
 from sqlalchemy.exc import SQLAlchemyError
 
-from calibration.errors import ZerocalError
+from calibration.errors import InputError, ZerocalError
 from service.commands.robot import Store
 from service.config import ServiceConfig
 from service.monitoring import Monitor
@@ -55,6 +56,7 @@ from service.store import registry
 from service.store.errors import StoreError
 
 log = logging.getLogger("zerocal.opcua")
+APPLICATION_URI = "urn:zerocal:server"  # a certificate's subjectAltName URI should be this
 SECURE = (
     ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt,
     ua.SecurityPolicyType.Aes256Sha256RsaPss_SignAndEncrypt,
@@ -110,14 +112,17 @@ class OpcuaServer:
 
     async def start(self) -> None:
         """Build the address space from the store and listen; errors of the bind raise."""
+        # Bad credentials fail here, before the seconds the address space takes.
+        credentials = await _credentials(self.certificate, self.private_key)
         server = Server(user_manager=TokenUserManager(self.store.sessions, self.anonymous))
         await server.init()
         server.set_server_name("zerocal")
-        await server.set_application_uri("urn:zerocal:server")
+        await server.set_application_uri(APPLICATION_URI)
         server.set_endpoint(self.endpoint)
-        if self.certificate is not None and self.private_key is not None:
-            await server.load_certificate(str(self.certificate))
-            await server.load_private_key(str(self.private_key))
+        if credentials is not None:
+            (certificate, cert_format), (key, key_format) = credentials
+            await server.load_certificate(certificate, cert_format)
+            await server.load_private_key(key, format=key_format)
             policies = list(SECURE)
         else:
             policies = [ua.SecurityPolicyType.NoSecurity]
@@ -232,6 +237,36 @@ class OpcuaServer:
         task = asyncio.get_running_loop().create_task(coroutine)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+
+
+Credential = tuple[bytes, str]  # the file's content and its format, "pem" or "der"
+
+
+async def _credentials(
+    certificate: Path | None, private_key: Path | None
+) -> tuple[Credential, Credential] | None:
+    """Return the certificate and key files' contents, checked; InputError naming a bad one."""
+    if certificate is None or private_key is None:
+        return None
+    cert = _read_credential(certificate)
+    key = _read_credential(private_key)
+    try:
+        await uacrypto.load_certificate(*cert)
+    except ValueError as exc:
+        raise InputError(certificate, f"not an X.509 certificate (PEM or DER): {exc}") from exc
+    try:
+        await uacrypto.load_private_key(key[0], None, key[1])
+    except (ValueError, TypeError) as exc:  # TypeError: the key wants a password
+        raise InputError(private_key, f"not an unencrypted private key: {exc}") from exc
+    return cert, key
+
+
+def _read_credential(path: Path) -> Credential:
+    try:
+        content = path.read_bytes()
+    except OSError as exc:
+        raise InputError(path, f"cannot read: {exc.strerror}") from exc
+    return content, "pem" if content.lstrip().startswith(b"-----BEGIN") else "der"
 
 
 class OpcuaThread:

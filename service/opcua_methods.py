@@ -175,8 +175,14 @@ def _refused(
     robot: str, action: str, code: int, message: str, args: Sequence[ua.Variant]
 ) -> ua.CallMethodResult:
     log.warning(
-        f"OPC UA {action} refused: {message}",
-        extra={"robot": robot, "event": "refused", "action": action, "status": code},
+        "OPC UA call refused",
+        extra={
+            "robot": robot,
+            "event": "refused",
+            "action": action,
+            "status": ua.StatusCode(ua.UInt32(code)).name,
+            "detail": message,
+        },
     )
     status = status_code(code)
     # Per argument: its own fault, or Good when the refusal is not about it.

@@ -126,8 +126,11 @@ def module_database_url(
 
 
 @contextmanager
-def serving(url: str, *, anonymous: str = "read", refresh_s: float = 0.2) -> Iterator[Cell]:
-    """Yield a server on a free loopback port over the store at ``url``, with the three users."""
+def serving(url: str, *, refresh_s: float = 0.2, **options: Any) -> Iterator[Cell]:
+    """Yield a server on a free loopback port over the store at ``url``, with the three users.
+
+    ``options``: more of :class:`OpcuaServer`'s (anonymous, certificate, private_key).
+    """
     clock = Clock()
     with open_store(url, environ={}, config={}, clock=clock) as store:
         secrets = {}
@@ -136,9 +139,7 @@ def serving(url: str, *, anonymous: str = "read", refresh_s: float = 0.2) -> Ite
                 secrets[name] = add_token(session, name, role, clock=clock)[1]
         config = ServiceConfig()
         monitor = Monitor(store.sessions)
-        server = OpcuaServer(
-            store, config, monitor=monitor, port=0, anonymous=anonymous, refresh_s=refresh_s
-        )
+        server = OpcuaServer(store, config, monitor=monitor, port=0, refresh_s=refresh_s, **options)
         thread = OpcuaThread(server).start()
         try:
             yield Cell(store, monitor, config, thread, clock, secrets)
