@@ -33,7 +33,17 @@ from tests.service.opcua.conftest import T0, Cell, call, robot_node, run, servin
 # One server per module: with ``--dist loadgroup`` the module stays on one worker.
 pytestmark = pytest.mark.xdist_group("opcua-server")
 
-ROBOTS = ("values", "fresh", "forced", "refused", "badinput", "reported", "planned", "knocked")
+ROBOTS = (
+    "values",
+    "fresh",
+    "forced",
+    "refused",
+    "badinput",
+    "reported",
+    "planned",
+    "unplanned",
+    "knocked",
+)
 
 
 @pytest.fixture(scope="module")
@@ -329,11 +339,13 @@ async def _subscribe(client: Client, source: str | None) -> _Events:
     return handler
 
 
-def test_calibration_due_is_sent_when_the_scheduler_books_the_forced_calibration(cell, tmp_path):
+def test_calibration_due_is_sent_when_the_scheduler_books_or_cannot_book_a_calibration(
+    cell, tmp_path
+):
     robot_plan(cell.store, "planned", _plan(tmp_path, "planned"))
     cell.thread.refresh()
 
-    async def main() -> tuple[object, tuple[str, str]]:
+    async def main() -> tuple[object, object, tuple[str, str]]:
         async with cell.client("ana") as client:
             idx, node = await robot_node(client, "planned")
             blocks = [f"{idx}:MachineryBuildingBlocks"]
@@ -342,22 +354,28 @@ def test_calibration_due_is_sent_when_the_scheduler_books_the_forced_calibration
                 current = await node.get_child([*blocks, f"{idx}:{machine}", "0:CurrentState"])
                 states.append((await current.read_value()).Text)
             events = await _subscribe(client, None)
-            forced = await call(client, "planned", "ForceCalibration", "new gripper")
-            assert forced.StatusCode.is_good()
+            for robot in ("planned", "unplanned"):  # "unplanned" has no plan: no window
+                forced = await call(client, robot, "ForceCalibration", "new gripper")
+                assert forced.StatusCode.is_good()
             daemon = Daemon(cell.store, cell.config, clock=cell.clock)
-            await asyncio.to_thread(daemon.tick)  # books it in the window after J1
+            await asyncio.to_thread(daemon.tick)  # books "planned" in the window after J1
             await asyncio.to_thread(cell.thread.refresh)
-            return await events.next_of("planned"), (states[0], states[1])
+            booked = await events.next_of("planned")
+            return booked, await events.next_of("unplanned"), (states[0], states[1])
 
-    event, machinery = run(main())
+    booked, alert, machinery = run(main())
     assert machinery == ("Executing", "Processing")  # in job J1
     with cell.store.sessions() as session:
         booking = schedule.live_booking(session, "planned")
+        (standing,) = schedule.alerts(session, "unplanned")
     assert booking is not None and booking.kind == "calibration"
     assert booking.window.start == T0 + timedelta(minutes=50)
-    assert (event.Reason, event.WindowStart) == (booking.reason, booking.window.start)
-    assert "booked in the window starting" in event.Message.Text
-    assert event.Severity == 300
+    assert (booked.Reason, booked.WindowStart) == (booking.reason, booking.window.start)
+    assert "booked in the window starting" in booked.Message.Text
+    assert booked.Severity == 300
+    assert standing.kind == "no_window"
+    assert (alert.Reason, alert.WindowStart, alert.Severity) == (standing.reason, None, 700)
+    assert alert.Message.Text == "unplanned needs a calibration (no_window alert)"
 
 
 def test_calibration_due_is_sent_from_the_robot_when_a_collision_is_reported(cell):
