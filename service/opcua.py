@@ -108,7 +108,7 @@ class OpcuaServer:
     @property
     def endpoint(self) -> str:
         """The endpoint URL clients connect to (the real port once started)."""
-        return f"opc.tcp://{self.host}:{self.port}/"
+        return f"opc.tcp://{self.host}:{self.port}/zerocal/"
 
     async def start(self) -> None:
         """Build the address space from the store and listen; errors of the bind raise."""

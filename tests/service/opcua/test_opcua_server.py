@@ -11,6 +11,7 @@ import asyncio
 import json
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from datetime import timedelta
 from pathlib import Path
 
@@ -22,10 +23,13 @@ from service.commands.robot import robot_add
 from service.commands.schedule import robot_plan
 from service.controller_inputs import report_event
 from service.daemon import Daemon
-from service.opcua_model import ITEM_STATES, VARIABLES
-from service.status import robot_status
+from service.opcua_events import DueWatch
+from service.opcua_model import ITEM_STATES, VARIABLES, Machinery, machinery_of
+from service.plan import Window
+from service.status import RobotState, RobotStatus, robot_status
 from service.store import registry, schedule
 from service.store.models import ControllerEvent, Run
+from service.store.schedule import AlertRecord, BookingRecord
 from service.store.tokens import audit
 from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import T0, Cell, call, robot_node, run, serving
@@ -393,3 +397,57 @@ def test_calibration_due_is_sent_from_the_robot_when_a_collision_is_reported(cel
     with cell.store.sessions() as session:
         (alert,) = schedule.alerts(session, "knocked")
     assert (alert.kind, alert.reason) == ("knock", event.Reason)
+
+
+def _status_of(cell: Cell, robot: str) -> RobotStatus:
+    with cell.store.sessions() as session:
+        return robot_status(session, cell.monitor, robot, cell.config.policy(robot), cell.clock())
+
+
+def test_the_machinery_state_and_mode_follow_the_robot_state(cell):
+    fresh = _status_of(cell, "fresh")
+    assert machinery_of(None) == Machinery("NotAvailable", "None")
+    assert machinery_of(fresh) == Machinery("NotExecuting", "None")
+    for state in (RobotState.CHECKING, RobotState.CALIBRATING):
+        assert machinery_of(replace(fresh, state=state)) == Machinery("Executing", "Maintenance")
+    in_job = replace(fresh, state=RobotState.IN_PRODUCTION, job="J1")
+    assert machinery_of(in_job) == Machinery("Executing", "Processing")
+    # An alert does not stop production: the job decides.
+    assert machinery_of(replace(in_job, state=RobotState.ALERT)).item_state == "Executing"
+    assert machinery_of(replace(fresh, state=RobotState.ALERT)).item_state == "NotExecuting"
+
+
+def test_a_booking_moved_at_each_tick_is_one_calibration_due_not_one_a_tick(cell):
+    status = _status_of(cell, "fresh")
+    window = Window(start=T0 + timedelta(hours=1), end=T0 + timedelta(hours=2), before_job="J2")
+
+    def booked(booking_id: int, start: timedelta, run: int | None) -> RobotStatus:
+        booking = BookingRecord(
+            id=booking_id,
+            robot="fresh",
+            kind="calibration",
+            state="booked",
+            window=replace(window, start=T0 + start),
+            start=T0 + start,
+            deadline=window.end,
+            duration=timedelta(minutes=10),
+            reason="P(exceed) high",
+            request_run_id=run,
+        )
+        return replace(status, booking=booking)
+
+    watch = DueWatch()
+    assert watch.changes(booked(1, timedelta(hours=1), None)) == []  # first sight: shown, not sent
+    assert watch.changes(booked(2, timedelta(hours=1), None)) == []  # moved, same window
+    (moved,) = watch.changes(booked(3, timedelta(hours=1, minutes=5), None))  # another window
+    assert (moved.cause, moved.window_start) == ("booked", T0 + timedelta(hours=1, minutes=5))
+    (forced,) = watch.changes(booked(4, timedelta(hours=1, minutes=5), 7))  # now a forced run
+    assert forced.cause == "booked"
+    assert watch.changes(replace(status, booking=None)) == []
+    knock = AlertRecord(
+        id=1, robot="fresh", kind="knock", at=T0, reason="collision", run_id=None, cleared_at=None
+    )
+    overrun = replace(knock, id=2, kind="overrun", reason="stopped before J2")
+    (needed,) = watch.changes(replace(status, alerts=(knock, overrun)))  # overrun: no calibration
+    assert (needed.cause, needed.reason, needed.window_start) == ("knock", "collision", None)
+    assert watch.changes(replace(status, alerts=(knock, overrun))) == []  # still standing
