@@ -44,7 +44,7 @@ lint: $(STAMP)
 PYTEST_WORKERS ?= 2
 
 test: lint
-	$(BIN)/pytest -q -n $(PYTEST_WORKERS) -m "not ur_ports"
+	$(BIN)/pytest -q -n $(PYTEST_WORKERS) --dist loadgroup -m "not ur_ports"
 	$(BIN)/pytest -q -m ur_ports
 
 bench: $(STAMP)

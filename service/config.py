@@ -21,6 +21,9 @@ enabled = true
 host = "127.0.0.1"
 port = 4840
 anonymous = "read"  # "read": anonymous clients browse and read; "off": refused
+certificate = "/etc/zerocal/opcua-cert.pem"  # optional: Basic256Sha256 sign and encrypt only
+private_key = "/etc/zerocal/opcua-key.pem"
+refresh_s = 1.0     # how often the variables are read from the store [s]
 
 [robots.cell1]
 threshold_mm = 0.5  # the TCP error over the working volume the cell tolerates [mm]
@@ -101,6 +104,9 @@ class OpcuaConfig:
     host: str = "127.0.0.1"
     port: int = DEFAULT_OPCUA_PORT
     anonymous: str = "read"
+    certificate: Path | None = None  # with private_key: signed and encrypted endpoints only
+    private_key: Path | None = None
+    refresh_s: float = 1.0
 
     @property
     def endpoint(self) -> str:
@@ -181,7 +187,13 @@ def _api(table: Mapping[str, Any], source: str) -> ApiConfig:
 
 
 def _opcua(table: Mapping[str, Any], source: str) -> OpcuaConfig:
-    _known(table, {"enabled", "host", "port", "anonymous"}, source, "opcua.")
+    keys = {"enabled", "host", "port", "anonymous", "certificate", "private_key", "refresh_s"}
+    _known(table, keys, source, "opcua.")
+    cert, key = (_path(table, k, source, "opcua.") for k in ("certificate", "private_key"))
+    if (cert is None) != (key is None):
+        raise ServiceConfigError(
+            source, "opcua.certificate and opcua.private_key go together: give both"
+        )
     anonymous = table.get("anonymous", "read")
     if anonymous not in ANONYMOUS:
         raise ServiceConfigError(
@@ -192,6 +204,9 @@ def _opcua(table: Mapping[str, Any], source: str) -> OpcuaConfig:
         host=_host(table, source, "opcua."),
         port=_port(table, DEFAULT_OPCUA_PORT, source, "opcua."),
         anonymous=anonymous,
+        certificate=cert,
+        private_key=key,
+        refresh_s=_number(table, "refresh_s", 1.0, (0.1, 60.0), source, "opcua."),
     )
 
 

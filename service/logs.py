@@ -47,10 +47,11 @@ def configure(level: str = "info", stream: TextIO | None = None) -> logging.Logg
     handler = logging.StreamHandler(stream or sys.stderr)
     handler.setFormatter(JsonFormatter())
     logger = logging.getLogger("zerocal")
-    # APScheduler's own messages (a skipped or missed trigger) are lines of the
-    # same log, at warning and above: one JSON object a line, nothing else.
-    scheduler = logging.getLogger("apscheduler")
-    for each, each_level in ((logger, level.upper()), (scheduler, "WARNING")):
+    # APScheduler's own messages (a skipped or missed trigger), uvicorn's (the
+    # API's server) and asyncua's (OPC UA) are lines of the same log, at
+    # warning and above: one JSON object a line, nothing else.
+    others = [logging.getLogger(name) for name in ("apscheduler", "uvicorn", "asyncua")]
+    for each, each_level in ((logger, level.upper()), *((o, "WARNING") for o in others)):
         each.handlers.clear()
         each.addHandler(handler)
         each.setLevel(each_level)

@@ -63,3 +63,16 @@ def test_apscheduler_s_warnings_are_json_lines_too():
     assert any("skipped" in json.loads(line)["message"] for line in lines)
     logging.getLogger("apscheduler.scheduler").info("not shown: below warning")
     assert out.getvalue().splitlines() == lines
+
+
+def test_the_interfaces_servers_log_json_lines_at_warning_and_above():
+    out = io.StringIO()
+    configure("debug", out)
+    for name in ("uvicorn.error", "asyncua.server.uaprocessor"):
+        logging.getLogger(name).info("not shown: below warning")
+        logging.getLogger(name).warning("a client went away")
+    docs = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert [(d["logger"], d["level"]) for d in docs] == [
+        ("uvicorn.error", "warning"),
+        ("asyncua.server.uaprocessor", "warning"),
+    ]

@@ -59,6 +59,8 @@ def test_tls_takes_both_files(tmp_path: Path):
         ("[api]\nport = 70000\n", "api.port must be an integer in [0, 65535]"),
         ("[opcua]\nport = 0\n", "opcua.port must be an integer in [1, 65535]"),
         ('[opcua]\nanonymous = "write"\n', "opcua.anonymous must be one of"),
+        ('[opcua]\ncertificate = "/no/such.pem"\n', "opcua.certificate: no file"),
+        ("[opcua]\nrefresh_s = 0\n", "opcua.refresh_s must be in"),
         ('[api]\nhost = "a b"\n', "api.host must be a host name"),
         ('[api]\nenabled = "yes"\n', "api.enabled must be true or false"),
         ("[api]\nmax_body_kb = 0\n", "api.max_body_kb must be in"),
