@@ -14,7 +14,8 @@ chi-square test is a knock, as above.
 
 Each report is kept (``controller_events``, append-only) with who reported it
 and what it led to, in the same transaction as the new estimate and the
-request: a report is applied whole or not at all. A request is a ``planned``
+request (and, through ``audit``, the interfaces' audit entry): a report is
+applied whole or not at all. A request is a ``planned``
 run (:func:`service.store.schedule.forced_requests` serves it in the next
 window that holds it); none is added while one that covers it waits (a
 planned calibration covers a check).
@@ -82,8 +83,18 @@ def event_kinds() -> list[str]:
     return sorted(EVENTS)
 
 
+Audit = Callable[[Session, ReportOutcome], None]
+
+
 def report_event(
-    store: Store, monitor: Monitor, name: str, kind: str, *, at: datetime | None, who: str
+    store: Store,
+    monitor: Monitor,
+    name: str,
+    kind: str,
+    *,
+    at: datetime | None,
+    who: str,
+    audit: Audit | None = None,
 ) -> ReportOutcome:
     """Apply event ``kind`` (at ``at``, now if None) reported by ``who`` to robot ``name``."""
     if kind not in EVENTS:
@@ -97,6 +108,7 @@ def report_event(
         who=who,
         detail={},
         update=lambda filt, _metric, t: filt.event(t, kind),
+        audit=audit,
     )
 
 
@@ -109,6 +121,7 @@ def report_observation(
     std_m: float,
     at: datetime | None,
     who: str,
+    audit: Audit | None = None,
 ) -> ReportOutcome:
     """Apply an observed TCP error ``error_m`` with std ``std_m`` [m] to robot ``name``."""
     for key, value, limit in (("error_m", error_m, MAX_ERROR_M), ("std_m", std_m, MAX_STD_M)):
@@ -125,6 +138,7 @@ def report_observation(
         who=who,
         detail={"error_m": float(error_m), "std_m": float(std_m)},
         update=lambda filt, metric, t: observe_position_error(filt, t, error_m, std_m, metric),
+        audit=audit,
     )
 
 
@@ -138,6 +152,7 @@ def _report(
     who: str,
     detail: dict[str, object],
     update: Callable[[DriftFilter, np.ndarray, datetime], UpdateResult],
+    audit: Audit | None,
 ) -> ReportOutcome:
     now = store.clock()
     when = now if at is None else at
@@ -170,7 +185,7 @@ def _report(
                 run_id=None,
             )
         session.flush()
-        return ReportOutcome(
+        outcome = ReportOutcome(
             event_id=event.id,
             kind=kind.value,
             at=when,
@@ -178,6 +193,9 @@ def _report(
             request=result.request,
             request_run_id=run_id,
         )
+        if audit is not None:
+            audit(session, outcome)
+        return outcome
 
 
 def _request(

@@ -24,8 +24,10 @@ from itertools import pairwise
 from typing import Any
 
 from calibration.errors import InputError
+from service.store.models import NAME_LENGTH
 
 SOURCE = "plan"
+JOB_ID_LENGTH = NAME_LENGTH  # the store's column of job ids
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -205,6 +207,11 @@ def _job(item: object, k: int, source: str) -> Job:
     _keys(item, {"id", "start", "end"}, label, source)
     if not isinstance(name, str) or not name.strip():
         raise InputError(source, f"jobs[{k}].id must be a non-empty string, got {name!r}")
+    if len(name) > JOB_ID_LENGTH or not name.isprintable():
+        raise InputError(
+            source,
+            f"jobs[{k}].id must be printable text of at most {JOB_ID_LENGTH} characters",
+        )
     start = _time(item["start"], f"{label}.start", source)
     end = _time(item["end"], f"{label}.end", source)
     if end <= start:

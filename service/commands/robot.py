@@ -36,7 +36,7 @@ from service.store.engine import make_engine, resolve_database_url, unavailable_
 from service.store.history import EstimateBucket, EstimateRecord
 from service.store.locks import LockInfo, lock_status
 from service.store.models import Contact, Driver, Requester, Run, RunKind, RunState
-from service.store.records import RobotRecord
+from service.store.records import RobotRecord, UnknownRun
 
 Clock = Callable[[], datetime]
 
@@ -231,11 +231,29 @@ def robot_calibrate(
     return store.operations.run_calibration(name, request=request, budget_s=budget_s)
 
 
-def robot_force(store: Store, name: str, *, reason: str, who: str) -> RunRecord:
+class CalibrationWaiting(InputError):
+    """A forced calibration is refused: one is planned already (its run is named)."""
+
+    def __init__(self, name: str, run_id: int) -> None:
+        self.robot, self.run_id = name, run_id
+        super().__init__(
+            f"robot {name!r}", f"a forced calibration is already planned: run {run_id}"
+        )
+
+
+def robot_force(
+    store: Store,
+    name: str,
+    *,
+    reason: str,
+    who: str,
+    audit: Callable[[Session, RunRecord], None] | None = None,
+) -> RunRecord:
     """Request a calibration that the scheduler serves in the next idle window that fits.
 
     Stored as a ``planned`` calibration run; a second request while one is
-    planned is refused naming it.
+    planned is refused naming it (:class:`CalibrationWaiting`). ``audit`` (the
+    interfaces' audit log) is called in the same transaction with the run.
     """
     if not reason.strip():
         raise InputError("--reason", "say why the calibration is forced")
@@ -249,9 +267,7 @@ def robot_force(store: Store, name: str, *, reason: str, who: str) -> RunRecord:
             )
         )
         if waiting is not None:
-            raise InputError(
-                f"robot {name!r}", f"a forced calibration is already planned: run {waiting}"
-            )
+            raise CalibrationWaiting(name, waiting)
         now = store.clock()
         run = Run(
             robot_id=row.id,
@@ -264,7 +280,10 @@ def robot_force(store: Store, name: str, *, reason: str, who: str) -> RunRecord:
         )
         session.add(run)
         session.flush()
-        return _runs(session, row.id, name, only=run.id)[0]
+        record = _runs(session, row.id, name, only=run.id)[0]
+        if audit is not None:
+            audit(session, record)
+        return record
 
 
 def robot_knock(store: Store, name: str, delta: np.ndarray) -> ArmState:
@@ -411,7 +430,16 @@ def robot_runs(store: Store, name: str, *, limit: int | None = None) -> list[Run
         return _runs(session, row.id, name, limit=limit)
 
 
+def robot_run(session: Session, name: str, run_id: int) -> RunRecord:
+    """Return robot ``name``'s run ``run_id`` (in the caller's session); UnknownRun if none."""
+    found = _runs(session, registry.robot_row(session, name).id, name, only=run_id)
+    if not found:
+        raise UnknownRun(name, run_id)
+    return found[0]
+
+
 __all__ = [
+    "CalibrationWaiting",
     "HistoryListing",
     "RobotDetail",
     "RunRecord",
@@ -425,6 +453,7 @@ __all__ = [
     "robot_history",
     "robot_knock",
     "robot_list",
+    "robot_run",
     "robot_runs",
     "robot_show",
 ]

@@ -2,15 +2,19 @@
 
 Typed functions over an open :class:`service.commands.robot.Store`, as in
 :mod:`service.commands.robot`. Moves are the operator's (``who``) with a reason;
-the registry refuses what the states forbid, naming the version.
+the registry refuses what the states forbid, naming the version. ``audit``
+(the interfaces' audit log) is called in the move's transaction with the
+version made active, so the move and its record commit together or not at all.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy.orm import Session
 
 from calibration.atomic import write_all
 from calibration.errors import InputError
@@ -18,7 +22,9 @@ from calibration.export import calibrated_urdf, offsets_json
 from service.commands.robot import Store
 from service.drivers.connect import load_stored_setup
 from service.store import registry
-from service.store.records import EventRecord, RegistryError, VersionRecord
+from service.store.records import EventRecord, UnknownVersion, VersionRecord
+
+Audit = Callable[[Session, VersionRecord], None]
 
 
 def version_json(version: VersionRecord) -> dict[str, object]:
@@ -83,17 +89,44 @@ def robot_versions(store: Store, name: str) -> VersionsListing:
 
 
 def robot_activate(
-    store: Store, name: str, version: int, *, reason: str, who: str
+    store: Store, name: str, version: int, *, reason: str, who: str, audit: Audit | None = None
 ) -> VersionRecord:
     """Make ``version`` the active one (a parked candidate, or an older version)."""
     with store.sessions.begin() as session:
-        return registry.activate(session, name, version, who=who, reason=reason, clock=store.clock)
+        record = registry.activate(
+            session, name, version, who=who, reason=reason, clock=store.clock
+        )
+        if audit is not None:
+            audit(session, record)
+        return record
 
 
-def robot_rollback(store: Store, name: str, *, reason: str, who: str) -> VersionRecord:
+def robot_rollback(
+    store: Store, name: str, *, reason: str, who: str, audit: Audit | None = None
+) -> VersionRecord:
     """Make the previously active version active again."""
     with store.sessions.begin() as session:
-        return registry.rollback(session, name, who=who, reason=reason, clock=store.clock)
+        record = registry.rollback(session, name, who=who, reason=reason, clock=store.clock)
+        if audit is not None:
+            audit(session, record)
+        return record
+
+
+def robot_urdf(store: Store, name: str, version: int | None = None) -> tuple[VersionRecord, str]:
+    """Return a version (default: the active one) and the calibrated URDF text of it."""
+    with store.sessions() as session:
+        setup = load_stored_setup(registry.robot_row(session, name))
+        chosen = _version(session, name, version)
+    return chosen, calibrated_urdf(setup.robot, chosen.offsets)
+
+
+def _version(session: Session, name: str, version: int | None) -> VersionRecord:
+    """Return robot ``name``'s ``version`` (None: the active one); UnknownVersion if none."""
+    listed = registry.versions(session, name)
+    found = [v for v in listed if (v.active if version is None else v.version == version)]
+    if not found:
+        raise UnknownVersion(name, version)
+    return found[0]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -127,14 +160,8 @@ def robot_export(
     if urdf is not None and json_path is not None and urdf.resolve() == json_path.resolve():
         raise InputError("--urdf/--json", f"both name {urdf}: the second would replace the first")
     with store.sessions() as session:
-        row = registry.robot_row(session, name)
-        setup = load_stored_setup(row)
-        listed = {v.version: v for v in registry.versions(session, name)}
-    chosen = (
-        next(v for v in listed.values() if v.active) if version is None else listed.get(version)
-    )
-    if chosen is None:
-        raise RegistryError(f"robot {name!r}", f"has no version {version}")
+        setup = load_stored_setup(registry.robot_row(session, name))
+        chosen = _version(session, name, version)
     std = chosen.std if chosen.std is not None else np.full(6, np.nan)
     identifiable = np.isfinite(std)
     files: dict[Path, str] = {}

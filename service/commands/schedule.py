@@ -13,6 +13,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
 from service.commands.robot import Store
@@ -81,7 +84,27 @@ def robot_plan(
         text = path.read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise InputError(path, f"cannot read: {exc.strerror}") from exc
-    plan = parse_plan(text, robot=name, source=str(path))
+    return robot_plan_document(
+        store, name, text, source=str(path), decide_again=decide_again, config=config
+    )
+
+
+def robot_plan_document(
+    store: Store,
+    name: str,
+    document: str | dict[str, Any],
+    *,
+    source: str,
+    decide_again: Callable[[list[Window]], Decision] | None = None,
+    config: SchedulerConfig | None = None,
+    audit: Callable[[Session, PlanStored], None] | None = None,
+) -> PlanStored:
+    """Store the plan ``document`` (JSON text or parsed; errors name ``source``) for ``name``.
+
+    As :func:`robot_plan`; ``audit`` (the interfaces' audit log) is called in
+    the same transaction with what was stored.
+    """
+    plan = parse_plan(document, robot=name, source=source)
     stop_s = (config or SchedulerConfig()).stop_s
     with store.sessions.begin() as session:
         plan_id = schedule.store_plan(session, plan, clock=store.clock)
@@ -91,7 +114,10 @@ def robot_plan(
                 session, name, decide_again, stop_s=stop_s, clock=store.clock
             )
         found = schedule.windows(session, name, since=plan.horizon_start)
-    return PlanStored(plan_id=plan_id, plan=plan, windows=found, booking=booking)
+        stored = PlanStored(plan_id=plan_id, plan=plan, windows=found, booking=booking)
+        if audit is not None:
+            audit(session, stored)
+    return stored
 
 
 def robot_jobs(

@@ -41,6 +41,30 @@ class DuplicateRobot(RegistryError):
         super().__init__(f"robot {name!r}", "a robot of this name is already in the store")
 
 
+class UnknownVersion(RegistryError):
+    """The robot has no offset version of that number."""
+
+    def __init__(self, robot: str, version: int | None) -> None:
+        self.robot, self.version = robot, version
+        super().__init__(f"robot {robot!r}", f"no version {version}")
+
+
+class UnknownRun(RegistryError):
+    """The robot has no run of that id."""
+
+    def __init__(self, robot: str, run_id: int) -> None:
+        self.robot, self.run_id = robot, run_id
+        super().__init__(f"robot {robot!r}", f"no run {run_id}")
+
+
+class VersionMoveRefused(RegistryError):
+    """The active pointer cannot move as asked: the version's state forbids it, or no earlier one.
+
+    A conflict with the registry's state, not a malformed request (the HTTP
+    API answers 409); the CLI's bad input like every RegistryError.
+    """
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class VersionRecord:
     """One offset version of a robot, as stored.

@@ -59,6 +59,8 @@ from service.store.records import (
     RegistryError,
     RobotRecord,
     UnknownRobot,
+    UnknownVersion,
+    VersionMoveRefused,
     VersionRecord,
     version_record,
 )
@@ -237,7 +239,7 @@ def activate(
     who, reason = _who_and_reason(who, reason, robot)
     target = _version_row(session, row, version)
     if target.state == VersionState.ACTIVE:
-        raise RegistryError(f"robot {robot!r}", f"version {version} is already the active one")
+        raise VersionMoveRefused(f"robot {robot!r}", f"version {version} is already the active one")
     _check_move(robot, target, kind)
     current = _active_row(session, row)
     current.state = VersionState.SUPERSEDED.value
@@ -270,7 +272,7 @@ def rollback(session: Session, robot: str, *, who: str, reason: str, clock: Cloc
         else:
             stack.append(number)
     if len(stack) < 2:
-        raise RegistryError(
+        raise VersionMoveRefused(
             f"robot {robot!r}", "no earlier active version to roll back to (only one was active)"
         )
     return activate(
@@ -364,7 +366,7 @@ def _check_move(robot: str, target: OffsetVersion, kind: EventKind) -> VersionSt
     state = VersionState(target.state)
     new = _MOVES.get((state, kind))
     if new is None:
-        raise RegistryError(
+        raise VersionMoveRefused(
             f"robot {robot!r}",
             f"version {target.version} is {state.value}: {kind.value} is not allowed from there",
         )
@@ -398,7 +400,7 @@ def _version_row(session: Session, robot: Robot, version: int) -> OffsetVersion:
         )
     )
     if row is None:
-        raise RegistryError(f"robot {robot.name!r}", f"no version {version}")
+        raise UnknownVersion(robot.name, version)
     return row
 
 
