@@ -1,0 +1,115 @@
+"""Who calls: the bearer token, its role, and the audit entry each write leaves.
+
+Every route but ``/health`` needs ``Authorization: Bearer <token>`` (a token
+of ``zerocal token add``; the store keeps only its sha256, and a revoked one
+stops working at once: nothing is cached). No token, a malformed header, an
+unknown or revoked token: 401 with ``WWW-Authenticate: Bearer``. A role that
+may not do what is asked: 403. The roles (:data:`service.store.tokens.GRANTS`):
+``read`` every GET; ``controller`` also the plan, events and observations;
+``operator`` also forced calibrations, activations and rollbacks (an
+operator is not a controller).
+
+Each write names the token as its ``who`` and appends an audit entry
+(:func:`service.store.tokens.record_write`) in the write's own transaction,
+through the commands' ``audit`` hook.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Annotated, Any, TypeVar
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from sqlalchemy.orm import Session
+from starlette.exceptions import HTTPException
+
+from service.commands.robot import Store
+from service.config import ServiceConfig
+from service.monitoring import Monitor
+from service.store import tokens
+from service.store.models import TokenRole
+from service.store.tokens import TokenRecord
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ApiContext:
+    """What the routes work on: the open store (its clock is the API's), config, monitor."""
+
+    store: Store
+    config: ServiceConfig
+    monitor: Monitor
+
+
+def context(request: Request) -> ApiContext:
+    """Return the application's context (set by :func:`service.api.app.create_app`)."""
+    found: ApiContext = request.app.state.zerocal
+    return found
+
+
+Context = Annotated[ApiContext, Depends(context)]
+
+bearer = HTTPBearer(
+    auto_error=False,
+    scheme_name="bearer",
+    description="A token of `zerocal token add NAME --role read|controller|operator`.",
+)
+CHALLENGE = {"WWW-Authenticate": "Bearer"}
+
+
+def authenticated(
+    ctx: Context,
+    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
+) -> TokenRecord:
+    """Return the caller's live token; 401 when there is none."""
+    if credentials is None:
+        raise HTTPException(
+            401, "no token: send Authorization: Bearer <token> (zerocal token add)", CHALLENGE
+        )
+    with ctx.store.sessions() as session:
+        record = tokens.authenticate(session, credentials.credentials)
+    if record is None:
+        raise HTTPException(401, "unknown or revoked token", CHALLENGE)
+    return record
+
+
+def _needs(role: TokenRole) -> Callable[[TokenRecord], TokenRecord]:
+    def check(caller: Annotated[TokenRecord, Depends(authenticated)]) -> TokenRecord:
+        if not caller.allows(role):
+            raise HTTPException(
+                403,
+                f"token {caller.name!r} has role {caller.role.value}; "
+                f"this needs the {role.value} role",
+            )
+        return caller
+
+    check.__name__ = f"needs_{role.value}"
+    return check
+
+
+Reader = Annotated[TokenRecord, Depends(_needs(TokenRole.READ))]
+Controller = Annotated[TokenRecord, Depends(_needs(TokenRole.CONTROLLER))]
+Operator = Annotated[TokenRecord, Depends(_needs(TokenRole.OPERATOR))]
+
+
+def audit(
+    ctx: ApiContext,
+    caller: TokenRecord,
+    action: str,
+    robot: str,
+    detail: Callable[[T], Mapping[str, Any]],
+) -> Callable[[Session, T], None]:
+    """Return the commands' ``audit`` hook: an entry of ``caller``'s ``action`` on ``robot``.
+
+    ``detail(result)`` gives what to keep of the write (ids, the request's fields).
+    """
+
+    def record(session: Session, result: T) -> None:
+        tokens.record_write(
+            session, caller, action, robot=robot, detail=detail(result), clock=ctx.store.clock
+        )
+
+    return record
