@@ -19,7 +19,7 @@ zerocal_probability_over_threshold        gauge    robot
 zerocal_predicted_crossing_seconds        gauge    robot (+Inf: not within the horizon)
 zerocal_robot_state                       gauge    robot, state (1 for the current one)
 zerocal_active_version                    gauge    robot
-zerocal_runs_total                        counter  robot, kind, outcome (the ended states)
+zerocal_runs_total                        counter  robot, kind, outcome (the runs made, ended)
 zerocal_run_failures_total                counter  robot, kind (runs that ended ``failed``)
 zerocal_alerts                            gauge    robot, kind (standing alerts)
 ========================================  =======  =====================================

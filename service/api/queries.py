@@ -35,10 +35,15 @@ def run_contacts(session: Session, run_id: int) -> list[dict[str, object]]:
 
 
 def run_counts(session: Session) -> dict[tuple[str, str, str], int]:
-    """Return how many runs each robot has, by (robot, kind, state)."""
+    """Return how many runs each robot has made, by (robot, kind, state).
+
+    Only runs that started: a request (a ``planned`` run, ``succeeded`` once
+    another run served it) is not a run of the cell.
+    """
     query = (
         select(Robot.name, Run.kind, Run.state, func.count(Run.id))
         .join(Robot, Robot.id == Run.robot_id)
+        .where(Run.started_at.is_not(None))
         .group_by(Robot.name, Run.kind, Run.state)
     )
     return {(name, kind, state): int(n) for name, kind, state, n in session.execute(query)}
