@@ -1,0 +1,171 @@
+"""The GETs over real HTTP: status, paginated history (every row once), versions, URDF, metrics."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from datetime import timedelta
+
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from monitors.drift import FORMAT
+from service.commands.robot import robot_history
+from service.store import history, registry
+from tests.service.api.conftest import T0, Live
+
+N_ESTIMATES = 1_500
+
+
+def _iso(minutes: float) -> str:
+    return (T0 + timedelta(minutes=minutes)).isoformat().replace("+00:00", "Z")
+
+
+@pytest.fixture(scope="module")
+def robot(live: Live) -> str:
+    """A robot with a day of one-minute estimates, every tenth minute twice (ties)."""
+    name = live.add_robot("reads")
+    rows = []
+    for k in range(N_ESTIMATES):
+        t = T0 + timedelta(minutes=k)
+        rows.append((t, 1e-4 + 1e-8 * k, 1e-5, {}))
+        if k % 10 == 0:
+            rows.append((t, 2e-4 + 1e-8 * k, 2e-5, {}))
+    with live.store.sessions.begin() as session:
+        history.add_estimates(session, registry.robot_row(session, name).id, rows, FORMAT)
+    return name
+
+
+def _pages(client, path: str, params: dict, key: str) -> tuple[list[dict], int]:
+    rows, cursor, pages = [], None, 0
+    while True:
+        reply = client.get(path, params=params | ({"cursor": cursor} if cursor else {}))
+        assert reply.status_code == 200, reply.text
+        page = reply.json()
+        assert page[key], "a page is never empty while a cursor says there is more"
+        rows += page[key]
+        pages += 1
+        cursor = page["next_cursor"]
+        if cursor is None:
+            return rows, pages
+
+
+def test_the_history_pages_give_every_estimate_once_ties_included(live: Live, robot: str):
+    reader = live.client("read")
+    since, until = T0 + timedelta(minutes=95), T0 + timedelta(minutes=1_230)
+    params = {"since": _iso(95), "until": _iso(1_230), "limit": 170}  # pages end inside ties
+    rows, pages = _pages(reader, f"/robots/{robot}/history", params, "estimates")
+    expected = robot_history(live.store, robot, since=since, until=until).rows()
+    assert [(r["t"], r["tcp_error_m"]) for r in rows] == [
+        (e["t"].replace("+00:00", "Z"), e["tcp_error_m"]) for e in expected
+    ]
+    assert pages == -(-len(expected) // 170)
+
+
+def test_the_downsampled_history_pages_give_every_bucket_once(live: Live, robot: str):
+    reader = live.client("read")
+    rows, pages = _pages(
+        reader,
+        f"/robots/{robot}/history",
+        {"every": "1h", "limit": 7, "since": _iso(30)},
+        "buckets",
+    )
+    expected = robot_history(
+        live.store, robot, since=T0 + timedelta(minutes=30), every=timedelta(hours=1)
+    ).rows()
+    assert [(r["start"], r["n"], r["tcp_error_max_m"]) for r in rows] == [
+        (b["start"].replace("+00:00", "Z"), b["n"], b["tcp_error_max_m"]) for b in expected
+    ]
+    assert rows[0]["n"] == 30 + 3  # 06:30-07:00 and its ties at :30, :40, :50
+    assert pages == -(-len(expected) // 7)
+
+
+@pytest.mark.parametrize(
+    ("params", "words"),
+    [
+        ({"since": "2026-12-15T06:00:00"}, "query.since"),
+        ({"since": _iso(60), "until": _iso(60)}, "not after since"),
+        ({"every": "1 fortnight"}, "30s, 15min, 1h, 1d"),
+        ({"every": "0s"}, "more than 0 s"),
+        ({"limit": 0}, "query.limit"),
+        ({"cursor": "bm90IG91cnM"}, "not a cursor this API gave"),
+    ],
+)
+def test_a_bad_history_query_is_refused_naming_it(live: Live, robot: str, params, words):
+    reply = live.client("read").get(f"/robots/{robot}/history", params=params)
+    assert reply.status_code == 422, reply.text
+    assert words in reply.json()["detail"]
+
+
+def test_a_cursor_belongs_to_its_query(live: Live, robot: str):
+    reader = live.client("read")
+    page = reader.get(f"/robots/{robot}/history", params={"limit": 10}).json()
+    other = reader.get(
+        f"/robots/{robot}/history",
+        params={"limit": 10, "cursor": page["next_cursor"], "every": "1h"},
+    )
+    assert other.status_code == 422 and "another query" in other.json()["detail"]
+
+
+def test_a_robot_shows_its_settings_state_and_estimate(live: Live, robot: str):
+    reader = live.client("read")
+    live.clock.now = T0 + timedelta(minutes=N_ESTIMATES)
+    detail = reader.get(f"/robots/{robot}").json()
+    assert detail["state"] == "idle" and detail["driver"] == "sim"
+    assert detail["config"]["calibration"]["contacts"] == 24
+    assert detail["policy"]["threshold_m"] == live.config.policy(robot).threshold_m
+    assert detail["active_version"]["version"] == 0
+    assert reader.get("/robots/nobody").status_code == 404
+    bad = reader.get("/robots/no%20such")
+    assert bad.status_code == 422 and "path.name" in bad.json()["detail"]
+    names = [r["name"] for r in reader.get("/robots").json()["robots"]]
+    assert robot in names
+
+
+def test_the_active_version_and_its_urdf(live: Live, robot: str):
+    reader = live.client("read")
+    active = reader.get(f"/robots/{robot}/versions/active").json()
+    assert active["offsets"] == [0.0] * 6 and len(active["hash"]) == 64
+    urdf = reader.get(f"/robots/{robot}/versions/0/urdf")
+    assert urdf.status_code == 200
+    assert urdf.headers["content-type"].startswith("application/xml")
+    assert urdf.headers["x-zerocal-version-hash"] == active["hash"]
+    joints = ET.fromstring(urdf.text).findall("joint")
+    assert len([j for j in joints if j.get("type") == "revolute"]) == 6
+    missing = reader.get(f"/robots/{robot}/versions/3/urdf")
+    assert missing.status_code == 404 and "no version 3" in missing.json()["detail"]
+
+
+def test_jobs_and_suspect_jobs(live: Live, robot: str):
+    controller, reader = live.client("controller"), live.client("read")
+    plan = {
+        "robot": robot,
+        "horizon": {"start": _iso(0), "end": _iso(600)},
+        "jobs": [{"id": "J9", "start": _iso(0), "end": _iso(60)}],
+    }
+    assert controller.put(f"/robots/{robot}/plan", json=plan).status_code == 200
+    jobs = reader.get(f"/robots/{robot}/jobs").json()
+    assert [j["job"] for j in jobs["jobs"]] == ["J9"] and jobs["threshold_m"] is None
+    suspect = reader.get(f"/robots/{robot}/jobs", params={"suspect": "true"}).json()
+    assert suspect["jobs"] == [] and suspect["threshold_m"] == live.config.policy(robot).threshold_m
+
+
+def test_the_metrics_follow_the_store(live: Live):
+    reader = live.client("read")
+    never, robot = live.add_robot("metrics"), live.add_robot("measured")
+    event = {"kind": "power_cycle"}  # a filter state now: an estimate to export
+    assert live.client("controller").post(f"/robots/{robot}/events", json=event).status_code == 201
+    families = {f.name: f for f in text_string_to_metric_families(reader.get("/metrics").text)}
+    errors = {s.labels["robot"]: s.value for s in families["zerocal_tcp_error_meters"].samples}
+    assert robot in errors and never not in errors  # never measured: no estimate
+    accuracy = reader.get(f"/robots/{robot}/accuracy").json()["estimate"]
+    assert errors[robot] == accuracy["tcp_error_m"]
+    alerts = [s for s in families["zerocal_alerts"].samples if s.labels["robot"] == never]
+    assert {s.labels["kind"] for s in alerts} == {
+        "no_window",
+        "knock",
+        "overrun",
+        "calibration_rejected",
+    }
+    assert all(s.value == 0 for s in alerts)
+    runs = [s for s in families["zerocal_runs"].samples if s.labels["robot"] == never]
+    assert len(runs) == 8 and all(s.value == 0 for s in runs)  # 2 kinds x 4 outcomes
