@@ -161,6 +161,11 @@ def _report(
     if when > now + CLOCK_SKEW:
         raise InputError("at", f"{when.isoformat()} is in the future (now {now.isoformat()})")
     with store.sessions.begin() as session:
+        added = registry.robot_row(session, name).created_at
+        if when < added:  # the filter would start from then: a wrong date, most likely
+            raise InputError(
+                "at", f"{when.isoformat()} is before robot {name!r} was added ({added.isoformat()})"
+            )
         estimate = monitor.apply(session, name, when, update)
         result = estimate.update
         robot_id = registry.robot_row(session, name).id

@@ -28,6 +28,10 @@ from service.store.models import NAME_LENGTH
 
 SOURCE = "plan"
 JOB_ID_LENGTH = NAME_LENGTH  # the store's column of job ids
+# A plan's times lie in these years: far from the ends of datetime, so that the
+# windows, durations and deadlines computed from them never overflow.
+EARLIEST = datetime(1970, 1, 1, tzinfo=UTC)
+LATEST = datetime(9000, 1, 1, tzinfo=UTC)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -195,6 +199,10 @@ def _time(value: object, field: str, source: str) -> datetime:
         raise InputError(source, f"{field} is not an ISO 8601 time: {value!r}") from None
     if moment.tzinfo is None or moment.utcoffset() is None:
         raise InputError(source, f"{field} {value!r} has no zone (write Z or +hh:mm)")
+    if not EARLIEST <= moment < LATEST:  # compared aware: no conversion that could overflow
+        raise InputError(
+            source, f"{field} {value!r} is not between {EARLIEST.year} and {LATEST.year}"
+        )
     return moment.astimezone(UTC)
 
 

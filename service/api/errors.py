@@ -63,7 +63,12 @@ def status_of(error: ZerocalError) -> int:
 
 def problem(status: int, detail: str, headers: dict[str, str] | None = None) -> JSONResponse:
     """Return the reply of a refused request: ``{"detail": ...}``."""
-    return JSONResponse({"detail": detail}, status_code=status, headers=headers)
+    return JSONResponse({"detail": printable(detail)}, status_code=status, headers=headers)
+
+
+def printable(text: str) -> str:
+    """Return ``text`` as UTF-8 can carry it: a lone surrogate a request sent is escaped."""
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
 
 
 async def _zerocal_error(_request: Request, exc: Exception) -> JSONResponse:
@@ -88,8 +93,8 @@ async def _invalid(_request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
     issues = [
         {
-            "loc": [p if isinstance(p, int) else str(p) for p in e["loc"]],
-            "msg": e["msg"],
+            "loc": [p if isinstance(p, int) else printable(str(p)) for p in e["loc"]],
+            "msg": printable(e["msg"]),
             "type": e["type"],
         }
         for e in exc.errors()

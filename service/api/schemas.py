@@ -28,7 +28,8 @@ def _utc(moment: datetime) -> datetime:
         raise ValueError(f"{moment.isoformat()} is outside the years UTC can hold") from None
 
 
-def _no_nul(text: str) -> str:
+def _storable(text: str) -> str:
+    """Refuse NUL, which PostgreSQL's text cannot hold (pydantic refuses lone surrogates)."""
     if "\x00" in text:
         raise ValueError("text must not contain NUL (U+0000)")
     return text
@@ -38,7 +39,7 @@ UtcTime = Annotated[AwareDatetime, AfterValidator(_utc)]
 Reason = Annotated[
     str,
     Field(min_length=1, max_length=2000, description="why, in words (kept in the audit)"),
-    AfterValidator(_no_nul),
+    AfterValidator(_storable),
 ]
 Metres = Annotated[float, Field(allow_inf_nan=False)]
 

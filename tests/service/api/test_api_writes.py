@@ -259,3 +259,41 @@ def test_a_write_whose_audit_entry_fails_is_not_stored(live: Live):
         )
     reader = live.client("read")
     assert reader.get(f"/robots/{name}/jobs").json()["jobs"] == []
+
+
+@pytest.mark.parametrize(
+    ("path", "raw", "words"),
+    [
+        ("calibrations", rb'{"reason": "tool \u0000 changed"}', "NUL"),
+        ("calibrations", rb'{"reason": "tool \ud800 changed"}', "unicode string"),
+        ("calibrations", rb'{"reason": "x", "\ud800": 1}', "unicode string"),
+        (
+            "plan",
+            rb'{"robot": "R", "horizon": {"start": "2026-12-15T06:00:00Z", '
+            rb'"end": "2026-12-15T07:00:00Z"}, "jobs": [{"id": "J\ud800", '
+            rb'"start": "2026-12-15T06:00:00Z", "end": "2026-12-15T06:10:00Z"}]}',
+            "printable",
+        ),
+        ("events", rb'{"kind": "collision", "at": "2026-12-14T06:00:00Z"}', "before robot"),
+        (
+            "plan",
+            rb'{"robot": "R", "horizon": {"start": "9999-12-31T23:59:59-01:00", '
+            rb'"end": "9999-12-31T23:59:59Z"}, "jobs": []}',
+            "between 1970 and 9000",
+        ),
+    ],
+)
+def test_what_a_column_cannot_hold_is_refused(live: Live, clients, path, raw, words):
+    reader, controller, operator = clients
+    name = live.add_robot("hostile")
+    client = operator if path == "calibrations" else controller
+    send = client.put if path == "plan" else client.post
+    reply = send(
+        f"/robots/{name}/{path}",
+        content=raw.replace(b'"R"', f'"{name}"'.encode()),
+        headers={"content-type": "application/json"},
+    )
+    assert reply.status_code == 422, reply.text
+    assert words in reply.json()["detail"]
+    assert reader.get(f"/robots/{name}/audit").json()["entries"] == []
+    assert reader.get(f"/robots/{name}/runs").json()["runs"] == []
