@@ -66,7 +66,7 @@ def create_app(
         redoc_url=None,
         swagger_ui_oauth2_redirect_url=None,
     )
-    ctx = ApiContext(store=store, config=config, monitor=monitor)
+    ctx = ApiContext.over(store, config, monitor)
     app.state.zerocal = ctx
     install_handlers(app)
     app.add_middleware(BodyLimit, max_bytes=max_body_bytes)

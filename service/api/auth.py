@@ -28,7 +28,9 @@ from starlette.exceptions import HTTPException
 from service.commands.robot import Store
 from service.config import ServiceConfig
 from service.monitoring import Monitor
+from service.operations import Operations
 from service.store import tokens
+from service.store.engine import SQLITE_BEGIN
 from service.store.models import TokenRole
 from service.store.tokens import TokenRecord
 
@@ -37,11 +39,25 @@ T = TypeVar("T")
 
 @dataclass(frozen=True, kw_only=True)
 class ApiContext:
-    """What the routes work on: the open store (its clock is the API's), config, monitor."""
+    """What the routes work on: the open store (its clock is the API's), config, monitor.
+
+    ``reads`` is the same store for the routes that only read: on SQLite its
+    transactions begin deferred, so reads share the database instead of each
+    taking its write lock (the store's default, right for writers) and
+    queueing behind one another and behind every write.
+    """
 
     store: Store
+    reads: Store
     config: ServiceConfig
     monitor: Monitor
+
+    @classmethod
+    def over(cls, store: Store, config: ServiceConfig, monitor: Monitor) -> ApiContext:
+        """Return the context of ``store``, its read view made here."""
+        engine = store.engine.execution_options(**{SQLITE_BEGIN: "BEGIN"})
+        reads = Store(engine, store.clock, Operations(engine, clock=store.clock))
+        return cls(store=store, reads=reads, config=config, monitor=monitor)
 
 
 def context(request: Request) -> ApiContext:
@@ -69,7 +85,7 @@ def authenticated(
         raise HTTPException(
             401, "no token: send Authorization: Bearer <token> (zerocal token add)", CHALLENGE
         )
-    with ctx.store.sessions() as session:
+    with ctx.reads.sessions() as session:
         record = tokens.authenticate(session, credentials.credentials)
     if record is None:
         raise HTTPException(401, "unknown or revoked token", CHALLENGE)

@@ -58,8 +58,8 @@ class StoreCollector(Collector):
     def collect(self) -> Iterator[Metric]:
         """Return the metric families of the store now."""
         ctx = self.ctx
-        now = ctx.store.clock()
-        with ctx.store.sessions() as session:
+        now = ctx.reads.clock()
+        with ctx.reads.sessions() as session:
             names = [r.name for r in registry.robots(session)]
             statuses = [
                 robot_status(session, ctx.monitor, n, ctx.config.policy(n), now) for n in names

@@ -77,7 +77,7 @@ router = APIRouter(responses=READ_ERRORS)
 def health(ctx: Context) -> Any:
     """Return ``ok`` when the process answers and the database does."""
     try:
-        with ctx.store.engine.connect() as connection:
+        with ctx.reads.engine.connect() as connection:
             connection.execute(text("SELECT 1"))
     except SQLAlchemyError as exc:
         first = str(getattr(exc, "orig", exc)).strip().splitlines()
@@ -89,7 +89,7 @@ def health(ctx: Context) -> Any:
 @router.get("/robots", response_model=RobotList, summary="every robot and its active version")
 def robots(ctx: Context, _caller: Reader) -> Any:
     """Return every robot in the store with its active version."""
-    return {"robots": [robot_json(r) for r in commands.robot_list(ctx.store)]}
+    return {"robots": [robot_json(r) for r in commands.robot_list(ctx.reads)]}
 
 
 @router.get(
@@ -100,8 +100,8 @@ def robots(ctx: Context, _caller: Reader) -> Any:
 def robot(ctx: Context, _caller: Reader, name: RobotName) -> Any:
     """Return the robot's settings, active version, estimate now, state, alerts and booking."""
     policy = ctx.config.policy(name)
-    with ctx.store.sessions() as session:
-        status = robot_status(session, ctx.monitor, name, policy, ctx.store.clock())
+    with ctx.reads.sessions() as session:
+        status = robot_status(session, ctx.monitor, name, policy, ctx.reads.clock())
         record = registry.robot(session, name)
     config = RobotConfig.from_thresholds(record.thresholds, f"robot {name!r} config")
     return {
@@ -125,8 +125,8 @@ def robot(ctx: Context, _caller: Reader, name: RobotName) -> Any:
 )
 def accuracy(ctx: Context, _caller: Reader, name: RobotName) -> Any:
     """Return the estimated TCP error now ([m] and [mm]); null before the first run."""
-    with ctx.store.sessions() as session:
-        found = accuracy_now(session, ctx.monitor, name, ctx.config.policy(name), ctx.store.clock())
+    with ctx.reads.sessions() as session:
+        found = accuracy_now(session, ctx.monitor, name, ctx.config.policy(name), ctx.reads.clock())
     if found is None:
         return {"robot": name, "estimate": None}
     doc = found.to_json()
@@ -159,7 +159,7 @@ def estimate_history(
 ) -> Any:
     """Return one page of the robot's estimates (or buckets) and the cursor to the next."""
     query = pages.query_of(since, until, every, limit)
-    with ctx.store.sessions() as session:
+    with ctx.reads.sessions() as session:
         robot_id = registry.robot_row(session, name).id
         found = pages.page(session, robot_id, query, cursor)
     return {
@@ -195,7 +195,7 @@ def runs(
     limit: Annotated[int, Query(ge=1, le=1000, description="the newest this many")] = 100,
 ) -> Any:
     """Return the robot's newest runs."""
-    found = commands.robot_runs(ctx.store, name, limit=limit)
+    found = commands.robot_runs(ctx.reads, name, limit=limit)
     return {"robot": name, "runs": [r.to_json() for r in found]}
 
 
@@ -204,7 +204,7 @@ def runs(
 )
 def run(ctx: Context, _caller: Reader, name: RobotName, run_id: RunId) -> Any:
     """Return the run and every contact it stored."""
-    with ctx.store.sessions() as session:
+    with ctx.reads.sessions() as session:
         record = commands.robot_run(session, name, run_id)
         contacts = queries.run_contacts(session, run_id)
     return {"run": record.to_json(), "contacts": contacts}
@@ -217,7 +217,7 @@ def run(ctx: Context, _caller: Reader, name: RobotName, run_id: RunId) -> Any:
 )
 def version_list(ctx: Context, _caller: Reader, name: RobotName) -> Any:
     """Return the robot's versions, oldest first, each with its events."""
-    return versions.versions_json(versions.robot_versions(ctx.store, name))
+    return versions.versions_json(versions.robot_versions(ctx.reads, name))
 
 
 @router.get(
@@ -227,7 +227,7 @@ def version_list(ctx: Context, _caller: Reader, name: RobotName) -> Any:
 )
 def active_version(ctx: Context, _caller: Reader, name: RobotName) -> Any:
     """Return the active version: offsets [rad] (q_model = q_read + offsets) and hash."""
-    with ctx.store.sessions() as session:
+    with ctx.reads.sessions() as session:
         return versions.version_json(registry.active_version(session, name))
 
 
@@ -246,7 +246,7 @@ def version_urdf(
     ctx: Context, _caller: Reader, name: RobotName, version: VersionNumber
 ) -> Response:
     """Return the calibrated URDF of the version (application/xml)."""
-    chosen, urdf = versions.robot_urdf(ctx.store, name, version)
+    chosen, urdf = versions.robot_urdf(ctx.reads, name, version)
     disposition = f'inline; filename="{name}-v{chosen.version}.urdf"'
     return Response(
         urdf,
@@ -276,7 +276,7 @@ def jobs(
         threshold_m = (
             ctx.config.policy(name).threshold_m if threshold_mm is None else threshold_mm * 1e-3
         )
-    found = robot_jobs(ctx.store, name, suspect=suspect, threshold_m=threshold_m)
+    found = robot_jobs(ctx.reads, name, suspect=suspect, threshold_m=threshold_m)
     return {
         "robot": name,
         "suspect": suspect,
@@ -297,7 +297,7 @@ def audit_log(
     limit: Annotated[int, Query(ge=1, le=1000, description="the newest this many")] = 100,
 ) -> Any:
     """Return the robot's audit entries: who (the token's name), role, action, when."""
-    with ctx.store.sessions() as session:
+    with ctx.reads.sessions() as session:
         registry.robot_row(session, name)  # an unknown robot is a 404, not an empty log
         entries = tokens.audit(session, robot=name, limit=limit)
     return {"robot": name, "entries": [e.to_json() for e in entries]}

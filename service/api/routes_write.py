@@ -48,7 +48,7 @@ router = APIRouter(responses=WRITE_ERRORS)
 
 
 def _known(ctx: Context, name: str) -> None:
-    with ctx.store.sessions() as session:
+    with ctx.reads.sessions() as session:
         registry.robot_row(session, name)
 
 
@@ -170,7 +170,7 @@ def post_calibration(ctx: Context, caller: Operator, name: RobotName, body: Reas
             lambda r: {"run": r.id, "reason": r.reason},
         ),
     )
-    expected = expected_window(ctx.store, name, run.id, ctx.config.policy(name))
+    expected = expected_window(ctx.reads, name, run.id, ctx.config.policy(name))
     return {"run": run.to_json(), **expected.to_json()}
 
 

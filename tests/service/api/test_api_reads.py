@@ -5,8 +5,10 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from datetime import timedelta
 
+import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
+from sqlalchemy import text
 
 from monitors.drift import FORMAT
 from service.commands.robot import robot_history
@@ -169,3 +171,17 @@ def test_the_metrics_follow_the_store(live: Live):
     assert all(s.value == 0 for s in alerts)
     runs = [s for s in families["zerocal_runs"].samples if s.labels["robot"] == never]
     assert len(runs) == 8 and all(s.value == 0 for s in runs)  # 2 kinds x 4 outcomes
+
+
+def test_reads_are_served_while_a_writer_holds_its_transaction(live: Live, robot: str):
+    # A writer mid-transaction (SQLite: the database's write lock, BEGIN
+    # IMMEDIATE; PostgreSQL: the robot's row locked). Reads must not queue
+    # behind it: each would wait out the busy timeout (30 s) and fail.
+    reader = live.client("read")
+    reader.timeout = httpx.Timeout(10.0)
+    with live.store.engine.connect() as writer:
+        writer.begin()
+        writer.execute(text("UPDATE robots SET name = name WHERE name = :n"), {"n": robot})
+        for path in ("/health", f"/robots/{robot}", f"/robots/{robot}/history?limit=5", "/metrics"):
+            assert reader.get(path).status_code == 200, path
+        writer.rollback()
