@@ -18,6 +18,8 @@ from service.store import registry
 from service.store.models import AccuracyEstimate, AuditEntry, PlannedJob, Run
 from tests.service.api.conftest import T0, Live
 
+pytestmark = pytest.mark.xdist_group("api-auth")  # one served store a module
+
 
 def _plan(name: str) -> dict:
     start, end = T0, T0 + timedelta(hours=8)

@@ -15,6 +15,8 @@ from service.commands.robot import robot_history
 from service.store import history, registry
 from tests.service.api.conftest import T0, Live
 
+pytestmark = pytest.mark.xdist_group("api-reads")  # one served store a module
+
 N_ESTIMATES = 1_500
 
 
