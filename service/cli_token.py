@@ -25,16 +25,42 @@ def add_token_command(command: Callable[..., argparse.ArgumentParser]) -> None:
             "roll back; and read). The store keeps only a token's sha256: it is shown once."
         ),
     )
-    sub = token.add_subparsers(dest="token_command", required=True, metavar="SUBCOMMAND")
+    sub = token.add_subparsers(
+        dest="token_command",
+        required=True,
+        metavar="SUBCOMMAND",
+        help="add: a new token, printed once; list: the tokens; revoke: stop one at once",
+    )
     db = database_url_option()
-    add = sub.add_parser("add", parents=[db], help="add a token and print it (once)")
+    add = sub.add_parser(
+        "add",
+        parents=[db],
+        help="add a token and print it (once)",
+        description="Add a token of one role and print it: shown once, the store keeps its hash.",
+    )
     add.add_argument("name", help="who uses it: a cell controller's or an operator's name")
-    add.add_argument("--role", required=True, choices=[r.value for r in TokenRole])
+    add.add_argument(
+        "--role",
+        required=True,
+        choices=[r.value for r in TokenRole],
+        help="read: every GET; controller: plan, events, observations; operator: force, "
+        "activate, roll back (both also read)",
+    )
     add.add_argument("--json", action="store_true", help='print {"name", "role", "token"}')
-    listed = sub.add_parser("list", parents=[db], help="list the tokens (never their secrets)")
+    listed = sub.add_parser(
+        "list",
+        parents=[db],
+        help="list the tokens (never their secrets)",
+        description="List the tokens: name, role, created, revoked (never their secrets).",
+    )
     listed.add_argument("--json", action="store_true", help="print a JSON list")
-    revoke = sub.add_parser("revoke", parents=[db], help="revoke a token: it stops at once")
-    revoke.add_argument("name")
+    revoke = sub.add_parser(
+        "revoke",
+        parents=[db],
+        help="revoke a token: it stops at once",
+        description="Revoke a token: the API and OPC UA refuse it from its next request on.",
+    )
+    revoke.add_argument("name", help="the token's name (as listed)")
     revoke.add_argument("--json", action="store_true", help="print the revoked token as JSON")
 
 

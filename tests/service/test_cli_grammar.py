@@ -27,6 +27,7 @@ COMMANDS = (
     "robot",
     "serve",
     "demo",
+    "token",
 )
 
 
