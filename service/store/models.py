@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Any, ClassVar
+from typing import Any
 
 from sqlalchemy import (
     JSON,
@@ -25,25 +25,21 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
-    MetaData,
     String,
     Text,
     UniqueConstraint,
     text,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.orm import Mapped, mapped_column
 
-from service.store.types import UTCDateTime
-
-NAMING_CONVENTION = {
-    "ix": "ix_%(column_0_label)s",
-    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
-    "ck": "ck_%(table_name)s_%(constraint_name)s",
-    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
-    "pk": "pk_%(table_name)s",
-}
-NAME_LENGTH = 200  # robot, plate and requester names
-HASH_LENGTH = 64  # a sha256 in hex
+from service.store.interface_models import (  # noqa: F401 (the store's models are found here)
+    ApiToken,
+    AuditEntry,
+    ControllerEvent,
+    ControllerEventKind,
+    TokenRole,
+)
+from service.store.model_base import HASH_LENGTH, NAME_LENGTH, Base, _one_of
 
 
 class Driver(StrEnum):
@@ -107,25 +103,9 @@ class EventKind(StrEnum):
     REJECT = "reject"
 
 
-def _one_of(column: str, values: type[StrEnum]) -> CheckConstraint:
-    """Return a CHECK that ``column`` holds one of ``values`` (named ``ck_<table>_<column>``)."""
-    allowed = ", ".join(f"'{v.value}'" for v in values)
-    return CheckConstraint(f"{column} IN ({allowed})", name=column)
-
-
 # SQLite makes a row id only of an INTEGER PRIMARY KEY; PostgreSQL needs 64 bits
 # for the estimates (a year of one-minute rows for a fleet is millions).
 _BIG_ID = BigInteger().with_variant(Integer(), "sqlite")
-
-
-class Base(DeclarativeBase):
-    """The declarative base of the store; its metadata carries the naming convention."""
-
-    metadata = MetaData(naming_convention=NAMING_CONVENTION)
-    type_annotation_map: ClassVar[dict[Any, Any]] = {
-        datetime: UTCDateTime(),
-        dict[str, Any]: JSON(),
-    }
 
 
 class Robot(Base):
@@ -440,74 +420,3 @@ class RobotOwner(Base):
     owner: Mapped[str] = mapped_column(String(255))  # "serve pid 4242 on cell-pc [token]"
     taken_at: Mapped[datetime]
     lease_until: Mapped[datetime]
-
-
-class TokenRole(StrEnum):
-    """What an API token (and an OPC UA user) may do."""
-
-    READ = "read"  # every GET
-    CONTROLLER = "controller"  # and the plan, events, observations
-    OPERATOR = "operator"  # and force a calibration, activate, roll back
-
-
-class ApiToken(Base):
-    """An API token: its name and role, and only the sha256 of the secret (shown once)."""
-
-    __tablename__ = "api_tokens"
-    __table_args__ = (_one_of("role", TokenRole),)
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    name: Mapped[str] = mapped_column(String(NAME_LENGTH), unique=True)
-    role: Mapped[str] = mapped_column(String(16))
-    secret_sha256: Mapped[str] = mapped_column(String(HASH_LENGTH), unique=True)
-    created_at: Mapped[datetime]
-    revoked_at: Mapped[datetime | None]
-
-
-class ControllerEventKind(StrEnum):
-    """What a cell controller reports of a robot (:data:`monitors.drift.EVENTS`, observations)."""
-
-    COLLISION = "collision"
-    PROTECTIVE_STOP = "protective_stop"
-    POWER_CYCLE = "power_cycle"
-    JOINT_REPLACED = "joint_replaced"
-    OBSERVATION = "observation"  # an observed TCP error with its std
-
-
-class ControllerEvent(Base):
-    """An event or observation a cell controller reported, who reported it, what it led to.
-
-    ``detail`` holds an observation's ``error_m`` and ``std_m`` and the filter's
-    verdict (``nis``, ``knock_suspected``); ``request_run_id`` the check or
-    calibration it requested, if any.
-    """
-
-    __tablename__ = "controller_events"
-    __table_args__ = (
-        _one_of("kind", ControllerEventKind),
-        Index("ix_controller_events_robot_id_at", "robot_id", "at"),
-    )
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="RESTRICT"))
-    kind: Mapped[str] = mapped_column(String(16))
-    at: Mapped[datetime]  # when it happened (as reported)
-    received_at: Mapped[datetime]
-    reported_by: Mapped[str] = mapped_column(String(NAME_LENGTH))
-    detail: Mapped[dict[str, Any]]
-    request_run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="RESTRICT"))
-
-
-class AuditEntry(Base):
-    """One write through an interface: who (the token's name), what, on which robot, when."""
-
-    __tablename__ = "audit_log"
-    __table_args__ = (Index("ix_audit_log_at", "at"),)
-
-    id: Mapped[int] = mapped_column(primary_key=True)
-    at: Mapped[datetime]
-    who: Mapped[str] = mapped_column(String(NAME_LENGTH))
-    role: Mapped[str] = mapped_column(String(16))
-    action: Mapped[str] = mapped_column(String(64))  # e.g. "PUT /robots/{name}/plan"
-    robot: Mapped[str | None] = mapped_column(String(NAME_LENGTH))
-    detail: Mapped[dict[str, Any]]
