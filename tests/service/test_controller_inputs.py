@@ -21,21 +21,14 @@ from service.monitoring import Monitor
 from service.store import schedule
 from service.store.models import AccuracyEstimate, ControllerEvent, Run
 from tests.cells import EXAMPLE
+from tests.clocks import FrozenClock
 
 T0 = datetime(2026, 12, 19, 6, 0, tzinfo=UTC)
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.now = T0
-
-    def __call__(self) -> datetime:
-        return self.now
-
-
 @pytest.fixture
 def cell(database_url: str):
-    clock = Clock()
+    clock = FrozenClock(T0)
     with open_store(database_url, environ={}, config={}, clock=clock) as store:
         robot_add(store, "cell1", setup=EXAMPLE, driver="sim", who="test")
         yield store, Monitor(store.sessions), clock

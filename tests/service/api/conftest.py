@@ -12,7 +12,6 @@ other's writes.
 from __future__ import annotations
 
 import socket
-import sqlite3
 import threading
 import time
 import uuid
@@ -34,13 +33,10 @@ from service.monitoring import Monitor
 from service.store import tokens
 from service.store.models import TokenRole
 from tests.cells import EXAMPLE
-from tests.service.store.conftest import (  # noqa: F401
-    _admin,
-    _drop_database,
-    _new_database,
-    _url_of,
+from tests.clocks import FrozenClock
+from tests.service.store.conftest import (  # noqa: F401 (the templates: fixtures migrated_copy asks for)
+    migrated_copy,
     postgres_template,
-    require_postgres,
     sqlite_template,
 )
 
@@ -49,14 +45,11 @@ ROLES = ("read", "controller", "operator")
 MAX_BODY = 100_000  # the served API's body limit [bytes]
 
 
-class Clock:
-    """The store's clock in a test: moves only when told."""
+class Clock(FrozenClock):
+    """The store's clock in a test, from :data:`T0`: moves only when told."""
 
     def __init__(self) -> None:
-        self.now = T0
-
-    def __call__(self) -> datetime:
-        return self.now
+        super().__init__(T0)
 
 
 @dataclass
@@ -104,25 +97,8 @@ def database(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[str]:
     """Yield the URL of a copy of the session's migrated database (SQLite file or PostgreSQL)."""
-    if request.param == "sqlite":
-        path = tmp_path_factory.mktemp("api") / "store.db"
-        template = request.getfixturevalue("sqlite_template")
-        with sqlite3.connect(template) as source, sqlite3.connect(path) as target:
-            source.backup(target)
-        source.close()
-        target.close()
-        yield f"sqlite:///{path}"
-        return
-    require_postgres()
-    template = request.getfixturevalue("postgres_template")
-    name = f"zerocal_api_{uuid.uuid4().hex[:16]}"
-    admin = _admin()
-    try:
-        _new_database(admin, name, template)
-        yield _url_of(name)
-    finally:
-        _drop_database(admin, name)
-        admin.dispose()
+    with migrated_copy(request, request.param, tmp_path_factory.mktemp("api")) as url:
+        yield url
 
 
 @contextmanager

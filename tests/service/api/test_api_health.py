@@ -15,15 +15,13 @@ from service.api.app import create_app
 from service.commands.robot import open_store
 from service.config import ServiceConfig
 from service.monitoring import Monitor
-from tests.service.api.conftest import (
-    Clock,
+from tests.service.api.conftest import Clock, add_tokens, serving
+from tests.service.store.conftest import (
     _admin,
     _drop_database,
     _new_database,
     _url_of,
-    add_tokens,
     require_postgres,
-    serving,
 )
 
 

@@ -11,7 +11,6 @@ clock is frozen, so what the server shows can be compared with
 from __future__ import annotations
 
 import asyncio
-import uuid
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from dataclasses import dataclass, field
@@ -27,12 +26,11 @@ from service.monitoring import Monitor
 from service.opcua import OpcuaServer, OpcuaThread
 from service.store.models import TokenRole
 from service.store.tokens import add_token
-from tests.service.store.conftest import (
-    _admin,
-    _drop_database,
-    _new_database,
-    _url_of,
-    require_postgres,
+from tests.clocks import FrozenClock
+from tests.service.store.conftest import (  # noqa: F401 (the templates: fixtures migrated_copy asks for)
+    migrated_copy,
+    postgres_template,
+    sqlite_template,
 )
 
 T0 = datetime(2026, 12, 15, 6, 0, tzinfo=UTC)
@@ -40,14 +38,11 @@ NAMESPACE = "urn:zerocal"
 USERS = {"ana": TokenRole.OPERATOR, "carl": TokenRole.CONTROLLER, "rita": TokenRole.READ}
 
 
-class Clock:
-    """The tests' clock: moves only when told."""
+class Clock(FrozenClock):
+    """The tests' clock, from :data:`T0`: moves only when told."""
 
     def __init__(self) -> None:
-        self.now = T0
-
-    def __call__(self) -> datetime:
-        return self.now
+        super().__init__(T0)
 
 
 @dataclass
@@ -111,18 +106,8 @@ def module_database_url(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[str]:
     """Yield a database for the module: a SQLite file, or a fresh PostgreSQL database."""
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path_factory.mktemp('opcua') / 'store.db'}"
-        return
-    require_postgres()
-    name = f"zerocal_test_{uuid.uuid4().hex[:16]}"
-    admin = _admin()
-    try:
-        _new_database(admin, name)
-        yield _url_of(name)
-    finally:
-        _drop_database(admin, name)
-        admin.dispose()
+    with migrated_copy(request, request.param, tmp_path_factory.mktemp("opcua")) as url:
+        yield url
 
 
 @contextmanager

@@ -18,6 +18,7 @@ import os
 import sqlite3
 import uuid
 from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import cache
 from pathlib import Path
 
@@ -139,6 +140,35 @@ def engine(database_url: str) -> Iterator[Engine]:
         yield store
     finally:
         store.dispose()
+
+
+@contextmanager
+def migrated_copy(request: pytest.FixtureRequest, kind: str, folder: Path) -> Iterator[str]:
+    """Yield the URL of a copy of the session's migrated database, dropped after (PostgreSQL).
+
+    ``kind``: ``"sqlite"`` (a file in ``folder``) or ``"postgresql"`` (a new
+    database; skipped, or failed under CI=true, without the server). For
+    fixtures that serve one store to a whole module (the API, OPC UA).
+    """
+    if kind == "sqlite":
+        path = folder / "store.db"
+        template = request.getfixturevalue("sqlite_template")
+        with sqlite3.connect(template) as source, sqlite3.connect(path) as target:
+            source.backup(target)
+        source.close()
+        target.close()
+        yield f"sqlite:///{path}"
+        return
+    require_postgres()
+    template = request.getfixturevalue("postgres_template")
+    name = f"zerocal_test_{uuid.uuid4().hex[:16]}"
+    admin = _admin()
+    try:
+        _new_database(admin, name, template)
+        yield _url_of(name)
+    finally:
+        _drop_database(admin, name)
+        admin.dispose()
 
 
 @pytest.fixture
