@@ -2,7 +2,8 @@
 
 Each calls the command the CLI and the HTTP API call (:func:`service.commands.robot.robot_force`,
 :func:`service.controller_inputs.report_event`) with the calling user's
-token name as who, and appends the write to the audit log with that token.
+token name as who, and appends the write to the audit log with that token, in
+the same transaction as the write.
 The store work runs in a worker thread (the server's event loop goes on
 serving reads meanwhile).
 
@@ -29,6 +30,7 @@ from typing import Any
 
 from asyncua import ua
 from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.orm import Session
 
 from calibration.errors import InputError, ZerocalError
 from service.commands.robot import Store, robot_force
@@ -110,8 +112,15 @@ class RobotMethods:
             raise InputError("Reason", "say why the calibration is forced")
         if len(reason) > MAX_REASON:
             raise InputError("Reason", f"at most {MAX_REASON} characters, got {len(reason)}")
-        run = robot_force(self.store, robot, reason=reason, who=token.name)
-        self._audit(token, "force_calibration", robot, {"run": run.id, "reason": reason})
+        run = robot_force(
+            self.store,
+            robot,
+            reason=reason,
+            who=token.name,
+            audit=self._audit(
+                token, "force_calibration", robot, lambda r: {"run": r.id, "reason": reason}
+            ),
+        )
         log.info(
             "calibration forced over OPC UA",
             extra={"robot": robot, "event": "forced", "who": token.name, "run": run.id},
@@ -119,9 +128,20 @@ class RobotMethods:
         return [ua.Variant(run.id, ua.VariantType.Int64)]
 
     def _report(self, robot: str, token: TokenRecord, kind: str) -> list[ua.Variant]:
-        outcome = report_event(self.store, self.monitor, robot, kind, at=None, who=token.name)
-        detail = {"kind": outcome.kind, "event": outcome.event_id, "request": outcome.request}
-        self._audit(token, "report_event", robot, detail)
+        outcome = report_event(
+            self.store,
+            self.monitor,
+            robot,
+            kind,
+            at=None,
+            who=token.name,
+            audit=self._audit(
+                token,
+                "report_event",
+                robot,
+                lambda o: {"kind": o.kind, "event": o.event_id, "request": o.request},
+            ),
+        )
         log.info(
             "controller event over OPC UA",
             extra={"robot": robot, "event": "reported", "who": token.name, "kind": kind},
@@ -133,18 +153,26 @@ class RobotMethods:
             ua.Variant(NO_RUN if run is None else run, ua.VariantType.Int64),
         ]
 
-    def _audit(self, token: TokenRecord, action: str, robot: str, detail: dict[str, Any]) -> None:
-        # Its own transaction after the command's (the commands own theirs):
-        # a crash between the two leaves the write without its audit entry.
-        with self.store.sessions.begin() as session:
+    def _audit(
+        self,
+        token: TokenRecord,
+        action: str,
+        robot: str,
+        detail: Callable[[Any], dict[str, Any]],
+    ) -> Callable[[Session, Any], None]:
+        """Return the hook that appends the write to the audit log in the write's transaction."""
+
+        def hook(session: Session, outcome: Any) -> None:
             record_write(
                 session,
                 token,
                 action,
                 robot=robot,
-                detail={"interface": "opcua"} | detail,
+                detail={"interface": "opcua"} | detail(outcome),
                 clock=self.store.clock,
             )
+
+        return hook
 
 
 class _ArgumentError(Exception):
