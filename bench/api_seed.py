@@ -1,0 +1,238 @@
+"""The store of bench/api.py: robots with a year of accuracy estimates, and a read token.
+
+Density. The service writes an estimate after every check, calibration and
+controller report (service.monitoring), not on a timer. A busy cell: a
+check every 4 h (the policy's ``check_every``) and a controller that reports
+an observed TCP error (its vision or a fixture) every 10 minutes in between;
+that is one estimate every ``every`` (10 min) for ``days`` (365) for each
+robot, 52,560 a robot-year. A cell without observations writes a few dozen
+a day: this is the dense end.
+
+The rows are the real rows. Each robot is added with
+:func:`service.commands.robot.robot_add` (a sim robot of the example cell,
+examples/cell.toml); its first estimate is written by the monitor itself
+(:meth:`service.monitoring.Monitor.apply`, a power cycle a year ago), so the
+filter has the robot's own monitored joints, version and covariance. From
+there a real :class:`monitors.drift.DriftFilter` is run through the year:
+the true offset error walks at the filter's default intensity; a check
+applies the robot's 5 check contacts
+(:func:`service.policy_state.robot_check_information`, the rows the daemon
+uses) with residuals ``-row . e_true`` plus the noise model's noise; an
+observation is ``sqrt(e_true^T M e_true)`` plus 50 um of noise
+(:func:`monitors.accuracy.observe_position_error`, as the API's observation
+endpoint applies it). Every row carries the filter's ``state_dict()``, which
+holds the learned walk's window of up to 200 checks: about 50 kB of JSON
+once the window is full (a month in), so the size is the real one.
+Calibrations are not emulated (the estimates stay relative to version 0; a
+year's walk reaches several mm, which changes no row's size).
+
+Rows go in through :func:`service.store.history.add_estimates`, one day of
+the fleet per transaction, as bench/store.py does; then ANALYZE (VACUUM
+ANALYZE on PostgreSQL).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import numpy as np
+from sqlalchemy import text
+from sqlalchemy.engine import Engine
+
+from monitors.accuracy import current_error, observe_position_error
+from monitors.drift import FORMAT, DriftFilter, Measurement
+from service.commands.robot import Store, open_store, robot_add
+from service.drivers.connect import load_stored_setup
+from service.monitoring import Monitor
+from service.policy_state import CheckInformation, robot_check_information
+from service.store import history, registry
+from service.store.models import TokenRole
+from service.store.tokens import add_token
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"
+CHECK_EVERY = timedelta(hours=4)
+OBSERVATION_STD_M = 5e-5  # the controller's observed TCP error: 50 um (a vision check)
+TOKEN_NAME = "bench"
+Row = tuple[datetime, float, float, dict[str, object]]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Seeded:
+    """What the bench's store holds and what it took to fill it.
+
+    ``start``/``end``: the estimates' range (aware UTC); ``state_bytes``: the
+    mean size of a row's filter state as JSON; ``store_bytes``: the
+    database's size on disk after ANALYZE; ``seconds``: the wall time of the
+    whole seeding (the filter runs and the inserts).
+    """
+
+    robots: tuple[str, ...]
+    rows: int
+    start: datetime
+    end: datetime
+    every: timedelta
+    state_bytes: float
+    store_bytes: int
+    seconds: float
+    token: str
+
+
+@dataclass(eq=False)
+class _Emulated:
+    """One robot's year in the making: the true error, its filter, its metric and check."""
+
+    name: str
+    robot_id: int
+    filt: DriftFilter
+    metric: np.ndarray
+    check: CheckInformation
+    e_true: np.ndarray
+    last_check: datetime
+
+
+def seed(
+    url: str,
+    *,
+    robots: int,
+    days: float,
+    every: timedelta,
+    end: datetime,
+    rng: np.random.Generator,
+    progress: Callable[[str], None] | None = None,
+) -> Seeded:
+    """Fill the (empty) store at ``url``: robots, ``days`` of estimates up to ``end``, a token.
+
+    ``progress`` is called with a line every 30 days of the fleet (None: quiet).
+    """
+    started = time.perf_counter()
+    start = end - timedelta(days=days)
+    with open_store(url, environ={}, config={}, clock=lambda: start) as store:
+        fleet = [_add_robot(store, f"bench-{index}", start) for index in range(robots)]
+        rows, state_bytes = _fill(store, fleet, start, end, every, rng, progress)
+        with store.sessions.begin() as session:
+            _, secret = add_token(session, TOKEN_NAME, TokenRole.READ, clock=lambda: end)
+        analyze(store.engine)
+        size = store_bytes(store.engine)
+    return Seeded(
+        robots=tuple(robot.name for robot in fleet),
+        rows=rows,
+        start=start,
+        end=end,
+        every=every,
+        state_bytes=state_bytes,
+        store_bytes=size,
+        seconds=time.perf_counter() - started,
+        token=secret,
+    )
+
+
+def _add_robot(store: Store, name: str, start: datetime) -> _Emulated:
+    """Add a sim robot of the example cell; its first estimate by the monitor (a power cycle)."""
+    robot_add(store, name, setup=EXAMPLE, driver="sim", who="bench")
+    monitor = Monitor(store.sessions)
+    with store.sessions.begin() as session:
+        monitor.apply(session, name, start, lambda filt, metric, t: filt.event(t, "power_cycle"))
+        row = registry.robot_row(session, name)
+        latest = history.latest_estimate(session, row.id)
+        assert latest is not None and latest.filter_state is not None
+        setup = load_stored_setup(row)
+        return _Emulated(
+            name=name,
+            robot_id=row.id,
+            filt=DriftFilter.from_state_dict(latest.filter_state),
+            metric=monitor.metric(row.setup_sha256, setup),
+            check=robot_check_information(row, setup),
+            e_true=np.zeros(6),
+            last_check=start,
+        )
+
+
+def _fill(
+    store: Store,
+    fleet: list[_Emulated],
+    start: datetime,
+    end: datetime,
+    every: timedelta,
+    rng: np.random.Generator,
+    progress: Callable[[str], None] | None,
+) -> tuple[int, float]:
+    """Write the fleet's estimates day by day; return the rows written (first ones included)."""
+    rows = len(fleet)  # the monitor's first estimates
+    state_chars = 0
+    day = start
+    while day < end:
+        until = min(day + timedelta(days=1), end)
+        with store.sessions.begin() as session:
+            for robot in fleet:
+                batch = _robot_rows(robot, day, until, every, rng)
+                state_chars += sum(len(json.dumps(state)) for *_, state in batch[:1]) * len(batch)
+                rows += history.add_estimates(session, robot.robot_id, batch, FORMAT)
+        day = until
+        if progress is not None and (day - start).days % 30 == 0 and day < end:
+            progress(f"  seeded {(day - start).days} days: {rows:,} rows")
+    return rows, state_chars / max(rows - len(fleet), 1)
+
+
+def _robot_rows(
+    robot: _Emulated, since: datetime, until: datetime, every: timedelta, rng: np.random.Generator
+) -> list[Row]:
+    """Return the robot's estimates after ``since`` up to ``until``: a check or an observation each.
+
+    The first row of a batch is measured for its JSON size (one a day: the
+    state changes slowly, and measuring every row would double the time).
+    """
+    batch: list[Row] = []
+    walk_std = robot.filt.model.walk_std
+    monitored = robot.filt.monitored
+    t = robot.filt.time + every
+    while t <= until:
+        dt = every.total_seconds()
+        robot.e_true = robot.e_true + monitored * rng.normal(0.0, walk_std * math.sqrt(dt), 6)
+        if t - robot.last_check >= CHECK_EVERY:
+            rows, var = robot.check.rows, robot.check.variances
+            residuals = -rows @ robot.e_true + rng.normal(0.0, np.sqrt(var))
+            robot.filt.update_contacts(t, Measurement(residuals, rows, var))
+            robot.last_check = t
+        else:
+            true_m = float(np.sqrt(robot.e_true @ robot.metric @ robot.e_true))
+            seen = abs(true_m + rng.normal(0.0, OBSERVATION_STD_M))
+            observe_position_error(robot.filt, t, seen, OBSERVATION_STD_M, robot.metric)
+        error = current_error(robot.filt, robot.metric)
+        batch.append((t, error.rms_m, error.std_m, robot.filt.state_dict()))
+        t += every
+    return batch
+
+
+def analyze(engine: Engine) -> None:
+    """Refresh the planner's statistics (and PostgreSQL's visibility map)."""
+    if engine.dialect.name == "postgresql":
+        with engine.connect().execution_options(isolation_level="AUTOCOMMIT") as connection:
+            connection.exec_driver_sql("VACUUM ANALYZE")
+    else:
+        with engine.begin() as connection:
+            connection.exec_driver_sql("ANALYZE")
+
+
+def store_bytes(engine: Engine) -> int:
+    """Return the database's size on disk [bytes] (SQLite: the file and its WAL)."""
+    if engine.dialect.name == "postgresql":
+        with engine.connect() as connection:
+            return int(connection.scalar(text("SELECT pg_database_size(current_database())")))
+    database = engine.url.database
+    assert database is not None
+    return sum(
+        path.stat().st_size
+        for path in (Path(database), Path(database + "-wal"))
+        if path.exists()
+    )
+
+
+def now_utc() -> datetime:
+    """Return now (aware UTC) to the whole second: the end of the seeded year."""
+    return datetime.now(UTC).replace(microsecond=0)
