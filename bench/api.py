@@ -1,4 +1,4 @@
-"""The HTTP API under dashboard load: 50 clients against one ``zerocal serve`` (printed, not asserted).
+"""The HTTP API under dashboard load: 50 clients on one ``zerocal serve`` (printed, not asserted).
 
     .venv/bin/python -m bench.api [--seconds 60] [--clients 50] [--backend sqlite|postgresql|both]
         [--robots 3] [--days 365] [--every-min 10] [--think-s 0] [--postgres URL]
@@ -139,7 +139,13 @@ async def read_history(http: httpx.AsyncClient, robot: str, view: str, rec: Reco
 
 
 async def client(
-    index: int, api: str, token: str, robots: tuple[str, ...], load: Load, stop_at: float, rec: Recorder
+    index: int,
+    api: str,
+    token: str,
+    robots: tuple[str, ...],
+    load: Load,
+    stop_at: float,
+    rec: Recorder,
 ) -> None:
     """One dashboard: history and accuracy in turn on its robots until ``stop_at``."""
     headers = {"Authorization": f"Bearer {token}"}
@@ -169,8 +175,10 @@ async def warm_up(api: str, token: str, robots: tuple[str, ...]) -> Recorder:
     return rec
 
 
-async def drive(api: str, token: str, robots: tuple[str, ...], load: Load) -> tuple[Recorder, float]:
-    """Run ``load.clients`` clients for ``load.seconds``; return the record and the wall time [s]."""
+async def drive(
+    api: str, token: str, robots: tuple[str, ...], load: Load
+) -> tuple[Recorder, float]:
+    """Run ``load.clients`` clients for ``load.seconds``; return the record and wall time [s]."""
     rec = Recorder()
     start = time.perf_counter()
     stop_at = start + load.seconds
@@ -199,8 +207,10 @@ def percentile(values: list[float], q: float) -> float:
 
 def figures(rec: Recorder, wall: float) -> list[str]:
     """Return the table of requests, p50, p99, errors and requests/s per endpoint and in all."""
-    lines = [f"  {'endpoint':18s} {'requests':>9s} {'p50 ms':>8s} {'p99 ms':>8s} {'errors':>7s} "
-             f"{'req/s':>7s}"]
+    lines = [
+        f"  {'endpoint':18s} {'requests':>9s} {'p50 ms':>8s} {'p99 ms':>8s} {'errors':>7s} "
+        f"{'req/s':>7s}"
+    ]
     everything: list[float] = []
     errors = 0
     for endpoint in (*ENDPOINTS, "all"):
@@ -243,7 +253,9 @@ def verdict(rec: Recorder) -> str:
     )
 
 
-def report(backend: str, seeded: Seeded, load: Load, outcome: tuple[Recorder, float, float, float]) -> None:
+def report(
+    backend: str, seeded: Seeded, load: Load, outcome: tuple[Recorder, float, float, float]
+) -> None:
     """Print one backend's figures."""
     rec, wall, server_cpu, bench_cpu = outcome
     days = (seeded.end - seeded.start).total_seconds() / 86400

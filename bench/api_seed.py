@@ -227,9 +227,7 @@ def store_bytes(engine: Engine) -> int:
     database = engine.url.database
     assert database is not None
     return sum(
-        path.stat().st_size
-        for path in (Path(database), Path(database + "-wal"))
-        if path.exists()
+        path.stat().st_size for path in (Path(database), Path(database + "-wal")) if path.exists()
     )
 
 

@@ -1,0 +1,125 @@
+"""bench/api.py's machinery works: its seeded store, its verdict, a short run of the whole bench.
+
+The seeding runs on both backends (the store's ``database_url``); the whole
+bench (seed, a real ``zerocal serve``, the clients, the printed figures) on
+SQLite for two seconds with three clients and a day of hourly estimates, so
+that it cannot rot. No timing is asserted: the figures are printed, and the
+verdict's rule is tested on recorded latencies given here.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+
+import numpy as np
+import pytest
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from bench import api as bench_api
+from bench.api_seed import CHECK_EVERY, TOKEN_NAME, seed
+from monitors.drift import FORMAT, DriftFilter
+from service.store import history, registry, tokens
+from service.store.engine import make_engine
+from service.store.models import AccuracyEstimate, TokenRole
+
+END = datetime(2026, 12, 19, 12, 0, tzinfo=UTC)
+
+
+def test_the_seeded_store_holds_the_robots_year_of_real_filter_states_and_a_read_token(
+    database_url: str,
+):
+    seeded = seed(
+        database_url,
+        robots=2,
+        days=1,
+        every=timedelta(hours=1),
+        end=END,
+        rng=np.random.default_rng(0),
+    )
+    assert seeded.robots == ("bench-0", "bench-1")
+    assert seeded.rows == 2 * (1 + 24)  # the monitor's first estimate, then one an hour
+    assert (seeded.start, seeded.end) == (END - timedelta(days=1), END)
+    assert seeded.state_bytes > 1000 and seeded.store_bytes > 0
+    engine = make_engine(database_url)
+    try:
+        with Session(engine) as session:
+            assert session.scalar(select(func.count()).select_from(AccuracyEstimate)) == 50
+            robot_id = registry.robot_row(session, "bench-1").id
+            rows = history.estimates(session, robot_id, since=None, until=None)
+            assert [r.t for r in rows] == [seeded.start + timedelta(hours=k) for k in range(25)]
+            latest = history.latest_estimate(session, robot_id)
+            assert latest is not None and latest.state_version == FORMAT
+            filt = DriftFilter.from_state_dict(latest.filter_state or {})
+            assert filt.time == END
+            assert filt.version_id == registry.active_version(session, "bench-1").version
+            checks = len(latest.filter_state["window"]) if latest.filter_state else 0
+            assert checks == timedelta(days=1) // CHECK_EVERY  # one check every 4 h joined it
+            token = tokens.authenticate(session, seeded.token)
+            assert token is not None and token.name == TOKEN_NAME
+            assert token.allows(TokenRole.READ) and not token.allows(TokenRole.CONTROLLER)
+    finally:
+        engine.dispose()
+
+
+def _recorded(latencies_ms: list[float], errors: int) -> bench_api.Recorder:
+    rec = bench_api.Recorder()
+    rec.latencies[bench_api.ACCURACY] = list(latencies_ms)
+    rec.errors[bench_api.ACCURACY] = ["503: the database cannot be reached"] * errors
+    return rec
+
+
+def test_the_target_is_met_only_under_50_ms_at_the_p99_and_without_an_error():
+    fast = [10.0] * 980 + [49.0] * 20
+    assert ": MET (p99 49.0 ms, 0 errors of 1,000" in bench_api.verdict(_recorded(fast, 0))
+    assert ": MISSED (p99 49.0 ms, 1 errors" in bench_api.verdict(_recorded(fast, 1))
+    slow = [10.0] * 980 + [60.0] * 20
+    assert ": MISSED (p99 60.0 ms, 0 errors" in bench_api.verdict(_recorded(slow, 0))
+    assert ": MISSED" in bench_api.verdict(bench_api.Recorder())  # nothing measured
+
+
+def _table(lines: list[str]) -> dict[str, list[str]]:
+    """Return the figures' rows by endpoint: requests, p50, p99, errors, req/s (as printed)."""
+    rows = {}
+    for line in lines:
+        fields = line.split()
+        if len(fields) >= 6 and fields[-1].replace(".", "").isdigit():
+            rows[" ".join(fields[:-5])] = fields[-5:]
+    return rows
+
+
+def test_the_figures_count_every_request_and_error_per_endpoint_and_in_all():
+    rec = _recorded([5.0, 7.0], 1)
+    rec.latencies[bench_api.HISTORY_WEEK] = [20.0, 30.0, 40.0]
+    rows = _table(bench_api.figures(rec, wall=2.0))
+    assert rows[bench_api.HISTORY_WEEK] == ["3", "30.0", "39.8", "0", "1.5"]
+    assert rows[bench_api.HISTORY_MONTH] == ["0", "nan", "nan", "0", "0.0"]
+    assert rows[bench_api.ACCURACY] == ["2", "6.0", "7.0", "1", "1.0"]
+    assert rows["all"] == ["5", "20.0", "39.6", "1", "2.5"]
+
+
+@pytest.mark.parametrize("view", [bench_api.HISTORY_WEEK, bench_api.HISTORY_MONTH])
+def test_a_history_view_asks_for_the_dashboards_range(view: str):
+    params = bench_api.history_params(view, END)
+    days = 7 if view == bench_api.HISTORY_WEEK else 30
+    assert datetime.fromisoformat(params["since"]) == END - timedelta(days=days)
+    assert params.get("every") == (None if view == bench_api.HISTORY_WEEK else "1h")
+
+
+def test_the_whole_bench_runs_against_a_real_zerocal_serve(capsys: pytest.CaptureFixture[str]):
+    bench_api.main(
+        [
+            *("--backend", "sqlite", "--robots", "1", "--days", "1", "--every-min", "60"),
+            *("--seconds", "2", "--clients", "3"),
+        ]
+    )
+    out = capsys.readouterr().out
+    assert "sqlite: 1 robots x 1 days, an estimate every 60 min: 25 rows" in out
+    rows = _table(out.splitlines())
+    for endpoint in (*bench_api.ENDPOINTS, "all"):
+        assert int(rows[endpoint][0].replace(",", "")) > 0, endpoint  # requests made
+        assert rows[endpoint][3] == "0", endpoint  # no errors
+    # The views give every row of the day (its first estimate too), one page each.
+    assert "history 7 d: 25 items in 1 pages; history 30 d 1h: 25 items in 1 pages" in out
+    assert "target p99 < 50 ms and no errors: " in out
+    assert "the server logged" not in out
