@@ -36,9 +36,10 @@ class ServeFailed(RuntimeError):
 
 @dataclass(frozen=True)
 class Served:
-    """A running ``zerocal serve``: its API's base URL (``.../api/v1``), pid and log file."""
+    """A running ``zerocal serve``: its API's base URL (``.../api/v1``), OPC UA URL, pid, log."""
 
     api: str
+    opcua: str | None  # None: OPC UA off
     pid: int
     log: Path
 
@@ -55,21 +56,27 @@ class Served:
         ]
 
 
-def config_text(url: str) -> str:
-    """Return the bench's service config (TOML) for the store at ``url``."""
+def config_text(url: str, opcua_port: int | None = None) -> str:
+    """Return the service config (TOML) for the store at ``url``; OPC UA on ``opcua_port``."""
+    opcua = "enabled = false" if opcua_port is None else f"port = {int(opcua_port)}"
     return (
         f"[store]\nurl = {json.dumps(url)}\n\n"
         '[service]\ntick_s = 3600\nlog_level = "info"\n\n'
         "[api]\nport = 0\n\n"
-        "[opcua]\nenabled = false\n"
+        f"[opcua]\n{opcua}\n"
     )
 
 
 @contextmanager
-def serving(url: str, folder: Path, robots: tuple[str, ...]) -> Iterator[Served]:
-    """Run ``zerocal serve`` on ``url`` (files in ``folder``); yield it ready, stop it after."""
+def serving(
+    url: str, folder: Path, robots: tuple[str, ...], *, opcua_port: int | None = None
+) -> Iterator[Served]:
+    """Run ``zerocal serve`` on ``url`` (files in ``folder``); yield it ready, stop it after.
+
+    ``opcua_port``: serve OPC UA on loopback there (None: OPC UA off, as in the bench).
+    """
     config = folder / "zerocal.toml"
-    config.write_text(config_text(url), encoding="utf-8")
+    config.write_text(config_text(url, opcua_port), encoding="utf-8")
     log = folder / "serve.log"
     env = {k: v for k, v in os.environ.items() if k != "ZEROCAL_DATABASE_URL"}
     with log.open("w", encoding="utf-8") as stderr:
@@ -81,26 +88,29 @@ def serving(url: str, folder: Path, robots: tuple[str, ...]) -> Iterator[Served]
             stderr=stderr,
         )
     try:
-        api = _wait_ready(process, log, set(robots))
-        yield Served(api=api, pid=process.pid, log=log)
+        api, opcua = _wait_ready(process, log, set(robots))
+        yield Served(api=api, opcua=opcua, pid=process.pid, log=log)
     finally:
         _stop(process)
 
 
-def _wait_ready(process: subprocess.Popen[bytes], log: Path, robots: set[str]) -> str:
-    """Return the API's URL once the process listens and has judged every robot once."""
+def _wait_ready(
+    process: subprocess.Popen[bytes], log: Path, robots: set[str]
+) -> tuple[str, str | None]:
+    """Return the API's and OPC UA's URLs once the process listens and has judged every robot."""
     deadline = time.monotonic() + START_TIMEOUT_S
-    api: str | None = None
+    listening: dict[str, Any] | None = None
     while time.monotonic() < deadline:
         if process.poll() is not None:
             raise ServeFailed(f"zerocal serve exited with {process.returncode}:\n{_tail(log)}")
         lines = _json_lines(log)
         for line in lines:
             if line.get("event") == "listening" and isinstance(line.get("api"), str):
-                api = line["api"].rstrip("/")
+                listening = line
         judged = {line.get("robot") for line in lines if "decision" in line}
-        if api is not None and robots <= judged:
-            return api
+        if listening is not None and robots <= judged:
+            opcua = listening.get("opcua")
+            return listening["api"].rstrip("/"), opcua if isinstance(opcua, str) else None
         time.sleep(0.1)
     raise ServeFailed(f"zerocal serve not ready in {START_TIMEOUT_S:.0f} s:\n{_tail(log)}")
 

@@ -195,21 +195,48 @@ async def _until(t: datetime) -> None:
     await asyncio.sleep(max((t - datetime.now(UTC)).total_seconds(), 0.0))
 
 
+def shown(name: str, value: Any) -> str:
+    """Return a variable's value as the controller's display shows it (mm to the micrometre)."""
+    if value is None:
+        return "none yet"
+    if name.endswith("Mm"):
+        return f"{value:.3f} mm"
+    if name == "ProbabilityOverThreshold":
+        return f"{100 * value:.1f} %"
+    if name == "SecondsToPredictedCrossing":
+        return "none within the horizon" if value < 0 else f"{value:.0f} s"
+    return str(value)
+
+
 class Changes:
-    """asyncua's subscription handler: prints every data change and event."""
+    """asyncua's subscription handler: prints a variable when its shown value changes, and events.
+
+    The server refreshes the accuracy every second (the estimate's std grows
+    with the time since the last check), so the raw values change at every
+    refresh; a display shows them to the micrometre.
+    """
 
     def __init__(self, robot: str, names: dict[Node, str]) -> None:
         self.robot, self.names = robot, names
+        self.last: dict[str, str] = {}
 
     def datachange_notification(self, node: Node, value: Any, data: Any) -> None:
-        """Print the variable's new value."""
-        say(f"opcua {self.robot}.{self.names.get(node, node)} = {value}")
+        """Print the variable's new value if it shows differently."""
+        name = self.names.get(node, str(node))
+        text = shown(name, value)
+        if self.last.get(name) != text:
+            self.last[name] = text
+            say(f"opcua {self.robot}.{name} = {text}")
 
     def event_notification(self, event: Any) -> None:
-        """Print a CalibrationDue event's message."""
+        """Print a CalibrationDue event: its message and the window it names, if any."""
         message = getattr(event, "Message", None)
         text = message.Text if isinstance(message, ua.LocalizedText) else message
-        say(f"opcua event on {self.robot}: {text}")
+        window = getattr(event, "WindowStart", None)
+        if isinstance(window, datetime) and window.tzinfo is None:
+            window = window.replace(tzinfo=UTC)  # OPC UA's DateTime is UTC
+        at = f" (window from {iso(window)})" if isinstance(window, datetime) else ""
+        say(f"opcua event CalibrationDue on {self.robot}: {text}{at}")
 
 
 async def watch_opcua(args: argparse.Namespace, stop: asyncio.Event) -> None:
