@@ -27,13 +27,13 @@ makes each client wait that long between requests (0: back to back, the
 issue's load; the verdict is for what was run).
 
 Printed per backend: the store (rows, mean filter-state size, size on disk,
-seeding time), then per endpoint the requests, p50 and p99 [ms], errors and
-requests/s; the server's CPU over the load (user + system, from /proc, in
-cores) beside the bench's own (the clients share the machine); the answers'
-sizes (rows and buckets per view, to see the queries are the dashboard's);
-then the target: p99 under 50 ms over all requests and no errors, MET or
-MISSED with the figures. The machine's load average is printed: these are
-wall times on a shared machine.
+seeding time); the server's CPU over the load (user + system, from /proc, in
+cores and per request) beside the bench's own (the clients share the
+machine); per endpoint the requests, p50 and p99 [ms], errors and
+requests/s; the answers' sizes (rows and buckets per view, to see the
+queries are the dashboard's); then the target: p99 under 50 ms over all
+requests and no errors, MET or MISSED with the figures. The machine's load
+average is printed: these are wall times on a shared machine.
 """
 
 from __future__ import annotations
@@ -72,10 +72,6 @@ class Recorder:
     errors: dict[str, list[str]] = field(default_factory=lambda: defaultdict(list))
     items: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
     pages: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
-
-    def requests(self, endpoint: str) -> int:
-        """Return how many requests of ``endpoint`` were made (answered or not)."""
-        return len(self.latencies[endpoint])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -266,10 +262,12 @@ def report(
         f"{seeded.state_bytes / 1e3:.1f} kB a row, store {seeded.store_bytes / 1e9:.2f} GB, "
         f"seeded in {seeded.seconds:.0f} s"
     )
+    requests = sum(len(rec.latencies[endpoint]) for endpoint in ENDPOINTS)
     print(
         f"  {load.clients} clients for {wall:.1f} s (think {load.think_s:g} s): server CPU "
-        f"{server_cpu / wall:.2f} cores, bench CPU {bench_cpu / wall:.2f} cores "
-        f"(load average {loadavg}, {os.cpu_count()} CPUs)"
+        f"{server_cpu / wall:.2f} cores ({1e3 * server_cpu / max(requests, 1):.1f} ms a "
+        f"request), bench CPU {bench_cpu / wall:.2f} cores (load average {loadavg}, "
+        f"{os.cpu_count()} CPUs)"
     )
     print("\n".join(figures(rec, wall)))
     print(answers(rec))
