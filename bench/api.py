@@ -2,10 +2,14 @@
 
     .venv/bin/python -m bench.api [--seconds 60] [--clients 50] [--backend sqlite|postgresql|both]
         [--robots 3] [--days 365] [--every-min 10] [--think-s 0] [--postgres URL]
+        [--database-url URL [--seed-only]]
 
 Per backend: a store (a SQLite file in a temporary folder, or a fresh
 PostgreSQL database on ``--postgres``, dropped afterwards) seeded with a year
-of real estimates (bench/api_seed.py says how dense and why), a read token;
+of real estimates (bench/api_seed.py says how dense and why), a read token.
+Seeding a year takes tens of minutes, so ``--database-url`` names a store to
+keep instead: seeded on the first run (``--seed-only`` stops there), reused
+as it is on the next ones (its year then ends when it was seeded);
 then ONE real ``zerocal serve`` process (``[api] port = 0``, OPC UA off, a
 one-hour tick, so the scheduler's first tick is its only one) on it, its URL
 read from its ``listening`` log line. The load starts after the first tick
@@ -40,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import os
 import statistics
 import tempfile
@@ -51,8 +56,9 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+from sqlalchemy.engine import make_url
 
-from bench.api_seed import Seeded, now_utc, seed
+from bench.api_seed import Seeded, now_utc, reuse, seed
 from bench.api_serve import Served, cpu_seconds, serving
 from bench.store import postgres_url, sqlite_url
 
@@ -249,19 +255,24 @@ def verdict(rec: Recorder) -> str:
     )
 
 
+def store_line(backend: str, seeded: Seeded) -> str:
+    """Return the line that says what the store holds and how long seeding it took."""
+    days = (seeded.end - seeded.start).total_seconds() / 86400
+    took = "seeded earlier" if math.isnan(seeded.seconds) else f"seeded in {seeded.seconds:.0f} s"
+    return (
+        f"{backend}: {len(seeded.robots)} robots x {days:.0f} days, an estimate every "
+        f"{seeded.every.total_seconds() / 60:.0f} min: {seeded.rows:,} rows, filter state "
+        f"{seeded.state_bytes / 1e3:.1f} kB a row, store {seeded.store_bytes / 1e9:.2f} GB, {took}"
+    )
+
+
 def report(
     backend: str, seeded: Seeded, load: Load, outcome: tuple[Recorder, float, float, float]
 ) -> None:
     """Print one backend's figures."""
     rec, wall, server_cpu, bench_cpu = outcome
-    days = (seeded.end - seeded.start).total_seconds() / 86400
     loadavg = ", ".join(f"{v:.1f}" for v in os.getloadavg())
-    print(
-        f"\n{backend}: {len(seeded.robots)} robots x {days:.0f} days, an estimate every "
-        f"{seeded.every.total_seconds() / 60:.0f} min: {seeded.rows:,} rows, filter state "
-        f"{seeded.state_bytes / 1e3:.1f} kB a row, store {seeded.store_bytes / 1e9:.2f} GB, "
-        f"seeded in {seeded.seconds:.0f} s"
-    )
+    print("\n" + store_line(backend, seeded))
     requests = sum(len(rec.latencies[endpoint]) for endpoint in ENDPOINTS)
     print(
         f"  {load.clients} clients for {wall:.1f} s (think {load.think_s:g} s): server CPU "
@@ -278,17 +289,23 @@ def report(
 
 
 def run(backend: str, url: str, args: argparse.Namespace) -> None:
-    """Seed one backend's store, serve it, load it; print its figures."""
-    print(f"\n{backend}: seeding ...", flush=True)
-    seeded = seed(
-        url,
-        robots=args.robots,
-        days=args.days,
-        every=timedelta(minutes=args.every_min),
-        end=now_utc(),
-        rng=np.random.default_rng(7),
-        progress=lambda line: print(line, flush=True),
-    )
+    """Seed one backend's store (or reuse the bench's earlier one), serve it, load it; print."""
+    every = timedelta(minutes=args.every_min)
+    seeded = reuse(url, every=every) if args.database_url else None
+    if seeded is None:
+        print(f"\n{backend}: seeding ...", flush=True)
+        seeded = seed(
+            url,
+            robots=args.robots,
+            days=args.days,
+            every=every,
+            end=now_utc(),
+            rng=np.random.default_rng(7),
+            progress=lambda line: print(line, flush=True),
+        )
+    if args.seed_only:
+        print(store_line(backend, seeded))
+        return
     load = Load(clients=args.clients, seconds=args.seconds, think_s=args.think_s)
     with tempfile.TemporaryDirectory(prefix="zerocal-bench-api-") as folder:
         with serving(url, Path(folder), seeded.robots) as served:
@@ -310,6 +327,14 @@ def parser() -> argparse.ArgumentParser:
     parse.add_argument("--every-min", type=float, default=10.0, help="minutes between estimates")
     parse.add_argument("--think-s", type=float, default=0.0, help="pause between requests [s]")
     parse.add_argument(
+        "--database-url",
+        help="bench this store instead of a new one: seeded first if the bench has not yet, "
+        "reused as it is if it has (a SQLite file or a PostgreSQL database you made)",
+    )
+    parse.add_argument(
+        "--seed-only", action="store_true", help="seed (or describe) the store and stop"
+    )
+    parse.add_argument(
         "--postgres",
         default="postgresql+psycopg://postgres@127.0.0.1:5432/postgres",
         help="an admin URL on the server where the bench database is made",
@@ -320,6 +345,9 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> None:
     """Run the bench on the backends asked for."""
     args = parser().parse_args(argv)
+    if args.database_url:
+        run(make_url(args.database_url).get_backend_name(), args.database_url, args)
+        return
     if args.backend in ("sqlite", "both"):
         with sqlite_url() as url:
             run("sqlite", url, args)

@@ -33,17 +33,18 @@ ANALYZE on PostgreSQL).
 
 from __future__ import annotations
 
-import json
 import math
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy import text
+from sqlalchemy import String, cast, func, select, text
 from sqlalchemy.engine import Engine
+from sqlalchemy.orm import Session
 
 from monitors.accuracy import current_error, observe_position_error
 from monitors.drift import FORMAT, DriftFilter, Measurement
@@ -52,13 +53,14 @@ from service.drivers.connect import load_stored_setup
 from service.monitoring import Monitor
 from service.policy_state import CheckInformation, robot_check_information
 from service.store import history, registry
-from service.store.models import TokenRole
+from service.store.models import AccuracyEstimate, Robot, TokenRole
 from service.store.tokens import add_token
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"
 CHECK_EVERY = timedelta(hours=4)
 OBSERVATION_STD_M = 5e-5  # the controller's observed TCP error: 50 um (a vision check)
 TOKEN_NAME = "bench"
+PREFIX = "bench-"  # the robots' names: bench-0, bench-1 ...
 Row = tuple[datetime, float, float, dict[str, object]]
 
 
@@ -67,7 +69,7 @@ class Seeded:
     """What the bench's store holds and what it took to fill it.
 
     ``start``/``end``: the estimates' range (aware UTC); ``state_bytes``: the
-    mean size of a row's filter state as JSON; ``store_bytes``: the
+    mean size of a row's filter state as stored (JSON text); ``store_bytes``: the
     database's size on disk after ANALYZE; ``seconds``: the wall time of the
     whole seeding (the filter runs and the inserts).
     """
@@ -113,10 +115,11 @@ def seed(
     started = time.perf_counter()
     start = end - timedelta(days=days)
     with open_store(url, environ={}, config={}, clock=lambda: start) as store:
-        fleet = [_add_robot(store, f"bench-{index}", start) for index in range(robots)]
-        rows, state_bytes = _fill(store, fleet, start, end, every, rng, progress)
+        fleet = [_add_robot(store, f"{PREFIX}{index}", start) for index in range(robots)]
+        rows = _fill(store, fleet, start, end, every, rng, progress)
         with store.sessions.begin() as session:
             _, secret = add_token(session, TOKEN_NAME, TokenRole.READ, clock=lambda: end)
+            state_bytes = mean_state_bytes(session)
         analyze(store.engine)
         size = store_bytes(store.engine)
     return Seeded(
@@ -130,6 +133,54 @@ def seed(
         seconds=time.perf_counter() - started,
         token=secret,
     )
+
+
+def reuse(url: str, *, every: timedelta) -> Seeded | None:
+    """Return what the store at ``url`` holds if :func:`seed` filled it before (None: it did not).
+
+    A token's secret is not kept (only its hash), so a new read token
+    ``bench-XXXXXXXX`` is added. ``seconds`` is NaN (the seeding is not
+    measured again); ``state_bytes`` is the mean over about a thousand rows
+    spread over the range; ``every`` is taken as given (the store does not
+    say it).
+    """
+    with open_store(url, environ={}, config={}) as store, store.sessions.begin() as session:
+        names = session.scalars(
+            select(Robot.name).where(Robot.name.like(f"{PREFIX}%")).order_by(Robot.id)
+        ).all()
+        if not names:
+            return None
+        e = AccuracyEstimate
+        rows, start, end = session.execute(select(func.count(), func.min(e.t), func.max(e.t))).one()
+        state = mean_state_bytes(session)
+        name = f"{TOKEN_NAME}-{uuid.uuid4().hex[:8]}"
+        _, secret = add_token(session, name, TokenRole.READ, clock=store.clock)
+        size = store_bytes(store.engine)
+    return Seeded(
+        robots=tuple(names),
+        rows=int(rows),
+        start=start,
+        end=end,
+        every=every,
+        state_bytes=state,
+        store_bytes=size,
+        seconds=float("nan"),
+        token=secret,
+    )
+
+
+def mean_state_bytes(session: Session) -> float:
+    """Return the mean size of the stored filter states [bytes of JSON text] (0 for none).
+
+    Over about a thousand rows spread over the table (every n-th id).
+    """
+    e = AccuracyEstimate
+    rows = session.scalar(select(func.count()).select_from(e)) or 0
+    step = max(rows // 1000, 1)
+    mean = session.scalar(
+        select(func.avg(func.length(cast(e.filter_state, String)))).where(e.id % step == 0)
+    )
+    return float(mean or 0.0)
 
 
 def _add_robot(store: Store, name: str, start: datetime) -> _Emulated:
@@ -161,32 +212,26 @@ def _fill(
     every: timedelta,
     rng: np.random.Generator,
     progress: Callable[[str], None] | None,
-) -> tuple[int, float]:
+) -> int:
     """Write the fleet's estimates day by day; return the rows written (first ones included)."""
     rows = len(fleet)  # the monitor's first estimates
-    state_chars = 0
     day = start
     while day < end:
         until = min(day + timedelta(days=1), end)
         with store.sessions.begin() as session:
             for robot in fleet:
                 batch = _robot_rows(robot, day, until, every, rng)
-                state_chars += sum(len(json.dumps(state)) for *_, state in batch[:1]) * len(batch)
                 rows += history.add_estimates(session, robot.robot_id, batch, FORMAT)
         day = until
         if progress is not None and (day - start).days % 30 == 0 and day < end:
             progress(f"  seeded {(day - start).days} days: {rows:,} rows")
-    return rows, state_chars / max(rows - len(fleet), 1)
+    return rows
 
 
 def _robot_rows(
     robot: _Emulated, since: datetime, until: datetime, every: timedelta, rng: np.random.Generator
 ) -> list[Row]:
-    """Return the robot's estimates after ``since`` up to ``until``: a check or an observation each.
-
-    The first row of a batch is measured for its JSON size (one a day: the
-    state changes slowly, and measuring every row would double the time).
-    """
+    """Return the robot's estimates in ``(since, until]``: a check or an observation each."""
     batch: list[Row] = []
     walk_std = robot.filt.model.walk_std
     monitored = robot.filt.monitored

@@ -17,7 +17,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from bench import api as bench_api
-from bench.api_seed import CHECK_EVERY, TOKEN_NAME, seed
+from bench.api_seed import CHECK_EVERY, TOKEN_NAME, reuse, seed
 from monitors.drift import FORMAT, DriftFilter
 from service.store import history, registry, tokens
 from service.store.engine import make_engine
@@ -60,6 +60,27 @@ def test_the_seeded_store_holds_the_robots_year_of_real_filter_states_and_a_read
             assert token.allows(TokenRole.READ) and not token.allows(TokenRole.CONTROLLER)
     finally:
         engine.dispose()
+    again = reuse(database_url, every=timedelta(hours=1))  # the store kept for a later run
+    assert again is not None
+    assert (again.robots, again.rows, again.start, again.end) == (
+        seeded.robots,
+        seeded.rows,
+        seeded.start,
+        seeded.end,
+    )
+    assert again.state_bytes == pytest.approx(seeded.state_bytes)
+    assert again.token != seeded.token
+    engine = make_engine(database_url)
+    try:
+        with Session(engine) as session:
+            token = tokens.authenticate(session, again.token)
+            assert token is not None and token.role == TokenRole.READ
+    finally:
+        engine.dispose()
+
+
+def test_a_store_the_bench_did_not_seed_is_not_reused(tmp_path):
+    assert reuse(f"sqlite:///{tmp_path / 'empty.db'}", every=timedelta(minutes=10)) is None
 
 
 def _recorded(latencies_ms: list[float], errors: int) -> bench_api.Recorder:
