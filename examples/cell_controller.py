@@ -242,6 +242,7 @@ class Changes:
 async def watch_opcua(args: argparse.Namespace, stop: asyncio.Event) -> None:
     """Subscribe to the robot's variables and its CalibrationDue events until ``stop``."""
     client = Client(args.opcua, timeout=TIMEOUT_S)
+    client.session_timeout = 600_000  # [ms]: asyncua's server grants at most 10 min
     if args.user:
         client.set_user(args.user)
         client.set_password(args.password or "")
