@@ -27,8 +27,9 @@ last 30 days downsampled ``every=1h`` (720 buckets, paged the same way).
 Every request's latency (from sending to the whole body read) and every
 error (a non-2xx status, a transport exception, a page whose body is not
 the expected JSON) is recorded; each page is one request. ``--think-s``
-makes each client wait that long between requests (0: back to back, the
-issue's load; the verdict is for what was run).
+makes each client wait that long between requests, the clients' starts
+spread evenly over one pause (dashboards that poll are not in step); 0, the
+default, is back to back: the issue's load. The verdict is for what was run.
 
 Printed per backend: the store (rows, mean filter-state size, size on disk,
 seeding time); the server's CPU over the load (user + system, from /proc, in
@@ -152,6 +153,8 @@ async def client(
     """One dashboard: history and accuracy in turn on its robots until ``stop_at``."""
     headers = {"Authorization": f"Bearer {token}"}
     async with httpx.AsyncClient(base_url=api + "/", headers=headers, timeout=TIMEOUT_S) as http:
+        # Dashboards that poll are not in step: client k starts k/n of a pause late.
+        await asyncio.sleep(load.think_s * index / load.clients)
         turn = index
         while time.perf_counter() < stop_at:
             robot = robots[turn % len(robots)]
