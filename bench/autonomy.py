@@ -1,10 +1,13 @@
 """The autonomous service's policy against three baselines and an oracle, on 100 seeded shifts.
 
     .venv/bin/python -m bench.autonomy [--shifts 100] [--per-robot 10] [--physics 3]
-        [--check-every-h 4] [--check-band 0.25]
+        [--risk 0.05] [--check-every-h 4] [--check-band 0.25] [--policies NAME,...]
 
-(the last two: the policy's ``check_every`` and ``check_band``, for a
-sensitivity run; the defaults are the service's.)
+(``--risk``, ``--check-every-h``, ``--check-band``: the policy's ``risk``,
+``check_every`` and ``check_band``, for a sensitivity run; the defaults are
+the service's. ``--policies``: run only these rows, e.g. ``"this
+policy,oracle"`` for a risk sweep; the targets are printed when every row
+they compare ran.)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
@@ -372,7 +375,8 @@ def table(rows: dict[str, Outcome], shifts: int) -> str:
             f"{o.cell_time_s / 3600:>10.2f} {o.robot_s / 3600:>7.2f} {o.overlaps:>8d} "
             f"{o.wall_s:>7.1f}"
         )
-    lines.append(f"({shifts} shifts, {rows[POLICIES[0]].production_s / 3600:.0f} h of production)")
+    production_h = next(iter(rows.values())).production_s / 3600
+    lines.append(f"({shifts} shifts, {production_h:.0f} h of production)")
     return "\n".join(lines)
 
 
@@ -410,10 +414,8 @@ def targets(rows: dict[str, Outcome]) -> list[str]:
 
 def physics(shifts: list[Shift], cell: Cell) -> str:
     """Return the physics subset's row beside the emulation's (service.shift.run_shift)."""
-    try:
-        from service.shift import ShiftSpec, run_shift  # the lead's full-physics shift
-    except ImportError as error:
-        return f"physics subset: not run, service.shift is not there ({error})"
+    from service.shift import ShiftSpec, run_shift  # MuJoCo and the store: imported when run
+
     fast, full = ZERO, ZERO
     for shift in shifts:
         fast = fast + run("this policy", cell, shift)
@@ -463,6 +465,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--per-robot", type=int, default=10, help="consecutive shifts a robot")
     parser.add_argument("--physics", type=int, default=3, help="shifts run with full physics")
     parser.add_argument(
+        "--risk", type=float, default=DEFAULT_RISK, help="the policy's risk (default: service's)"
+    )
+    parser.add_argument(
+        "--policies",
+        type=lambda text: [name.strip() for name in text.split(",")],
+        default=list(POLICIES),
+        help="comma-separated rows to run (default: all of them)",
+    )
+    parser.add_argument(
         "--check-every-h",
         type=float,
         default=SchedulerConfig().check_every.total_seconds() / 3600.0,
@@ -475,21 +486,27 @@ def main(argv: list[str] | None = None) -> None:
         help="the policy's check_band (default: the service's)",
     )
     args = parser.parse_args(argv)
+    unknown = [name for name in args.policies if name not in POLICIES]
+    if unknown:
+        parser.error(f"--policies: unknown {unknown}; the rows are {', '.join(POLICIES)}")
     started = time.perf_counter()
     every = timedelta(hours=args.check_every_h)
-    config = SchedulerConfig(risk=DEFAULT_RISK, check_every=every, check_band=args.check_band)
+    config = SchedulerConfig(risk=args.risk, check_every=every, check_band=args.check_band)
     cell = build_cell(config)
     shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in range(args.shifts)]
     if args.per_robot < 1:
         parser.error("--per-robot must be at least 1")
     robots = [shifts[k : k + args.per_robot] for k in range(0, len(shifts), args.per_robot)]
-    rows = {name: ZERO for name in POLICIES}
+    chosen = [name for name in POLICIES if name in args.policies]
+    rows = {name: ZERO for name in chosen}
     for robot in robots:
-        for name in POLICIES:
+        for name in chosen:
             rows[name] = rows[name] + run_robot(name, cell, robot)
+    print(f"risk {config.risk:g}, check_band {config.check_band:g}, check_every {every}")
     print(table(rows, len(shifts)))
-    print("\n".join(targets(rows)))
-    if args.physics > 0:
+    if chosen == list(POLICIES):
+        print("\n".join(targets(rows)))
+    if args.physics > 0 and "this policy" in chosen:
         print(physics(shifts[: args.physics], cell))
     print(f"bench wall time {time.perf_counter() - started:.0f} s")
 

@@ -27,7 +27,8 @@ calibration (``last_check``; the filter's time when there is none) for
 ``exceedance``; a check at ``t_check`` (it would see a knock) and a
 calibration ending at ``t_cal`` reset it there for their curves. So a calm
 robot gets a check about every ``-ln(1 - risk) / lambda`` of time, a robot
-knocked before sooner.
+knocked before sooner. The knock probability alone is the state's
+``knock_since`` (the scheduler's check after a job).
 
 The check's information: the rows of the robot's check poses
 (:func:`check_information`), those the operations use (stored with the
@@ -175,6 +176,9 @@ def scheduling_state(
         def exceedance(t: datetime) -> float:
             return combined(drift(t), hazard.since(measured, t))
 
+        def knock_since(t: datetime) -> float:
+            return hazard.since(measured, t)
+
         after = None if after is None else _with_knocks(after, hazard)
         recalibrated = None if recalibrated is None else _with_knocks(recalibrated, hazard)
     else:
@@ -185,6 +189,7 @@ def scheduling_state(
         exceedance_after_calibration=recalibrated,
         last_check=last_check,
         durations=durations,
+        knock_since=None if knock is None else knock_since,
     )
 
 

@@ -51,7 +51,15 @@ The rule, in order:
    booked calibration) when the probability at the horizon is at least
    ``check_band x risk`` (a check could change the decision) and the last
    check is older than ``check_every``;
-5. otherwise idle.
+5. *after a job*: when the rules above start nothing now, a job has ended
+   since the last check and the probability of a knock since it (the
+   state's ``knock_since``) is at least ``check_band x risk``, a check in
+   the window right after that job (before a calibration booked later in
+   the same window, when both fit): a knock in a job is found at the first
+   window after it, the floor of any policy that acts between jobs (a
+   calibration needs a check to know it is due; the oracle of
+   bench/autonomy.py calibrates there);
+6. otherwise idle.
 
 An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
@@ -136,7 +144,9 @@ class RobotSchedulingState:
     covariance, the rates kept; None: every calibration is taken to help);
     ``last_check``
     when the last check or calibration ended; ``durations`` the estimates
-    of the robot's runs.
+    of the robot's runs; ``knock_since(t)`` the probability that a knock
+    has happened between ``last_check`` and ``t`` (None: no knock hazard,
+    no check after a job for it).
     """
 
     exceedance: Exceedance
@@ -144,6 +154,7 @@ class RobotSchedulingState:
     durations: Durations
     exceedance_after_check: CheckedExceedance | None = None
     exceedance_after_calibration: CheckedExceedance | None = None
+    knock_since: Exceedance | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -267,6 +278,19 @@ def decide(
         return _forced(min(requests, key=lambda r: r.created_at), slots, state.durations)
     if not windows:
         return Decision(action="idle", reason="no plan: no idle window known")
+    decision = _by_risk(now, state, slots, windows, config, horizon_end)
+    return _after_job(now, state, slots, config, decision) or decision
+
+
+def _by_risk(
+    now: datetime,
+    state: RobotSchedulingState,
+    slots: list[_Slot],
+    windows: Sequence[Window],
+    config: SchedulerConfig,
+    horizon_end: datetime | None,
+) -> Decision:
+    """Return the decision of rules 2-4 (and 6) of the module docstring."""
     horizon_end = max([w.end for w in windows] + ([horizon_end] if horizon_end else []))
     at_horizon = state.exceedance(horizon_end)
     booked: _Slot | None = None
@@ -308,6 +332,38 @@ def decide(
         if at_horizon < config.check_band * config.risk
         else f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g}; checked recently or no "
         "window holds a check",
+    )
+
+
+def _after_job(
+    now: datetime,
+    state: RobotSchedulingState,
+    slots: list[_Slot],
+    config: SchedulerConfig,
+    decision: Decision,
+) -> Decision | None:
+    """Return rule 5's check (after a job, for a knock in it), None when it does not apply."""
+    if state.knock_since is None or not slots or slots[0].start > now:
+        return None
+    slot = slots[0]
+    if not slot.window.warm or (state.last_check and state.last_check >= slot.window.start):
+        return None  # no job since the last check
+    if decision.start is not None and decision.start <= now and decision.kind is not None:
+        return None  # a run starts now anyway
+    duration = state.durations.check
+    booked = decision.window == slot.window and decision.start is not None
+    room = decision.start if booked and decision.start is not None else slot.deadline
+    if now + duration > room:
+        return None
+    p_knock = state.knock_since(now)
+    if p_knock < config.check_band * config.risk:
+        return None
+    return _in(
+        slot,
+        "check",
+        duration,
+        f"job {slot.window.after_job} ended since the last check: P(knock since) = "
+        f"{p_knock:.3g} >= {config.check_band * config.risk:.3g}, a check finds it now",
     )
 
 

@@ -286,12 +286,20 @@ def shifts(draw):
     overruns = draw(st.lists(st.floats(0.3, 3.0), min_size=20, max_size=20))
     # the curves after a check and after a calibration: a share of the curve (None: unknown)
     after = draw(st.tuples(*[st.none() | st.floats(0.0, 1.5)] * 2))
-    return plan, cross, requests, overruns, after
+    # the knock hazard: P(knock since the last check) per hour of it (None: no hazard)
+    knock_per_h = draw(st.none() | st.floats(0.0, 1.0))
+    return plan, cross, requests, overruns, after, knock_per_h
 
 
 def _scaled(p, share: float | None):
     """Return the curve after a run as ``share`` of ``p`` (None: no curve)."""
     return None if share is None else (lambda _end, t: min(1.0, share * p(t)))
+
+
+def _knock_curve(per_h: float, since: datetime | None):
+    """Return P(knock since ``since`` by t), linear at ``per_h`` an hour (T0 when never)."""
+    origin = T0 if since is None else since
+    return lambda t: min(1.0, per_h * max(0.0, (t - origin).total_seconds()) / 3600.0)
 
 
 def _run(decision, clock: FrozenClock, overrun: float, guard: DeadlineGuard) -> datetime:
@@ -315,7 +323,7 @@ def _run(decision, clock: FrozenClock, overrun: float, guard: DeadlineGuard) -> 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(shifts())
 def test_no_operation_ever_overlaps_a_planned_job(shift):
-    plan, cross, requests, overruns, (after_check, after_calibration) = shift
+    plan, cross, requests, overruns, (after_check, after_calibration), knock_per_h = shift
     windows = idle_windows(plan)
     clock = FrozenClock()
     guard = DeadlineGuard(clock)
@@ -333,6 +341,7 @@ def test_no_operation_ever_overlaps_a_planned_job(shift):
             durations=DUR,
             exceedance_after_check=_scaled(p, after_check),
             exceedance_after_calibration=_scaled(p, after_calibration),
+            knock_since=None if knock_per_h is None else _knock_curve(knock_per_h, last_check),
         )
         decision = decide(now, judged, windows, visible, CONFIG)
         if decision.kind is None or decision.start is None:
