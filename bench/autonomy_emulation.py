@@ -273,7 +273,10 @@ class EmulatedRobot:
         update = self.filt.update_contacts(end, self.contacts(end))
         if update.knock_suspected:
             self.knocks += 1
-            self.forced.append(ForcedRequest(kind="calibration", created_at=end, reason="knock"))
+            request = ForcedRequest(
+                kind="calibration", created_at=end, reason="knock", at_once=False
+            )
+            self.forced.append(request)
         self._ran(
             "check", start, end, self.cell.check_time_s - self.cell.scheduler.check_overhead_s
         )

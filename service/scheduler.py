@@ -14,7 +14,8 @@ margin is 20 % + 10 s.
 The rule, in order:
 
 1. a forced request (an operator's, or the filter's after a knock) takes the
-   first window whose remaining time holds it;
+   first window whose remaining time holds it (the filter's calibration, in
+   a cold window, as late as it fits: see 3);
 2. when the probability of exceeding the threshold by the end of the horizon
    exceeds ``risk``, a calibration is *needed* unless a check could settle
    it. *A check first*: when the state has a curve after a check (the
@@ -36,7 +37,12 @@ The rule, in order:
    starts at once (the arm warm from production), in a cold one as late as
    it fits with ``late_slack`` to spare (closest to the next job). When none
    ends before the crossing the decision is an ``alert`` (with the earliest
-   window that fits, if any): overrunning a job is never an option. When the
+   window that fits, if any; in a cold one as late as it fits too, once the
+   robot has been measured: no job runs in it, and a calibration at its
+   start would leave the rest of it to the drift, calibrated away again by
+   the next decision; a robot never measured calibrates at once, what it
+   finds is the first thing known of it): overrunning a job is never an
+   option. When the
    state has a curve after a calibration and the calibration would not lower
    the probability at the next window's start by more than ``risk`` (one was
    just made, and the risk is the warm-up's or the walk's still to come), it
@@ -159,12 +165,18 @@ class RobotSchedulingState:
 
 @dataclass(frozen=True, kw_only=True)
 class ForcedRequest:
-    """A run asked for outside the policy: an operator's (a planned run) or the filter's."""
+    """A run asked for outside the policy: an operator's (a planned run) or the filter's.
+
+    ``at_once``: start at the window's start (a person asked: an operator, a
+    controller's report); False for the monitor's own (after a knock), which
+    in a cold window goes as late as it fits, as the policy's calibrations do.
+    """
 
     kind: str  # "check" or "calibration"
     created_at: datetime
     run_id: int | None = None
     reason: str = "forced"
+    at_once: bool = True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -275,7 +287,7 @@ def decide(
     ]
     slots = [s for s in slots if s.start < s.deadline]
     if requests:
-        return _forced(min(requests, key=lambda r: r.created_at), slots, state.durations)
+        return _forced(min(requests, key=lambda r: r.created_at), slots, state.durations, config)
     if not windows:
         return Decision(action="idle", reason="no plan: no idle window known")
     decision = _by_risk(now, state, slots, windows, config, horizon_end)
@@ -367,13 +379,19 @@ def _after_job(
     )
 
 
-def _forced(request: ForcedRequest, slots: list[_Slot], durations_: Durations) -> Decision:
+def _forced(
+    request: ForcedRequest, slots: list[_Slot], durations_: Durations, config: SchedulerConfig
+) -> Decision:
     """Return the forced request in the first window that holds it, or an alert."""
     duration = durations_.of(request.kind)
     action = "check" if request.kind == "check" else "calibrate"
     for slot in slots:
         if slot.holds(duration):
-            return _in(slot, action, duration, f"{request.reason} ({request.kind})", request.run_id)
+            decision = _in(
+                slot, action, duration, f"{request.reason} ({request.kind})", request.run_id
+            )
+            late = not request.at_once and action == "calibrate" and not slot.window.warm
+            return _late(decision, slot, duration, config) if late else decision
     return Decision(
         action="alert",
         reason=f"no idle window in the plan holds the forced {request.kind} "
@@ -401,7 +419,7 @@ def _calibration(
     in_time = [s for s in fitting if state.exceedance(s.start + duration) <= config.risk]
     if not in_time:
         first = fitting[0]
-        return _in(
+        alert = _in(
             first,
             "alert",
             duration,
@@ -409,6 +427,9 @@ def _calibration(
             f"(P = {state.exceedance(first.start + duration):.3g} > {config.risk:.3g} at the end "
             f"of the earliest, {_iso(first.start)})",
         )
+        if first.window.warm or state.last_check is None:
+            return alert  # never measured: at once, what it finds is the first thing known
+        return _late(alert, first, duration, config)
     warm = [s for s in in_time if s.window.warm]
     chosen = (warm or in_time)[-1]
     decision = _in(
@@ -418,13 +439,23 @@ def _calibration(
         f"P(exceed by the horizon) = {at_horizon:.3g} > {config.risk:.3g}; the last "
         f"{'warm ' if warm else ''}window that ends in time",
     )
-    if chosen.window.warm:
-        return decision
-    # A cold window: the arm is not warmer at its start; the calibration
-    # closest to the next job (one tick's slack before the last moment) keeps
-    # what it finds longest.
-    latest = chosen.deadline - duration - config.late_slack
-    return replace(decision, start=max(chosen.start, latest))
+    return decision if chosen.window.warm else _late(decision, chosen, duration, config)
+
+
+def _late(
+    decision: Decision, slot: _Slot, duration: timedelta, config: SchedulerConfig
+) -> Decision:
+    """Return ``decision`` moved as late in its cold window as it fits, ``late_slack`` to spare.
+
+    A cold window: the arm is not warmer at its start, and no job runs in
+    it, so the calibration closest to the next job keeps what it finds
+    longest (one tick's slack before the last moment). An alert's too: the
+    error in an idle window costs no production, and a calibration at the
+    window's start would leave the rest of the window to the drift, which
+    the next decision would calibrate away again.
+    """
+    latest = slot.deadline - duration - config.late_slack
+    return replace(decision, start=max(slot.start, latest))
 
 
 def _check(

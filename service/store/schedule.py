@@ -33,6 +33,7 @@ from service.store.models import (
     OffsetVersion,
     PlannedJob,
     ProductionPlan,
+    Requester,
     Run,
     RunKind,
     RunState,
@@ -153,7 +154,13 @@ def forced_requests(session: Session, robot: str) -> list[ForcedRequest]:
         .order_by(Run.created_at, Run.id)
     ).all()
     return [
-        ForcedRequest(kind=r.kind, created_at=r.created_at, run_id=r.id, reason=r.reason)
+        ForcedRequest(
+            kind=r.kind,
+            created_at=r.created_at,
+            run_id=r.id,
+            reason=r.reason,
+            at_once=r.requested_by != Requester.SCHEDULER,  # the monitor's: see decide
+        )
         for r in rows
     ]
 

@@ -189,6 +189,18 @@ def test_a_forced_request_no_window_holds_is_an_alert_not_an_overrun():
     assert "forced calibration" in decision.reason
 
 
+def test_the_monitors_calibration_goes_late_in_a_cold_window_an_operators_at_once():
+    windows = _windows((10, 40, None), (60, 90, "B"))
+    mine = ForcedRequest(kind="calibration", created_at=at(0), reason="knock", at_once=False)
+    theirs = ForcedRequest(kind="calibration", created_at=at(0), reason="operator")
+    late = decide(at(10), state(lambda t: 0.0), windows, [mine], CONFIG)
+    latest = at(40) - timedelta(seconds=CONFIG.stop_s) - DUR.calibration - CONFIG.late_slack
+    assert late.action == "calibrate" and late.start == latest and "knock" in late.reason
+    assert decide(at(10), state(lambda t: 0.0), windows, [theirs], CONFIG).start == at(10)
+    warm = decide(at(60), state(lambda t: 0.0), windows, [mine], CONFIG)
+    assert warm.start == at(60)  # after a job: at once, the arm warm
+
+
 def test_a_window_already_half_gone_counts_only_what_is_left():
     windows = _windows((0, 20, "A"), (60, 90, "B"))
     request = ForcedRequest(kind="calibration", created_at=at(0))
@@ -220,6 +232,16 @@ def test_no_window_before_the_predicted_crossing_raises_an_alert_with_the_earlie
     assert decision.action == "alert" and decision.window == windows[1]
     assert "before the predicted crossing" in decision.reason
     assert decision.kind == "calibration"
+
+
+def test_an_alert_in_a_cold_window_books_the_calibration_as_late_as_it_fits():
+    windows = _windows((0, 40, None), (300, 480, "B"))  # the shift's first gap, no job before
+    decision = decide(at(0), state(ramp(2), at(0)), windows, [], CONFIG)  # over within 2 min
+    assert decision.action == "alert" and decision.window == windows[0]
+    latest = at(40) - timedelta(seconds=CONFIG.stop_s) - DUR.calibration - CONFIG.late_slack
+    assert decision.start == latest and decision.deadline == at(40) - timedelta(seconds=30)
+    never_measured = decide(at(0), state(ramp(2), None), windows, [], CONFIG)
+    assert never_measured.action == "alert" and never_measured.start == at(0)
 
 
 def test_no_window_at_all_for_a_needed_calibration_is_an_alert_without_window():

@@ -185,6 +185,7 @@ def test_a_forced_request_is_read_from_the_planned_run_and_takes_the_next_window
             session, "arm", decide(clock(), state, found, requests, CONFIG), clock=clock
         )
     assert [r.run_id for r in requests] == [forced.id]
+    assert requests[0].at_once  # an operator's: from the window's start
     assert booked is not None and booked.request_run_id == forced.id
     assert booked.window.start == at(100) and booked.kind == "calibration"
 
