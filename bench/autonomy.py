@@ -2,12 +2,14 @@
 
     .venv/bin/python -m bench.autonomy [--shifts 100] [--per-robot 10] [--physics 3]
         [--risk 0.05] [--check-every-h 4] [--check-band 0.25] [--policies NAME,...]
+        [--first-seed 0]
 
 (``--risk``, ``--check-every-h``, ``--check-band``: the policy's ``risk``,
 ``check_every`` and ``check_band``, for a sensitivity run; the defaults are
 the service's. ``--policies``: run only these rows, e.g. ``"this
 policy,oracle"`` for a risk sweep; the targets are printed when every row
-they compare ran.)
+they compare ran. ``--first-seed K``: shifts K..K+99 instead of 0..99, to
+see how much of a difference between two runs is the seeds'.)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
@@ -462,6 +464,7 @@ def main(argv: list[str] | None = None) -> None:
     """Run the bench and print the table, the targets and the physics subset."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--shifts", type=int, default=100)
+    parser.add_argument("--first-seed", type=int, default=0, help="the first shift's seed")
     parser.add_argument("--per-robot", type=int, default=10, help="consecutive shifts a robot")
     parser.add_argument("--physics", type=int, default=3, help="shifts run with full physics")
     parser.add_argument(
@@ -493,7 +496,8 @@ def main(argv: list[str] | None = None) -> None:
     every = timedelta(hours=args.check_every_h)
     config = SchedulerConfig(risk=args.risk, check_every=every, check_band=args.check_band)
     cell = build_cell(config)
-    shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in range(args.shifts)]
+    seeds = range(args.first_seed, args.first_seed + args.shifts)
+    shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in seeds]
     if args.per_robot < 1:
         parser.error("--per-robot must be at least 1")
     robots = [shifts[k : k + args.per_robot] for k in range(0, len(shifts), args.per_robot)]
