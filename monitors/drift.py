@@ -10,7 +10,9 @@ facts about drift"):
   Gauss-Markov state with the thermal time constant ``tau`` (an hour for a UR
   arm's gearboxes). Its size is set by the rate prior (``rate_std``, plateau /
   tau with a 1 mrad plateau: 1 mm at 1 m) at start and at a power cycle, and
-  decays with the warm-up; its own intensity ``rate_intensity`` is 0 by
+  decays with the warm-up; a power cycle (the arm cold again) restores it
+  and widens the offsets by the plateau, the last warm-up going away by an
+  unknown amount (:meth:`DriftFilter.event`); its own intensity ``rate_intensity`` is 0 by
   default, since a warm-up is a transient, not a stationary wander (a
   stationary one would claim a new warm-up every hour for ever);
 - the slow random walk of the offsets, intensity ``q_e`` [rad^2/s] on ``e``
@@ -317,7 +319,12 @@ class DriftFilter:
         ``kind``: ``collision`` or ``joint_replaced`` (the offsets may have
         jumped: widened by ``model.knock_std``, a calibration is requested),
         ``protective_stop`` (a check), ``power_cycle`` (a check; the arm cools,
-        so the warm-up rate's prior variance is restored).
+        so the warm-up rate's prior variance is restored, and the offsets are
+        widened by the warm-up's plateau, ``rate_std x rate_time_constant`` a
+        joint: the part of the error the last warm-up put there goes with the
+        heat, by an amount the filter does not know. Without it the first
+        check after a warm calibration and a night read the cool-down as a
+        knock, 39 times in 40: tests/service/test_autonomy_bench.py).
         """
         if kind not in EVENTS:
             raise InputError(SOURCE, f"unknown event {kind!r}; expected one of {sorted(EVENTS)}")
@@ -325,7 +332,10 @@ class DriftFilter:
         if EVENTS[kind] == "calibration":
             self.P_ = self.P_ + self._widening()
         if kind == "power_cycle":
-            rates = np.flatnonzero(self.monitored) + N_OFFSETS
+            offsets = np.flatnonzero(self.monitored)
+            plateau = self.model.rate_std * self.model.rate_time_constant
+            self.P_[offsets, offsets] += plateau**2
+            rates = offsets + N_OFFSETS
             self.P_[rates, rates] = np.maximum(self.P_[rates, rates], self.model.rate_std**2)
         return UpdateResult(kind=kind, request=EVENTS[kind])
 

@@ -126,8 +126,11 @@ def test_events_request_and_widen():
     assert filt.P_[0, 0] == pytest.approx(before[0, 0] + KNOCK_STD**2, rel=1e-3)
     assert filt.event(at(30.0), "joint_replaced").request == "calibration"
     filt.P_[6, 6] = 0.0
+    offsets = filt.predicted(at(40.0))[1][0, 0]
     assert filt.event(at(40.0), "power_cycle").request == "check"
     assert filt.P_[6, 6] == pytest.approx(DriftModel().rate_std ** 2)
+    plateau = DriftModel().rate_std * DriftModel().rate_time_constant  # the arm cools: 1 mrad
+    assert filt.P_[0, 0] == pytest.approx(offsets + plateau**2, rel=1e-9)
     with pytest.raises(InputError, match="unknown event 'earthquake'"):
         filt.event(at(50.0), "earthquake")
 

@@ -83,3 +83,37 @@ def test_the_next_shift_carries_the_error_without_the_warm_up_and_the_robots_his
     assert robot.runs == [] and robot.shift is second
     with pytest.raises(ValueError, match="after"):
         robot.next_shift(first)
+
+
+def test_the_cool_down_over_a_night_is_not_taken_for_a_knock(cell):
+    """A robot calibrated warm at a shift's end, cooled over the night: no knock at the next check.
+
+    The next shift starts with the warm-up gone (the emulator's night), and
+    the filter is power-cycled. Over 40 seeded robot-nights without a knock
+    in between, the first check of the morning (5 min in) is flagged at most
+    twice (0.04 expected at the 99.9 % level; the filter's widening at the
+    power cycle, by the warm-up's plateau, is what holds it: without it 39 of
+    these 40 checks were flagged).
+    """
+    flagged, nights = 0, 0
+    for k in range(60):
+        evening = random_shift(2 * k, T0, cell)
+        morning = random_shift(2 * k + 1, T0 + timedelta(days=1), cell)
+        robot = EmulatedRobot(cell, evening, np.random.default_rng(k))
+        calibrated = evening.end - robot.duration("calibration") - timedelta(minutes=1)
+        looked = morning.start + timedelta(minutes=5)
+        after = (calibrated - evening.start).total_seconds()
+        before = (looked - morning.start).total_seconds()
+        knocked = any(kn.time >= after for kn in evening.drift.knocks) or any(
+            kn.time <= before for kn in morning.drift.knocks
+        )
+        if knocked:
+            continue
+        robot.calibrate(calibrated)
+        robot.next_shift(morning)
+        flagged += robot.check(looked).knock_suspected
+        nights += 1
+        if nights == 40:
+            break
+    assert nights == 40
+    assert flagged <= 2, flagged
