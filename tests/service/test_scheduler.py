@@ -37,22 +37,13 @@ from service.scheduler import (
     DeadlineReached,
     ForcedRequest,
     RobotSchedulingState,
-    SchedulerConfig,
     deadline_guard,
     decide,
-    durations,
     estimate_duration,
     seconds_per_contact,
 )
 from service.triggers import install_triggers, wakeups
-
-T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
-CONFIG = SchedulerConfig()
-DUR = durations(DEFAULT_SECONDS_PER_CONTACT, CONFIG)  # check ~1.5 min, calibration ~5 min
-
-
-def at(minutes: float) -> datetime:
-    return T0 + timedelta(minutes=minutes)
+from tests.service.scheduling import CONFIG, DUR, T0, at
 
 
 def iso(minutes: float) -> str:

@@ -10,26 +10,13 @@ last check is at least ``check_band x risk``.
 
 from __future__ import annotations
 
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 
 from service.plan import Window
-from service.scheduler import (
-    DEFAULT_SECONDS_PER_CONTACT,
-    ForcedRequest,
-    RobotSchedulingState,
-    SchedulerConfig,
-    decide,
-    durations,
-)
+from service.scheduler import ForcedRequest, RobotSchedulingState, decide
+from tests.service.scheduling import CONFIG, DUR, at
 
-T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
-CONFIG = SchedulerConfig()
-DUR = durations(DEFAULT_SECONDS_PER_CONTACT, CONFIG)
 BAND = CONFIG.check_band * CONFIG.risk  # 1.25 % at the defaults
-
-
-def at(minutes: float) -> datetime:
-    return T0 + timedelta(minutes=minutes)
 
 
 def windows(*spans: tuple[float, float, str | None]) -> list[Window]:
