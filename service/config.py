@@ -23,7 +23,10 @@ port = 4840
 anonymous = "read"  # "read": anonymous clients browse and read; "off": refused
 certificate = "/etc/zerocal/opcua-cert.pem"  # optional: Basic256Sha256 sign and encrypt only
 private_key = "/etc/zerocal/opcua-key.pem"
+trusted_certificates = "pki/trusted"  # optional, with a certificate: the clients let in
 refresh_s = 1.0     # how often the variables are read from the store [s]
+[opcua.certificate_users]  # optional, with a certificate: X509 user logins, token name = file
+ana = "pki/users/ana.der"
 
 [robots.cell1]
 threshold_mm = 0.5  # the TCP error over the working volume the cell tolerates [mm]
@@ -34,6 +37,8 @@ knock_every_h = 40  # the knock rate's prior mean interval (monitors/knock_hazar
 max_jump_rad = 0.02
 ```
 
+The ``[opcua]`` table's paths, when relative, are taken from the config
+file's folder (the other tables' from the working directory, as before).
 Defaults (:data:`DEFAULT_THRESHOLD_MM` and the others) are documented in the
 README with their sources. A robot in the store but not in the file takes
 the defaults.
@@ -48,9 +53,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from cryptography.hazmat.primitives import serialization
+
 from calibration.errors import InputError
 from monitors.knock_hazard import KnockPrior
 from service.gates import GateConfig
+from service.opcua_trust import TrustFolderError, read_certificate, scan_trust_folder
 
 # 0.5 mm: a quarter of a typical 2 mm assembly tolerance, and 20x the UR5's
 # 0.025 mm repeatability (the best a calibration can reach).
@@ -107,6 +115,8 @@ class OpcuaConfig:
     certificate: Path | None = None  # with private_key: signed and encrypted endpoints only
     private_key: Path | None = None
     refresh_s: float = 1.0
+    trusted_certificates: Path | None = None  # the trust list's folder (service.opcua_trust)
+    certificate_users: Mapping[str, Path] = field(default_factory=dict)  # token name -> file
 
     @property
     def endpoint(self) -> str:
@@ -141,11 +151,17 @@ class ServiceConfig:
             raise ServiceConfigError(path, f"cannot read: {exc.strerror}") from exc
         except tomllib.TOMLDecodeError as exc:
             raise ServiceConfigError(path, f"not valid TOML: {exc}") from exc
-        return cls.from_dict(doc, str(path))
+        return cls.from_dict(doc, str(path), folder=path.parent)
 
     @classmethod
-    def from_dict(cls, doc: Mapping[str, Any], source: str) -> ServiceConfig:
-        """Return the config of a parsed document; ServiceConfigError naming the key."""
+    def from_dict(
+        cls, doc: Mapping[str, Any], source: str, *, folder: Path | None = None
+    ) -> ServiceConfig:
+        """Return the config of a parsed document; ServiceConfigError naming the key.
+
+        ``folder``: where the ``[opcua]`` table's relative paths start (the
+        file's folder; None: the working directory).
+        """
         _known(doc, {"store", "service", "robots", "api", "opcua"}, source, "")
         store = _table(doc, "store", source)
         _known(store, {"url"}, source, "store.")
@@ -165,7 +181,7 @@ class ServiceConfig:
             log_level=level,
             robots=robots,
             api=_api(_table(doc, "api", source), source),
-            opcua=_opcua(_table(doc, "opcua", source), source),
+            opcua=_opcua(_table(doc, "opcua", source), source, folder or Path()),
         )
 
 
@@ -186,10 +202,11 @@ def _api(table: Mapping[str, Any], source: str) -> ApiConfig:
     )
 
 
-def _opcua(table: Mapping[str, Any], source: str) -> OpcuaConfig:
+def _opcua(table: Mapping[str, Any], source: str, folder: Path) -> OpcuaConfig:
     keys = {"enabled", "host", "port", "anonymous", "certificate", "private_key", "refresh_s"}
+    keys |= {"trusted_certificates", "certificate_users"}
     _known(table, keys, source, "opcua.")
-    cert, key = (_path(table, k, source, "opcua.") for k in ("certificate", "private_key"))
+    cert, key = (_path(table, k, source, "opcua.", folder) for k in ("certificate", "private_key"))
     if (cert is None) != (key is None):
         raise ServiceConfigError(
             source, "opcua.certificate and opcua.private_key go together: give both"
@@ -207,7 +224,68 @@ def _opcua(table: Mapping[str, Any], source: str) -> OpcuaConfig:
         certificate=cert,
         private_key=key,
         refresh_s=_number(table, "refresh_s", 1.0, (0.1, 60.0), source, "opcua."),
+        trusted_certificates=_trust_folder(table, source, folder, cert is not None),
+        certificate_users=_certificate_users(table, source, folder, cert is not None),
     )
+
+
+def _trust_folder(
+    table: Mapping[str, Any], source: str, folder: Path, has_certificate: bool
+) -> Path | None:
+    value = table.get("trusted_certificates")
+    if value is None:
+        return None
+    if not has_certificate:
+        raise ServiceConfigError(
+            source,
+            "opcua.trusted_certificates needs opcua.certificate and opcua.private_key: "
+            "without them only the None security policy is served, where clients send "
+            "no certificate to check",
+        )
+    if not isinstance(value, str) or not value:
+        raise ServiceConfigError(source, "opcua.trusted_certificates must be a folder path")
+    path = folder / value
+    try:
+        scan_trust_folder(path)
+    except TrustFolderError as exc:
+        raise ServiceConfigError(
+            source, f"opcua.trusted_certificates: {exc.path}: {exc.problem}"
+        ) from exc
+    return path
+
+
+def _certificate_users(
+    table: Mapping[str, Any], source: str, folder: Path, has_certificate: bool
+) -> dict[str, Path]:
+    users = table.get("certificate_users", {})
+    if not isinstance(users, Mapping):
+        raise ServiceConfigError(source, "[opcua.certificate_users] must be a table")
+    if users and not has_certificate:
+        raise ServiceConfigError(
+            source,
+            "opcua.certificate_users needs opcua.certificate and opcua.private_key: "
+            "an X509 user token is signed with a policy the None endpoint does not have",
+        )
+    out: dict[str, Path] = {}
+    seen: dict[bytes, str] = {}
+    for name in users:
+        path = _path(users, name, source, "opcua.certificate_users.", folder)
+        assert path is not None  # the key is there
+        try:
+            der = read_certificate(path).public_bytes(serialization.Encoding.DER)
+        except ValueError as exc:
+            raise ServiceConfigError(
+                source, f"opcua.certificate_users.{name}: {path}: not a certificate: {exc}"
+            ) from exc
+        if der in seen:
+            raise ServiceConfigError(
+                source,
+                f"opcua.certificate_users.{name}: {path}: the certificate of "
+                f"opcua.certificate_users.{seen[der]} already (one certificate, one user)",
+            )
+        seen[der] = str(name)
+        out[str(name)] = path
+    return out
 
 
 def _flag(table: Mapping[str, Any], key: str, source: str, prefix: str) -> bool:
@@ -231,15 +309,19 @@ def _port(table: Mapping[str, Any], default: int, source: str, prefix: str, low:
     return value
 
 
-def _path(table: Mapping[str, Any], key: str, source: str, prefix: str) -> Path | None:
+def _path(
+    table: Mapping[str, Any], key: str, source: str, prefix: str, folder: Path | None = None
+) -> Path | None:
+    """Return the file path at ``key`` (relative: from ``folder``, None the working directory)."""
     value = table.get(key)
     if value is None:
         return None
     if not isinstance(value, str) or not value:
         raise ServiceConfigError(source, f"{prefix}{key} must be a file path")
-    path = Path(value)
+    path = Path(value) if folder is None else folder / value
     if not path.is_file():
-        raise ServiceConfigError(source, f"{prefix}{key}: no file {value!r}")
+        shown = repr(value) if str(path) == value else f"{value!r} ({path})"
+        raise ServiceConfigError(source, f"{prefix}{key}: no file {shown}")
     return path
 
 

@@ -15,7 +15,12 @@ Security: without a certificate only the ``None`` security policy is served
 (messages neither signed nor encrypted, passwords in clear on the wire): bind
 to loopback or a trusted cell network. With ``certificate`` and
 ``private_key`` (PEM or DER files) the server serves Basic256Sha256 and
-Aes256Sha256RsaPss, sign and encrypt, and no longer ``None``.
+Aes256Sha256RsaPss, sign and encrypt, and no longer ``None``. With
+``trusted_certificates`` too, only clients whose certificate passes the trust
+list open a session (:mod:`service.opcua_trust`); without it any client
+certificate is accepted, and a warning says so at start.
+``certificate_users`` maps X509 user certificates to API token names
+(:mod:`service.opcua_access`).
 
 The server runs in an asyncio loop; :class:`OpcuaThread` gives it a thread
 of its own for the synchronous ``zerocal serve``.
@@ -26,7 +31,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
-from collections.abc import Coroutine
+from collections.abc import Coroutine, Mapping
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
@@ -39,7 +44,12 @@ from calibration.errors import InputError, ZerocalError
 from service.commands.robot import Store
 from service.config import ServiceConfig
 from service.monitoring import Monitor
-from service.opcua_access import ANONYMOUS_MODES, RoleRuleset, TokenUserManager
+from service.opcua_access import (
+    ANONYMOUS_MODES,
+    RoleRuleset,
+    TokenUserManager,
+    certificate_logins,
+)
 from service.opcua_events import DueEmitter, DueWatch, declare_event_type
 from service.opcua_methods import RobotMethods
 from service.opcua_model import (
@@ -50,6 +60,12 @@ from service.opcua_model import (
     machinery_of,
     machinery_values,
     values_of,
+)
+from service.opcua_trust import (
+    TrustFolderError,
+    TrustListValidator,
+    scan_trust_folder,
+    trust_list_validator,
 )
 from service.status import RobotStatus, robot_status
 from service.store import registry
@@ -79,22 +95,30 @@ class OpcuaServer:
         refresh_s: float = 1.0,
         certificate: Path | None = None,
         private_key: Path | None = None,
+        trusted_certificates: Path | None = None,
+        certificate_users: Mapping[str, Path] | None = None,
     ) -> None:
         """``port`` 0 takes a free port (see :attr:`port` once started).
 
         ``anonymous``: ``"read"`` lets anonymous sessions browse, read and
-        subscribe; ``"off"`` refuses them.
+        subscribe; ``"off"`` refuses them. ``trusted_certificates``: the trust
+        list's folder; ``certificate_users``: token name -> user certificate
+        file. Both need the server's certificate.
         """
         if anonymous not in ANONYMOUS_MODES:
             raise ValueError(f"anonymous must be one of {ANONYMOUS_MODES}, got {anonymous!r}")
         if (certificate is None) != (private_key is None):
             raise ValueError("a certificate needs its private key, and a key its certificate")
+        if certificate is None and (trusted_certificates is not None or certificate_users):
+            raise ValueError("a trust list and certificate users need the server's certificate")
         if not refresh_s > 0:
             raise ValueError(f"refresh_s must be > 0, got {refresh_s!r}")
         self.store, self.config, self.monitor = store, config, monitor
         self.host, self.port, self.anonymous = host, port, anonymous
         self.refresh_s = refresh_s
         self.certificate, self.private_key = certificate, private_key
+        self.trusted_certificates = trusted_certificates
+        self.certificate_users = dict(certificate_users or {})
         self._server: Server | None = None
         self._types: Types | None = None
         self._emitter: DueEmitter | None = None
@@ -114,7 +138,9 @@ class OpcuaServer:
         """Build the address space from the store and listen; errors of the bind raise."""
         # Bad credentials fail here, before the seconds the address space takes.
         credentials = await _credentials(self.certificate, self.private_key)
-        server = Server(user_manager=TokenUserManager(self.store.sessions, self.anonymous))
+        validator = await _validator(self.trusted_certificates)
+        users = certificate_logins(self.certificate_users)
+        server = Server(user_manager=TokenUserManager(self.store.sessions, self.anonymous, users))
         await server.init()
         server.set_server_name("zerocal")
         await server.set_application_uri(APPLICATION_URI)
@@ -124,12 +150,22 @@ class OpcuaServer:
             await server.load_certificate(certificate, cert_format)
             await server.load_private_key(key, format=key_format)
             policies = list(SECURE)
+            if validator is not None:
+                server.set_certificate_validator(validator)
+            else:
+                log.warning(
+                    "OPC UA client certificates are not checked: any client may open a session "
+                    "(set [opcua] trusted_certificates)",
+                    extra={"event": "opcua_clients_unchecked"},
+                )
         else:
             policies = [ua.SecurityPolicyType.NoSecurity]
         server.set_security_policy(policies, permission_ruleset=RoleRuleset())
         tokens: list[type] = [ua.UserNameIdentityToken]
         if self.anonymous == "read":
             tokens.insert(0, ua.AnonymousIdentityToken)
+        if users:
+            tokens.append(ua.X509IdentityToken)
         server.set_identity_tokens(tokens)
         self._types = await declare_types(server)
         self._emitter = DueEmitter(server, await declare_event_type(server, self._types.index))
@@ -259,6 +295,17 @@ async def _credentials(
     except (ValueError, TypeError) as exc:  # TypeError: the key wants a password
         raise InputError(private_key, f"not an unencrypted private key: {exc}") from exc
     return cert, key
+
+
+async def _validator(folder: Path | None) -> TrustListValidator | None:
+    """Return the trust list's validator over ``folder`` (None: none); InputError naming a file."""
+    if folder is None:
+        return None
+    try:
+        trust = scan_trust_folder(folder)
+    except TrustFolderError as exc:
+        raise InputError(exc.path, exc.problem) from exc
+    return await trust_list_validator(trust)
 
 
 def _read_credential(path: Path) -> Credential:

@@ -10,6 +10,17 @@ controller). Anonymous sessions, when allowed (``anonymous = "read"``), may
 browse, read and subscribe and call nothing; with ``"off"`` the anonymous
 identity token is neither offered nor accepted.
 
+A user may also log in with an X509 user certificate mapped to a token's
+name (``[opcua.certificate_users]``): asyncua checks the token's signature
+(the client holds the key) and hands the certificate to the user manager,
+which gives the session that token's role while the token is live and the
+certificate within its validity. asyncua hands the user manager the secure
+channel's client certificate for an anonymous session too (internal_session.py,
+``activate_session``), and nothing tells the two apart: an anonymous session
+over a channel whose certificate is a user's gets that user (the client has
+proven it holds that certificate's key either way), and an X509 token of an
+unknown certificate is taken as anonymous where anonymous is allowed.
+
 asyncua hands a method's callback neither the session nor its user. The
 permission ruleset is where it shows both, once per request and in the
 connection's own task, just before the request is served (requests of one
@@ -27,17 +38,25 @@ from __future__ import annotations
 
 import contextvars
 import logging
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any
 
 from asyncua import ua
+from asyncua.crypto import uacrypto
 from asyncua.crypto.permission_rules import SimpleRoleRuleset, User, UserRole
 from asyncua.server.user_managers import UserManager
+from cryptography import x509
+from cryptography.hazmat.primitives import serialization
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
+from calibration.errors import InputError
+from service.opcua_trust import read_certificate, thumbprint
 from service.store.models import TokenRole
-from service.store.tokens import TokenRecord, authenticate_user
+from service.store.tokens import TokenRecord, authenticate_user, tokens
 
 log = logging.getLogger("zerocal.opcua")
 ANONYMOUS_MODES = ("read", "off")
@@ -68,6 +87,33 @@ class TokenUser(User):
 
     token: TokenRecord | None = None
     secret: str = field(default="", repr=False)  # to check the token again at each write
+    certificate: bytes | None = field(default=None, repr=False)  # an X509 login's (DER)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CertificateLogin:
+    """A user certificate of ``[opcua.certificate_users]``: the token name it logs in as."""
+
+    name: str
+    certificate: x509.Certificate
+
+
+def certificate_logins(paths: Mapping[str, Path]) -> dict[bytes, CertificateLogin]:
+    """Return the user certificates by their DER bytes; InputError naming a file not one."""
+    logins: dict[bytes, CertificateLogin] = {}
+    for name, path in paths.items():
+        try:
+            certificate = read_certificate(path)
+        except ValueError as exc:
+            raise InputError(path, f"not a user certificate of {name!r}: {exc}") from exc
+        der = certificate.public_bytes(serialization.Encoding.DER)
+        logins[der] = CertificateLogin(name=name, certificate=certificate)
+    return logins
+
+
+def _wall_clock() -> datetime:
+    # A certificate's validity is wall time, as asyncua checks the application's.
+    return datetime.now(UTC)
 
 
 class AccessDenied(Exception):
@@ -77,11 +123,21 @@ class AccessDenied(Exception):
 class TokenUserManager(UserManager):
     """asyncua's user manager over the store's tokens (see the module docstring)."""
 
-    def __init__(self, sessions: sessionmaker[Session], anonymous: str) -> None:
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        anonymous: str,
+        certificate_users: Mapping[bytes, CertificateLogin] | None = None,
+        *,
+        wall_clock: Callable[[], datetime] = _wall_clock,
+    ) -> None:
+        """``certificate_users``: the X509 logins, by certificate (:func:`certificate_logins`)."""
         if anonymous not in ANONYMOUS_MODES:
             raise ValueError(f"anonymous must be one of {ANONYMOUS_MODES}, got {anonymous!r}")
         self.sessions = sessions
         self.anonymous = anonymous
+        self.certificate_users = dict(certificate_users or {})
+        self.wall_clock = wall_clock
 
     def get_user(
         self,
@@ -92,8 +148,10 @@ class TokenUserManager(UserManager):
     ) -> User | None:
         """Return the session's user; None refuses the session (BadUserAccessDenied)."""
         if username is None:
-            # Anonymous: X509 user tokens are not offered (asyncua rejects them
-            # before asking), and ``certificate`` here is the secure channel's.
+            # Anonymous or an X509 user token (see the module docstring).
+            login = self._login_of(certificate)
+            if login is not None:
+                return self._certificate_user(login)
             return TokenUser(role=UserRole.Anonymous) if self.anonymous == "read" else None
         secret = password or ""
         try:
@@ -112,6 +170,57 @@ class TokenUserManager(UserManager):
             )
             return None
         return TokenUser(role=UserRole.User, name=token.name, token=token, secret=secret)
+
+    def _login_of(self, certificate: Any) -> CertificateLogin | None:
+        """Return the login of ``certificate`` (DER, a chain's first counts), None if none."""
+        if not self.certificate_users or not isinstance(certificate, bytes) or not certificate:
+            return None
+        try:
+            first = uacrypto.x509_from_der(certificate)
+        except ValueError:  # not a certificate: asyncua verified a signature with it, so rare
+            return None
+        return self.certificate_users.get(first.public_bytes(serialization.Encoding.DER))
+
+    def _certificate_user(self, login: CertificateLogin) -> TokenUser | None:
+        """Return the user of ``login`` if its token is live and its certificate valid now."""
+        now = self.wall_clock()
+        cert = login.certificate
+        refused = None
+        if not cert.not_valid_before_utc <= now <= cert.not_valid_after_utc:
+            refused = "the user certificate is outside its validity"
+        else:
+            try:
+                with self.sessions() as session:
+                    token = live_token(session, login.name)
+            except SQLAlchemyError as exc:
+                log.error(
+                    "OPC UA login refused: store unavailable",
+                    extra={"event": "opcua_login", "user": login.name, "error": str(exc)},
+                )
+                return None
+            if token is None:
+                refused = "no live token of the certificate's user name (unknown or revoked)"
+        if refused is not None:
+            log.warning(
+                f"OPC UA login refused: {refused}",
+                extra={
+                    "event": "opcua_login",
+                    "user": login.name,
+                    "thumbprint": thumbprint(cert),
+                },
+            )
+            return None
+        assert token is not None
+        der = cert.public_bytes(serialization.Encoding.DER)
+        return TokenUser(role=UserRole.User, name=token.name, token=token, certificate=der)
+
+
+def live_token(session: Session, name: str) -> TokenRecord | None:
+    """Return the token ``name`` if it exists and is not revoked (a certificate login's check)."""
+    for record in tokens(session):
+        if record.name == name:
+            return record if record.revoked_at is None else None
+    return None
 
 
 class RoleRuleset(SimpleRoleRuleset):
@@ -141,7 +250,10 @@ def check_role(sessions: sessionmaker[Session], needed: TokenRole, action: str) 
             f"{action} needs role {needed.value}; user {token.name!r} has {token.role.value}"
         )
     with sessions() as session:
-        live = authenticate_user(session, token.name, user.secret)
+        if user.certificate is not None:  # an X509 login: its token must still be live
+            live = live_token(session, token.name)
+        else:
+            live = authenticate_user(session, token.name, user.secret)
     if live is None:
         raise AccessDenied(f"the token of user {token.name!r} was revoked")
     return live

@@ -141,6 +141,8 @@ class Service:
                     refresh_s=opcua.refresh_s,
                     certificate=opcua.certificate,
                     private_key=opcua.private_key,
+                    trusted_certificates=opcua.trusted_certificates,
+                    certificate_users=opcua.certificate_users,
                 )
                 self.opcua = OpcuaThread(server)
                 self.opcua.start()
