@@ -114,7 +114,8 @@ def module_database_url(
 def serving(url: str, *, refresh_s: float = 0.2, **options: Any) -> Iterator[Cell]:
     """Yield a server on a free loopback port over the store at ``url``, with the three users.
 
-    ``options``: more of :class:`OpcuaServer`'s (anonymous, certificate, private_key).
+    ``options``: more of :class:`OpcuaServer`'s (anonymous, certificate, private_key,
+    trusted_certificates, certificate_users).
     """
     clock = Clock()
     with open_store(url, environ={}, config={}, clock=clock) as store:
