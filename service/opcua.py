@@ -140,7 +140,13 @@ class OpcuaServer:
         credentials = await _credentials(self.certificate, self.private_key)
         validator = await _validator(self.trusted_certificates)
         users = certificate_logins(self.certificate_users)
-        server = Server(user_manager=TokenUserManager(self.store.sessions, self.anonymous, users))
+        manager = TokenUserManager(
+            self.store.sessions,
+            self.anonymous,
+            users,
+            channel_check=None if validator is None else validator.check_channel,
+        )
+        server = Server(user_manager=manager)
         await server.init()
         server.set_server_name("zerocal")
         await server.set_application_uri(APPLICATION_URI)

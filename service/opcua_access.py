@@ -19,7 +19,10 @@ channel's client certificate for an anonymous session too (internal_session.py,
 ``activate_session``), and nothing tells the two apart: an anonymous session
 over a channel whose certificate is a user's gets that user (the client has
 proven it holds that certificate's key either way), and an X509 token of an
-unknown certificate is taken as anonymous where anonymous is allowed.
+unknown certificate is taken as anonymous where anonymous is allowed. With a
+trust list, the logins by user name and the anonymous ones have the channel's
+certificate checked again here (``channel_check``, see
+:mod:`service.opcua_trust`).
 
 asyncua hands a method's callback neither the session nor its user. The
 permission ruleset is where it shows both, once per request and in the
@@ -129,14 +132,22 @@ class TokenUserManager(UserManager):
         anonymous: str,
         certificate_users: Mapping[bytes, CertificateLogin] | None = None,
         *,
+        channel_check: Callable[[bytes | None], str | None] | None = None,
         wall_clock: Callable[[], datetime] = _wall_clock,
     ) -> None:
-        """``certificate_users``: the X509 logins, by certificate (:func:`certificate_logins`)."""
+        """``certificate_users``: the X509 logins, by certificate (:func:`certificate_logins`).
+
+        ``channel_check``: the trust list's check of the secure channel's
+        certificate (the reason it is refused, or None), for the logins by
+        user name and the anonymous ones, where asyncua hands that
+        certificate to :meth:`get_user`.
+        """
         if anonymous not in ANONYMOUS_MODES:
             raise ValueError(f"anonymous must be one of {ANONYMOUS_MODES}, got {anonymous!r}")
         self.sessions = sessions
         self.anonymous = anonymous
         self.certificate_users = dict(certificate_users or {})
+        self.channel_check = channel_check
         self.wall_clock = wall_clock
 
     def get_user(
@@ -152,7 +163,11 @@ class TokenUserManager(UserManager):
             login = self._login_of(certificate)
             if login is not None:
                 return self._certificate_user(login)
-            return TokenUser(role=UserRole.Anonymous) if self.anonymous == "read" else None
+            if self.anonymous != "read" or not self._channel_passes(certificate):
+                return None
+            return TokenUser(role=UserRole.Anonymous)
+        if not self._channel_passes(certificate):
+            return None
         secret = password or ""
         try:
             with self.sessions() as session:
@@ -170,6 +185,12 @@ class TokenUserManager(UserManager):
             )
             return None
         return TokenUser(role=UserRole.User, name=token.name, token=token, secret=secret)
+
+    def _channel_passes(self, certificate: Any) -> bool:
+        """Return whether the secure channel's certificate passes the trust list (if one)."""
+        if self.channel_check is None:
+            return True
+        return self.channel_check(certificate if isinstance(certificate, bytes) else None) is None
 
     def _login_of(self, certificate: Any) -> CertificateLogin | None:
         """Return the login of ``certificate`` (DER, a chain's first counts), None if none."""

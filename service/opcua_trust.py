@@ -12,7 +12,13 @@ over its :class:`~asyncua.crypto.truststore.TrustStore` does the checking
 (the chain through :mod:`cryptography`'s verifier); this module checks the
 folder at startup, so that a typo or a stray file is an error naming it
 and not a client refused later for no visible reason, and logs each
-refused client.
+refused client. asyncua checks the certificate the client names in
+CreateSession, not the one its secure channel was opened with; the user
+manager checks that one again at ActivateSession
+(:meth:`TrustListValidator.check_channel`) for the logins by user name and
+the anonymous ones. An X509 user login hands the user manager the user's
+certificate in place of the channel's, so there the application's trust
+rests on what CreateSession named (the user has proven their own key).
 
 The folder's rules follow what asyncua's TrustStore reads: the format comes
 from the name (``.pem`` is PEM, ``.der`` DER), so every file directly in
@@ -29,6 +35,7 @@ import hashlib
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 
 from asyncua import ua
@@ -160,14 +167,47 @@ async def trust_list_validator(trust: TrustFolder) -> TrustListValidator:
     crl_folder = trust.crl_folder
     store = TrustStore([trust.folder], [] if crl_folder is None else [crl_folder])
     await store.load()
-    return TrustListValidator(CertificateValidator(CHECKS, store), trust.folder)
+    return TrustListValidator(CertificateValidator(CHECKS, store), store, trust.folder)
 
 
 class TrustListValidator:
-    """asyncua's certificate validator that logs the client it refuses, then refuses it."""
+    """asyncua's certificate validator that logs the client it refuses, then refuses it.
 
-    def __init__(self, validator: CertificateValidator, folder: Path) -> None:
-        self.validator, self.folder = validator, folder
+    asyncua validates the certificate the client names in CreateSession,
+    and skips the check when it names none; it does not compare that
+    certificate with the one the secure channel was opened with
+    (internal_session.py, ``create_session``). :meth:`check_channel` checks
+    the channel's own certificate, at ActivateSession (the user manager
+    calls it), so a client cannot pass with another application's
+    certificate, which is public, or with none.
+    """
+
+    def __init__(self, validator: CertificateValidator, store: TrustStore, folder: Path) -> None:
+        self.validator, self.store, self.folder = validator, store, folder
+
+    def check_channel(self, der: bytes | None) -> str | None:
+        """Return why the secure channel's certificate ``der`` is refused (None: it passes).
+
+        Checked: validity period, trusted (directly or by a CA), not revoked;
+        the URI and key usage were checked on the certificate of CreateSession.
+        """
+        if not der:
+            return "no certificate on the secure channel"
+        try:
+            certificate = x509.load_der_x509_certificate(der)
+        except ValueError as exc:
+            return f"the secure channel's certificate does not parse: {exc}"
+        now = datetime.now(UTC)  # wall time, as asyncua's validator uses
+        if not certificate.not_valid_before_utc <= now <= certificate.not_valid_after_utc:
+            problem = "the secure channel's certificate is outside its validity"
+        elif not self.store.is_trusted(certificate):
+            problem = "the secure channel's certificate is not on the trust list"
+        elif self.store.is_revoked(certificate):
+            problem = "the secure channel's certificate is revoked"
+        else:
+            return None
+        self._log_refusal(certificate, None, problem)
+        return problem
 
     async def __call__(
         self, certificate: x509.Certificate, application: ua.ApplicationDescription
@@ -176,15 +216,23 @@ class TrustListValidator:
         try:
             await self.validator.validate(certificate, application)
         except ServiceError as exc:
-            log.warning(
-                "OPC UA client refused: its certificate does not pass the trust list",
-                extra={
-                    "event": "opcua_client_refused",
-                    "subject": certificate.subject.rfc4514_string(),
-                    "thumbprint": thumbprint(certificate),
-                    "application_uri": application.ApplicationUri,
-                    "status": ua.StatusCode(ua.UInt32(exc.code)).name,
-                    "trust_list": str(self.folder),
-                },
-            )
+            self._log_refusal(certificate, application, ua.StatusCode(ua.UInt32(exc.code)).name)
             raise
+
+    def _log_refusal(
+        self,
+        certificate: x509.Certificate,
+        application: ua.ApplicationDescription | None,
+        status: str,
+    ) -> None:
+        log.warning(
+            "OPC UA client refused: its certificate does not pass the trust list",
+            extra={
+                "event": "opcua_client_refused",
+                "subject": certificate.subject.rfc4514_string(),
+                "thumbprint": thumbprint(certificate),
+                "application_uri": None if application is None else application.ApplicationUri,
+                "status": status,
+                "trust_list": str(self.folder),
+            },
+        )

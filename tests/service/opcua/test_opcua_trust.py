@@ -179,6 +179,35 @@ def test_a_client_off_the_trust_list_is_refused_and_logged(
     assert refused[0].subject == f"CN={who}"  # type: ignore[attr-defined]
 
 
+@pytest.mark.parametrize("named", ["trusted", "none"])
+def test_a_client_naming_a_certificate_not_its_channels_is_refused(
+    cell, pki, caplog: pytest.LogCaptureFixture, named: str
+):
+    """A fault injected: CreateSession names a trusted certificate (public) or none.
+
+    asyncua validates the named one only, so the channel's own certificate
+    (the stranger's) is checked again when the session is activated.
+    """
+    certificate = pki.trusted.der if named == "trusted" else None
+
+    async def main() -> None:
+        client = await _client(cell, pki, pki.stranger, user="rita", uri=pki.trusted.uri)
+        create_session = client.uaclient.create_session
+
+        async def naming(params: ua.CreateSessionParameters) -> ua.CreateSessionResult:
+            params.ClientCertificate = certificate
+            return await create_session(params)
+
+        client.uaclient.create_session = naming  # type: ignore[method-assign]
+        async with client:
+            await client.nodes.objects.read_browse_name()
+
+    with caplog.at_level(logging.WARNING, logger="zerocal.opcua"):
+        assert _refusal(main()) == "BadUserAccessDenied"
+    refused = [r for r in caplog.records if getattr(r, "event", None) == "opcua_client_refused"]
+    assert [r.thumbprint for r in refused] == [thumbprint(pki.stranger.certificate)]  # type: ignore[attr-defined]
+
+
 def test_the_endpoints_offer_user_name_and_certificate_logins(cell):
     async def main() -> list[ua.EndpointDescription]:
         return await Client(cell.endpoint, timeout=10).connect_and_get_server_endpoints()
