@@ -37,8 +37,10 @@ knock_every_h = 40  # the knock rate's prior mean interval (monitors/knock_hazar
 max_jump_rad = 0.02
 ```
 
-The ``[opcua]`` table's paths, when relative, are taken from the config
-file's folder (the other tables' from the working directory, as before).
+The ``[api]`` and ``[opcua]`` tables' file paths, when relative, are taken
+from the config file's folder, so a config and its certificates move
+together (a document given as a dict, without a file: the working
+directory).
 Defaults (:data:`DEFAULT_THRESHOLD_MM` and the others) are documented in the
 README with their sources. A robot in the store but not in the file takes
 the defaults.
@@ -159,8 +161,8 @@ class ServiceConfig:
     ) -> ServiceConfig:
         """Return the config of a parsed document; ServiceConfigError naming the key.
 
-        ``folder``: where the ``[opcua]`` table's relative paths start (the
-        file's folder; None: the working directory).
+        ``folder``: where the ``[api]`` and ``[opcua]`` tables' relative
+        paths start (the file's folder; None: the working directory).
         """
         _known(doc, {"store", "service", "robots", "api", "opcua"}, source, "")
         store = _table(doc, "store", source)
@@ -180,15 +182,15 @@ class ServiceConfig:
             lease_s=_number(service, "lease_s", 30.0, (2.0, 3600.0), source, "service."),
             log_level=level,
             robots=robots,
-            api=_api(_table(doc, "api", source), source),
+            api=_api(_table(doc, "api", source), source, folder),
             opcua=_opcua(_table(doc, "opcua", source), source, folder or Path()),
         )
 
 
-def _api(table: Mapping[str, Any], source: str) -> ApiConfig:
+def _api(table: Mapping[str, Any], source: str, folder: Path | None) -> ApiConfig:
     keys = {"enabled", "host", "port", "tls_cert", "tls_key", "max_body_kb"}
     _known(table, keys, source, "api.")
-    cert, key = (_path(table, k, source, "api.") for k in ("tls_cert", "tls_key"))
+    cert, key = (_path(table, k, source, "api.", folder) for k in ("tls_cert", "tls_key"))
     if (cert is None) != (key is None):
         raise ServiceConfigError(source, "api.tls_cert and api.tls_key go together: give both")
     return ApiConfig(

@@ -74,3 +74,15 @@ def test_a_bad_config_is_refused_naming_the_file_and_the_key(tmp_path: Path, tex
     with pytest.raises(ServiceConfigError) as caught:
         ServiceConfig.load(path)
     assert str(path) in str(caught.value) and words in str(caught.value)
+
+
+def test_the_apis_tls_paths_start_at_the_config_files_folder(tmp_path):
+    """As the [opcua] table's: a config and its certificates move together."""
+    folder = tmp_path / "etc"
+    folder.mkdir()
+    (folder / "cert.pem").write_text("x", encoding="utf-8")
+    (folder / "key.pem").write_text("x", encoding="utf-8")
+    path = folder / "zerocal.toml"
+    path.write_text('[api]\ntls_cert = "cert.pem"\ntls_key = "key.pem"\n', encoding="utf-8")
+    api = ServiceConfig.load(path).api
+    assert (api.tls_cert, api.tls_key) == (folder / "cert.pem", folder / "key.pem")
