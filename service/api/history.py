@@ -28,7 +28,7 @@ from datetime import UTC, datetime, timedelta
 from sqlalchemy.orm import Session
 
 from service.store import history
-from service.store.history import EstimateBucket, EstimateRecord, HistoryError
+from service.store.history import EstimateBucket, HistoryError
 
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 MAX_LIMIT = 10_000
@@ -54,9 +54,13 @@ class HistoryQuery:
 
 @dataclass(frozen=True, kw_only=True)
 class Page:
-    """One page: estimates or buckets, and the cursor to the next page (None: the last)."""
+    """One page: estimates or buckets, and the cursor to the next page (None: the last).
 
-    estimates: list[EstimateRecord]
+    ``estimates`` are ``(t, tcp_error_m, tcp_error_std_m)`` tuples
+    (:func:`service.store.history.estimate_rows`).
+    """
+
+    estimates: list[tuple[datetime, float, float]]
     buckets: list[EstimateBucket]
     next_cursor: str | None
 
@@ -86,14 +90,14 @@ def page(session: Session, robot_id: int, query: HistoryQuery, cursor: str | Non
 def _estimates(
     session: Session, robot_id: int, query: HistoryQuery, start: datetime | None, skip: int
 ) -> Page:
-    found = history.estimates(
+    found = history.estimate_rows(
         session, robot_id, since=start, until=query.until, limit=query.limit + skip + 1
     )[skip:]
     rows = found[: query.limit]
     if len(found) <= query.limit:
         return Page(estimates=rows, buckets=[], next_cursor=None)
-    last = rows[-1].t
-    given = sum(1 for r in rows if r.t == last) + (skip if last == start else 0)
+    last = rows[-1][0]
+    given = sum(1 for t, _, _ in rows if t == last) + (skip if last == start else 0)
     return Page(estimates=rows, buckets=[], next_cursor=_encoded(last, given, query))
 
 

@@ -18,6 +18,7 @@ from sqlalchemy.exc import SQLAlchemyError
 from service.api import history as pages
 from service.api import queries
 from service.api.auth import Context, Reader
+from service.api.json_bytes import json_reply
 from service.api.schemas import (
     AccuracyReply,
     AuditList,
@@ -157,34 +158,41 @@ def estimate_history(
         str | None, Query(max_length=512, description="next_cursor of the page before")
     ] = None,
 ) -> Any:
-    """Return one page of the robot's estimates (or buckets) and the cursor to the next."""
+    """Return one page of the robot's estimates (or buckets) and the cursor to the next.
+
+    Encoded here (:mod:`service.api.json_bytes`): a page is up to 10,000 rows,
+    and FastAPI's validation of them against ``HistoryPage`` would cost more
+    than reading them.
+    """
     query = pages.query_of(since, until, every, limit)
     with ctx.reads.sessions() as session:
         robot_id = registry.robot_row(session, name).id
         found = pages.page(session, robot_id, query, cursor)
-    return {
-        "robot": name,
-        "since": since,
-        "until": until,
-        "every_s": None if query.every is None else query.every.total_seconds(),
-        "estimates": [
-            {"t": e.t, "tcp_error_m": e.tcp_error_m, "tcp_error_std_m": e.tcp_error_std_m}
-            for e in found.estimates
-        ],
-        "buckets": [
-            {
-                "start": b.start,
-                "end": b.end,
-                "n": b.n,
-                "tcp_error_mean_m": b.tcp_error_mean_m,
-                "tcp_error_max_m": b.tcp_error_max_m,
-                "tcp_error_std_m": b.tcp_error_std_m,
-                "last_t": b.last_t,
-            }
-            for b in found.buckets
-        ],
-        "next_cursor": found.next_cursor,
-    }
+    return json_reply(
+        {
+            "robot": name,
+            "since": since,
+            "until": until,
+            "every_s": None if query.every is None else query.every.total_seconds(),
+            "estimates": [
+                {"t": t, "tcp_error_m": error, "tcp_error_std_m": std}
+                for t, error, std in found.estimates
+            ],
+            "buckets": [
+                {
+                    "start": b.start,
+                    "end": b.end,
+                    "n": b.n,
+                    "tcp_error_mean_m": b.tcp_error_mean_m,
+                    "tcp_error_max_m": b.tcp_error_max_m,
+                    "tcp_error_std_m": b.tcp_error_std_m,
+                    "last_t": b.last_t,
+                }
+                for b in found.buckets
+            ],
+            "next_cursor": found.next_cursor,
+        }
+    )
 
 
 @router.get("/robots/{name}/runs", response_model=RunList, summary="the robot's runs, newest first")

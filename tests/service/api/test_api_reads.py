@@ -8,9 +8,11 @@ from datetime import timedelta
 import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
+from pydantic import TypeAdapter
 from sqlalchemy import text
 
 from monitors.drift import FORMAT
+from service.api.schemas import HistoryPage
 from service.commands.robot import robot_history
 from service.store import history, registry
 from tests.service.api.conftest import T0, Live
@@ -81,6 +83,21 @@ def test_the_downsampled_history_pages_give_every_bucket_once(live: Live, robot:
     ]
     assert rows[0]["n"] == 30 + 3  # 06:30-07:00 and its ties at :30, :40, :50
     assert pages == -(-len(expected) // 7)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [{"limit": 170, "since": _iso(95)}, {"every": "1h", "limit": 7}, {"every": "15min"}],
+    ids=["rows", "buckets", "one page"],
+)
+def test_a_history_page_is_the_bytes_its_response_model_gives(live: Live, robot: str, params):
+    # The route encodes its page itself (service.api.json_bytes): the bytes must
+    # be those FastAPI's validation against HistoryPage would have sent.
+    reply = live.client("read").get(f"/robots/{robot}/history", params=params)
+    assert reply.status_code == 200 and reply.headers["content-type"] == "application/json"
+    model = HistoryPage.model_validate_json(reply.content)
+    assert model.estimates or model.buckets
+    assert TypeAdapter(HistoryPage).dump_json(model) == reply.content
 
 
 @pytest.mark.parametrize(
