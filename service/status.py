@@ -15,9 +15,12 @@ robot is running), ``alert`` (a standing scheduler alert), ``in_production``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import threading
+from dataclasses import dataclass, replace
 from datetime import datetime, timedelta
 from enum import StrEnum
+from typing import Any
 
 import numpy as np
 from sqlalchemy import select
@@ -29,7 +32,7 @@ from service.config import RobotPolicy
 from service.drivers.connect import load_stored_setup
 from service.monitoring import Monitor
 from service.store import history, registry, schedule
-from service.store.models import PlannedJob, Run, RunState
+from service.store.models import PlannedJob, Robot, Run, RunState
 from service.store.records import VersionRecord
 from service.store.schedule import AlertRecord, BookingRecord
 
@@ -134,18 +137,117 @@ class RobotStatus:
         }
 
 
+@dataclass(frozen=True, kw_only=True)
+class _Known:
+    """What a robot's newest estimate gives, while it is the newest (see :class:`AccuracyCache`)."""
+
+    estimate_id: int
+    setup_sha256: str
+    state: dict[str, Any] | None  # None: the newest estimate has no usable filter state
+    metric: np.ndarray | None
+    answer: tuple[tuple[float, float, float], datetime, Accuracy] | None = None  # policy, asked
+
+
+class AccuracyCache:
+    """The interfaces' memory of each robot's newest estimate, and of the answer last given.
+
+    :func:`accuracy_now` reads a robot's newest estimate (44 kB of filter
+    state as JSON), parses the robot's setup and searches the predicted
+    crossing at every call: about 6 ms of CPU, the most of an accuracy read.
+    With a cache it first asks the store for the id of the newest estimate
+    (an index read, in the caller's transaction) and reuses what it holds for
+    that id and the robot's setup hash; any write that adds an estimate (an
+    observation, an event, a run: through this process or another) changes
+    the id, so the next read computes anew. Estimates are never changed in
+    place. The answer itself is reused for a read with the same policy whose
+    "now" is at most ``reuse_s`` after the now it was computed for (and not
+    before it): its ``t`` says which time it holds for, at most ``reuse_s``
+    (1 s) before the reader's now, while the error's uncertainty grows over
+    hours. ``reuse_s = 0`` reuses only for the same now (a frozen clock).
+
+    Thread-safe: entries are immutable and replaced whole under a lock; two
+    readers that compute at once both give a right answer, the later one
+    kept.
+    """
+
+    def __init__(self, *, reuse_s: float = 1.0) -> None:
+        if not (math.isfinite(reuse_s) and reuse_s >= 0):
+            raise ValueError(f"reuse_s must be a finite number >= 0, got {reuse_s!r}")
+        self.reuse = timedelta(seconds=reuse_s)
+        self._lock = threading.Lock()
+        self._known: dict[int, _Known] = {}
+
+    def _get(self, robot_id: int) -> _Known | None:
+        with self._lock:
+            return self._known.get(robot_id)
+
+    def _put(self, robot_id: int, known: _Known) -> None:
+        with self._lock:
+            self._known[robot_id] = known
+
+
 def accuracy_now(
-    session: Session, monitor: Monitor, name: str, policy: RobotPolicy, now: datetime
+    session: Session,
+    monitor: Monitor,
+    name: str,
+    policy: RobotPolicy,
+    now: datetime,
+    *,
+    cache: AccuracyCache | None = None,
 ) -> Accuracy | None:
-    """Return robot ``name``'s accuracy at ``now`` (None before any stored estimate)."""
+    """Return robot ``name``'s accuracy at ``now`` (None before any stored estimate).
+
+    ``cache``: reuse what the newest estimate gave while it is the newest
+    (:class:`AccuracyCache`); None computes it all from the store.
+    """
     row = registry.robot_row(session, name)
-    latest = history.latest_estimate(session, row.id)
-    if latest is None or latest.state_version != FORMAT or not latest.filter_state:
+    if cache is None:
+        latest = history.latest_estimate(session, row.id)
+        if latest is None or latest.state_version != FORMAT or not latest.filter_state:
+            return None
+        metric = monitor.metric(row.setup_sha256, load_stored_setup(row))
+        return _accuracy(latest.filter_state, metric, policy, now)
+    latest_id = history.latest_estimate_id(session, row.id)
+    if latest_id is None:
         return None
-    filt = DriftFilter.from_state_dict(latest.filter_state)
+    known = cache._get(row.id)
+    if known is None or (known.estimate_id, known.setup_sha256) != (latest_id, row.setup_sha256):
+        known = _known(session, monitor, row, latest_id)
+        cache._put(row.id, known)
+    if known.state is None or known.metric is None:
+        return None
+    key = (policy.threshold_m, policy.risk, policy.horizon_s)
+    if known.answer is not None:
+        was_key, asked, answer = known.answer
+        if was_key == key and asked <= now <= asked + cache.reuse:
+            return answer
+    answer = _accuracy(known.state, known.metric, policy, now)
+    cache._put(row.id, replace(known, answer=(key, now, answer)))
+    return answer
+
+
+def _known(session: Session, monitor: Monitor, row: Robot, estimate_id: int) -> _Known:
+    """Return what estimate ``estimate_id`` of robot ``row`` gives: its state and the metric."""
+    latest = history.estimate_by_id(session, estimate_id)
+    if latest is None or latest.state_version != FORMAT or not latest.filter_state:
+        return _Known(
+            estimate_id=estimate_id, setup_sha256=row.setup_sha256, state=None, metric=None
+        )
+    return _Known(
+        estimate_id=estimate_id,
+        setup_sha256=row.setup_sha256,
+        state=latest.filter_state,
+        metric=monitor.metric(row.setup_sha256, load_stored_setup(row)),
+    )
+
+
+def _accuracy(
+    state: dict[str, Any], metric: np.ndarray, policy: RobotPolicy, now: datetime
+) -> Accuracy:
+    """Return the accuracy at ``now`` of the filter ``state`` (a stored ``state_dict``)."""
+    filt = DriftFilter.from_state_dict(state)
     estimated_at = filt.time
     filt.advance(max(now, filt.time))
-    metric = monitor.metric(row.setup_sha256, load_stored_setup(row))
     mean, cov = filt.offset_error()
     error = tcp_error(mean, cov, metric)
     horizon = timedelta(seconds=policy.horizon_s)
@@ -167,9 +269,15 @@ def accuracy_now(
 
 
 def robot_status(
-    session: Session, monitor: Monitor, name: str, policy: RobotPolicy, now: datetime
+    session: Session,
+    monitor: Monitor,
+    name: str,
+    policy: RobotPolicy,
+    now: datetime,
+    *,
+    cache: AccuracyCache | None = None,
 ) -> RobotStatus:
-    """Return robot ``name``'s status at ``now`` (see the module docstring)."""
+    """Return robot ``name``'s status at ``now`` (see the module docstring; ``cache`` as there)."""
     row = registry.robot_row(session, name)
     running = session.execute(
         select(Run.id, Run.kind).where(Run.robot_id == row.id, Run.state == RunState.RUNNING)
@@ -193,7 +301,7 @@ def robot_status(
         driver=row.driver,
         state=state,
         active=registry.active_version(session, name),
-        accuracy=accuracy_now(session, monitor, name, policy, now),
+        accuracy=accuracy_now(session, monitor, name, policy, now, cache=cache),
         alerts=alerts,
         booking=schedule.live_booking(session, name),
         running_run=None if running is None else int(running.id),

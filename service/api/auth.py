@@ -29,6 +29,7 @@ from service.commands.robot import Store
 from service.config import ServiceConfig
 from service.monitoring import Monitor
 from service.operations import Operations
+from service.status import AccuracyCache
 from service.store import tokens
 from service.store.engine import SQLITE_BEGIN
 from service.store.models import TokenRole
@@ -44,20 +45,25 @@ class ApiContext:
     ``reads`` is the same store for the routes that only read: on SQLite its
     transactions begin deferred, so reads share the database instead of each
     taking its write lock (the store's default, right for writers) and
-    queueing behind one another and behind every write.
+    queueing behind one another and behind every write. ``accuracy`` is the
+    reads' memory of each robot's newest estimate
+    (:class:`service.status.AccuracyCache`: a write is seen by the next read).
     """
 
     store: Store
     reads: Store
     config: ServiceConfig
     monitor: Monitor
+    accuracy: AccuracyCache
 
     @classmethod
     def over(cls, store: Store, config: ServiceConfig, monitor: Monitor) -> ApiContext:
-        """Return the context of ``store``, its read view made here."""
+        """Return the context of ``store``, its read view and accuracy cache made here."""
         engine = store.engine.execution_options(**{SQLITE_BEGIN: "BEGIN"})
         reads = Store(engine, store.clock, Operations(engine, clock=store.clock))
-        return cls(store=store, reads=reads, config=config, monitor=monitor)
+        return cls(
+            store=store, reads=reads, config=config, monitor=monitor, accuracy=AccuracyCache()
+        )
 
 
 def context(request: Request) -> ApiContext:

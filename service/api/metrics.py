@@ -62,7 +62,8 @@ class StoreCollector(Collector):
         with ctx.reads.sessions() as session:
             names = [r.name for r in registry.robots(session)]
             statuses = [
-                robot_status(session, ctx.monitor, n, ctx.config.policy(n), now) for n in names
+                robot_status(session, ctx.monitor, n, ctx.config.policy(n), now, cache=ctx.accuracy)
+                for n in names
             ]
             counts = queries.run_counts(session)
         yield from _accuracy(statuses)

@@ -102,7 +102,9 @@ def robot(ctx: Context, _caller: Reader, name: RobotName) -> Any:
     """Return the robot's settings, active version, estimate now, state, alerts and booking."""
     policy = ctx.config.policy(name)
     with ctx.reads.sessions() as session:
-        status = robot_status(session, ctx.monitor, name, policy, ctx.reads.clock())
+        status = robot_status(
+            session, ctx.monitor, name, policy, ctx.reads.clock(), cache=ctx.accuracy
+        )
         record = registry.robot(session, name)
     config = RobotConfig.from_thresholds(record.thresholds, f"robot {name!r} config")
     return {
@@ -127,7 +129,14 @@ def robot(ctx: Context, _caller: Reader, name: RobotName) -> Any:
 def accuracy(ctx: Context, _caller: Reader, name: RobotName) -> Any:
     """Return the estimated TCP error now ([m] and [mm]); null before the first run."""
     with ctx.reads.sessions() as session:
-        found = accuracy_now(session, ctx.monitor, name, ctx.config.policy(name), ctx.reads.clock())
+        found = accuracy_now(
+            session,
+            ctx.monitor,
+            name,
+            ctx.config.policy(name),
+            ctx.reads.clock(),
+            cache=ctx.accuracy,
+        )
     if found is None:
         return {"robot": name, "estimate": None}
     doc = found.to_json()

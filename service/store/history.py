@@ -47,9 +47,11 @@ __all__ = [
     "HistoryError",
     "add_estimates",
     "downsampled",
+    "estimate_by_id",
     "estimate_rows",
     "estimates",
     "latest_estimate",
+    "latest_estimate_id",
     "parse_every",
     "robot_id_of",
 ]
@@ -237,6 +239,30 @@ def latest_estimate(session: Session, robot_id: int) -> EstimateRecord | None:
     if row is None:
         return None
     return EstimateRecord(**row._asdict())  # not row.t: a Row's .t is the row as a tuple
+
+
+def latest_estimate_id(session: Session, robot_id: int) -> int | None:
+    """Return the id of the estimate :func:`latest_estimate` would read; None if there is none.
+
+    From the ``(robot_id, t)`` index, without the row's filter state: a
+    cache of what that state gives checks it is still the newest this way.
+    """
+    e = AccuracyEstimate
+    found: int | None = session.scalar(
+        select(e.id).where(e.robot_id == robot_id).order_by(e.t.desc(), e.id.desc()).limit(1)
+    )
+    return found
+
+
+def estimate_by_id(session: Session, estimate_id: int) -> EstimateRecord | None:
+    """Return the estimate ``estimate_id`` with its filter state; None if there is none."""
+    e = AccuracyEstimate
+    row = session.execute(
+        select(e.t, e.tcp_error_m, e.tcp_error_std_m, e.filter_state, e.state_version).where(
+            e.id == estimate_id
+        )
+    ).one_or_none()
+    return None if row is None else EstimateRecord(**row._asdict())
 
 
 def estimates(

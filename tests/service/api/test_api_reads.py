@@ -14,6 +14,8 @@ from sqlalchemy import text
 from monitors.drift import FORMAT
 from service.api.schemas import HistoryPage
 from service.commands.robot import robot_history
+from service.controller_inputs import report_event
+from service.status import accuracy_now
 from service.store import history, registry
 from tests.service.api.conftest import T0, Live
 
@@ -204,3 +206,24 @@ def test_reads_are_served_while_a_writer_holds_its_transaction(live: Live, robot
         for path in ("/health", f"/robots/{robot}", f"/robots/{robot}/history?limit=5", "/metrics"):
             assert reader.get(path).status_code == 200, path
         writer.rollback()
+
+
+def test_the_accuracy_read_sees_a_write_made_outside_the_api(live: Live):
+    # The API keeps each robot's newest estimate (service.status.AccuracyCache):
+    # a write the scheduler or the CLI makes in the store is seen by the next read.
+    reader, name = live.client("read"), live.add_robot("cached")
+    live.clock.now = T0 + timedelta(hours=30)
+    report_event(live.store, live.monitor, name, "power_cycle", at=None, who="scheduler")
+    first = reader.get(f"/robots/{name}/accuracy").json()["estimate"]
+    assert reader.get(f"/robots/{name}/accuracy").json()["estimate"] == first
+    report_event(live.store, live.monitor, name, "collision", at=None, who="scheduler")
+    second = reader.get(f"/robots/{name}/accuracy").json()["estimate"]
+    assert second["tcp_error_std_m"] > first["tcp_error_std_m"]
+    with live.store.sessions() as session:
+        fresh = accuracy_now(session, live.monitor, name, live.config.policy(name), live.clock())
+    assert fresh is not None and second["tcp_error_m"] == fresh.tcp_error_m
+    shown = reader.get(f"/robots/{name}").json()["accuracy"]
+    assert (shown["tcp_error_std_m"], shown["probability_over_threshold"]) == (
+        fresh.tcp_error_std_m,
+        fresh.probability_over_threshold,
+    )
