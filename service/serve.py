@@ -13,6 +13,7 @@ aborted), then the API (requests in flight finish), then OPC UA.
 
 from __future__ import annotations
 
+import gc
 import logging
 import socket
 import threading
@@ -169,7 +170,23 @@ class Service:
     def run(self) -> None:
         """Serve until SIGTERM or SIGINT: interfaces up, the daemon ticking, then all stopped."""
         self.start_interfaces()
+        freeze_startup_heap()
         try:
             self.daemon.serve()
         finally:
             self.stop_interfaces()
+
+
+def freeze_startup_heap() -> None:
+    """Move every object alive now out of the garbage collector's sight (``gc.freeze``).
+
+    After start the process holds about 240,000 tracked objects that live as
+    long as it does (the imported modules: numpy, Pinocchio, SQLAlchemy,
+    FastAPI, asyncua, their caches); each full collection walked them all,
+    140 ms at a time in the serve process under load (265-590 ms measured in
+    a loaded process here), stalling every request in flight. Frozen, a full
+    collection walks only what was made since. Cycles among the frozen
+    objects are never freed, which for the modules' own objects costs nothing.
+    """
+    gc.collect()
+    gc.freeze()
