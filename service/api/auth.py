@@ -1,8 +1,12 @@
 """Who calls: the bearer token, its role, and the audit entry each write leaves.
 
 Every route but ``/health`` needs ``Authorization: Bearer <token>`` (a token
-of ``zerocal token add``; the store keeps only its sha256, and a revoked one
-stops working at once: nothing is cached). No token, a malformed header, an
+of ``zerocal token add``; the store keeps only its sha256). A live token, once
+looked up, is trusted for :data:`TOKEN_TRUST_S` (1 s) before it is looked up
+again (:class:`TokenCache`): the lookup (a session and a query) was about
+1 ms of CPU on every request. So a revoked token (``zerocal token revoke``,
+another process) stops working within 1 s; an unknown or revoked one is
+never kept, and is refused at once. No token, a malformed header, an
 unknown or revoked token: 401 with ``WWW-Authenticate: Bearer``. A role that
 may not do what is asked: 403. The roles (:data:`service.store.tokens.GRANTS`):
 ``read`` every GET; ``controller`` also the plan, events and observations;
@@ -16,6 +20,9 @@ through the commands' ``audit`` hook.
 
 from __future__ import annotations
 
+import math
+import threading
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Annotated, Any, TypeVar
@@ -36,6 +43,45 @@ from service.store.models import TokenRole
 from service.store.tokens import TokenRecord
 
 T = TypeVar("T")
+TOKEN_TRUST_S = 1.0  # a live token is looked up again after this long [s]
+TOKEN_CACHE_SIZE = 1024  # live tokens kept at most (then all are forgotten)
+
+
+class TokenCache:
+    """The live tokens looked up in the last ``trust_s`` seconds, by their secret's sha256.
+
+    ``clock`` gives monotonic seconds (injected so that a test can move it).
+    Only live tokens are kept, at most :data:`TOKEN_CACHE_SIZE` (past that the
+    cache starts empty again); a lookup that finds none is never kept.
+    """
+
+    def __init__(
+        self, *, trust_s: float = TOKEN_TRUST_S, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        if not (math.isfinite(trust_s) and trust_s >= 0):
+            raise ValueError(f"trust_s must be a finite number >= 0, got {trust_s!r}")
+        self.trust_s, self.clock = trust_s, clock
+        self._lock = threading.Lock()
+        self._live: dict[str, tuple[float, TokenRecord]] = {}
+
+    def lookup(self, reads: Store, secret: str) -> TokenRecord | None:
+        """Return the live token of ``secret`` (kept, or from the store); None if there is none."""
+        digest = tokens.secret_hash(secret)
+        now = self.clock()
+        with self._lock:
+            kept = self._live.get(digest)
+        if kept is not None and 0 <= now - kept[0] < self.trust_s:
+            return kept[1]
+        with reads.sessions() as session:
+            record = tokens.authenticate(session, secret)
+        with self._lock:
+            if record is None:
+                self._live.pop(digest, None)
+                return None
+            if len(self._live) >= TOKEN_CACHE_SIZE:
+                self._live.clear()
+            self._live[digest] = (now, record)
+        return record
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -47,7 +93,8 @@ class ApiContext:
     taking its write lock (the store's default, right for writers) and
     queueing behind one another and behind every write. ``accuracy`` is the
     reads' memory of each robot's newest estimate
-    (:class:`service.status.AccuracyCache`: a write is seen by the next read).
+    (:class:`service.status.AccuracyCache`: a write is seen by the next read);
+    ``tokens`` the live tokens looked up in the last second (:class:`TokenCache`).
     """
 
     store: Store
@@ -55,6 +102,7 @@ class ApiContext:
     config: ServiceConfig
     monitor: Monitor
     accuracy: AccuracyCache
+    tokens: TokenCache
 
     @classmethod
     def over(cls, store: Store, config: ServiceConfig, monitor: Monitor) -> ApiContext:
@@ -62,7 +110,12 @@ class ApiContext:
         engine = store.engine.execution_options(**{SQLITE_BEGIN: "BEGIN"})
         reads = Store(engine, store.clock, Operations(engine, clock=store.clock))
         return cls(
-            store=store, reads=reads, config=config, monitor=monitor, accuracy=AccuracyCache()
+            store=store,
+            reads=reads,
+            config=config,
+            monitor=monitor,
+            accuracy=AccuracyCache(),
+            tokens=TokenCache(),
         )
 
 
@@ -91,8 +144,7 @@ def authenticated(
         raise HTTPException(
             401, "no token: send Authorization: Bearer <token> (zerocal token add)", CHALLENGE
         )
-    with ctx.reads.sessions() as session:
-        record = tokens.authenticate(session, credentials.credentials)
+    record = ctx.tokens.lookup(ctx.reads, credentials.credentials)
     if record is None:
         raise HTTPException(401, "unknown or revoked token", CHALLENGE)
     return record

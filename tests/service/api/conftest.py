@@ -63,6 +63,7 @@ class Live:
     monitor: Monitor
     secrets: dict[str, str]  # role (or "revoked") -> token
     tmp: Path
+    app: FastAPI
     robots: list[str] = field(default_factory=list)
     clients: list[httpx.Client] = field(default_factory=list)
 
@@ -155,6 +156,7 @@ def live(database: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Li
                 monitor=monitor,
                 secrets=secrets,
                 tmp=tmp_path_factory.mktemp("robots"),
+                app=app,
             )
             try:
                 yield served

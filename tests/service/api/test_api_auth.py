@@ -9,13 +9,22 @@ with what was there before: nothing.
 
 from __future__ import annotations
 
+import time
 from datetime import timedelta
 
 import pytest
 from sqlalchemy import func, select
 
-from service.store import registry
-from service.store.models import AccuracyEstimate, AuditEntry, PlannedJob, Run
+from service.api.auth import TOKEN_TRUST_S
+from service.store import registry, tokens
+from service.store.models import (
+    AccuracyEstimate,
+    ApiToken,
+    AuditEntry,
+    PlannedJob,
+    Run,
+    TokenRole,
+)
 from tests.service.api.conftest import T0, Live
 
 pytestmark = pytest.mark.xdist_group("api-auth")  # one served store a module
@@ -152,3 +161,45 @@ def test_health_needs_no_token_and_names_the_database(live: Live):
     reply = live.client().get("/health")
     assert reply.status_code == 200
     assert reply.json() == {"status": "ok", "database": "ok"}
+
+
+def test_a_revoked_token_is_refused_once_its_trust_has_run_out(live: Live):
+    # A live token is trusted for TOKEN_TRUST_S after a lookup (service.api.auth.TokenCache);
+    # the cache's clock is moved here instead of waiting for it.
+    cache = live.app.state.zerocal.tokens
+    offset = [0.0]
+    cache.clock = lambda: time.monotonic() + offset[0]
+    try:
+        with live.store.sessions.begin() as session:
+            _, secret = tokens.add_token(session, "soon-revoked", TokenRole.READ, clock=live.clock)
+        client = live.client()
+        client.headers["Authorization"] = f"Bearer {secret}"
+        assert client.get("/robots").status_code == 200
+        with live.store.sessions.begin() as session:
+            tokens.revoke(session, "soon-revoked", clock=live.clock)
+        offset[0] += TOKEN_TRUST_S
+        reply = client.get("/robots")
+        assert reply.status_code == 401 and reply.json()["detail"] == "unknown or revoked token"
+        assert client.get("/robots").status_code == 401  # a refusal is not kept either way
+    finally:
+        cache.clock = time.monotonic
+
+
+def test_a_refusal_is_not_remembered(live: Live):
+    # An unknown secret is looked up again at every request: once the store knows it
+    # (a token added by another process), it works at once.
+    secret = "zc_" + "k" * 43
+    client = live.client()
+    client.headers["Authorization"] = f"Bearer {secret}"
+    assert client.get("/robots").status_code == 401
+    with live.store.sessions.begin() as session:
+        session.add(
+            ApiToken(
+                name="added-later",
+                role=TokenRole.READ.value,
+                secret_sha256=tokens.secret_hash(secret),
+                created_at=live.clock(),
+                revoked_at=None,
+            )
+        )
+    assert client.get("/robots").status_code == 200
