@@ -23,13 +23,14 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 
 from service.commands.robot import Store
@@ -64,14 +65,25 @@ class TokenCache:
         self._lock = threading.Lock()
         self._live: dict[str, tuple[float, TokenRecord]] = {}
 
-    def lookup(self, reads: Store, secret: str) -> TokenRecord | None:
-        """Return the live token of ``secret`` (kept, or from the store); None if there is none."""
+    def kept(self, secret: str) -> TokenRecord | None:
+        """Return the live token of ``secret`` if one was looked up within ``trust_s``; else None.
+
+        No I/O: the event loop may call it.
+        """
         digest = tokens.secret_hash(secret)
-        now = self.clock()
         with self._lock:
             kept = self._live.get(digest)
-        if kept is not None and 0 <= now - kept[0] < self.trust_s:
+        if kept is not None and 0 <= self.clock() - kept[0] < self.trust_s:
             return kept[1]
+        return None
+
+    def lookup(self, reads: Store, secret: str) -> TokenRecord | None:
+        """Return the live token of ``secret`` (kept, or from the store); None if there is none."""
+        found = self.kept(secret)
+        if found is not None:
+            return found
+        digest = tokens.secret_hash(secret)
+        now = self.clock()
         with reads.sessions() as session:
             record = tokens.authenticate(session, secret)
         with self._lock:
@@ -119,7 +131,10 @@ class ApiContext:
         )
 
 
-def context(request: Request) -> ApiContext:
+# The dependencies below are async where they do no I/O: FastAPI runs a sync
+# dependency in its thread pool, and each hand-over to a worker thread and back
+# cost more CPU (the queue, the condition, the loop's wake-up) than the work.
+async def context(request: Request) -> ApiContext:
     """Return the application's context (set by :func:`service.api.app.create_app`)."""
     found: ApiContext = request.app.state.zerocal
     return found
@@ -135,23 +150,29 @@ bearer = HTTPBearer(
 CHALLENGE = {"WWW-Authenticate": "Bearer"}
 
 
-def authenticated(
+async def authenticated(
     ctx: Context,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> TokenRecord:
-    """Return the caller's live token; 401 when there is none."""
+    """Return the caller's live token; 401 when there is none.
+
+    A token trusted still is answered on the event loop; the store's lookup
+    runs in the thread pool (it is a query).
+    """
     if credentials is None:
         raise HTTPException(
             401, "no token: send Authorization: Bearer <token> (zerocal token add)", CHALLENGE
         )
-    record = ctx.tokens.lookup(ctx.reads, credentials.credentials)
+    record = ctx.tokens.kept(credentials.credentials)
+    if record is None:
+        record = await run_in_threadpool(ctx.tokens.lookup, ctx.reads, credentials.credentials)
     if record is None:
         raise HTTPException(401, "unknown or revoked token", CHALLENGE)
     return record
 
 
-def _needs(role: TokenRole) -> Callable[[TokenRecord], TokenRecord]:
-    def check(caller: Annotated[TokenRecord, Depends(authenticated)]) -> TokenRecord:
+def _needs(role: TokenRole) -> Callable[[TokenRecord], Awaitable[TokenRecord]]:
+    async def check(caller: Annotated[TokenRecord, Depends(authenticated)]) -> TokenRecord:
         if not caller.allows(role):
             raise HTTPException(
                 403,
