@@ -247,11 +247,18 @@ def latest_estimate_id(session: Session, robot_id: int) -> int | None:
     From the ``(robot_id, t)`` index, without the row's filter state: a
     cache of what that state gives checks it is still the newest this way.
     """
-    e = AccuracyEstimate
-    found: int | None = session.scalar(
-        select(e.id).where(e.robot_id == robot_id).order_by(e.t.desc(), e.id.desc()).limit(1)
-    )
+    found: int | None = session.scalar(_LATEST_ID, {"robot_id": robot_id})
     return found
+
+
+# Built once (an accuracy read asks it every time): building a statement and its
+# cache key cost more than the index read.
+_LATEST_ID = (
+    select(AccuracyEstimate.id)
+    .where(AccuracyEstimate.robot_id == bindparam("robot_id"))
+    .order_by(AccuracyEstimate.t.desc(), AccuracyEstimate.id.desc())
+    .limit(1)
+)
 
 
 def estimate_by_id(session: Session, estimate_id: int) -> EstimateRecord | None:

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
 from service.store.identity import (
@@ -385,9 +385,14 @@ def _event(
     session.flush()
 
 
+# Built once: the interfaces look a robot up on every request, and building
+# the statement and its cache key each time cost more than running it.
+_ROBOT_BY_NAME = select(Robot).where(Robot.name == bindparam("name"))
+
+
 def robot_row(session: Session, name: str) -> Robot:
     """Return the row of the robot called ``name`` (UnknownRobot when there is none)."""
-    row = session.scalar(select(Robot).where(Robot.name == name))
+    row = session.scalar(_ROBOT_BY_NAME, {"name": name})
     if row is None:
         raise UnknownRobot(name)
     return row
