@@ -539,7 +539,7 @@ def _probed(
     }
     buckets = []
     fromtimestamp = datetime.fromtimestamp  # a year of hours is 8,760 buckets: keep the loop lean
-    for start_s, aggregates, last_row in session.execute(_PROBES, parameters):
+    for start_s, aggregates, last_row in session.execute(_PROBES, parameters).all():
         if last_row is None:  # an interval without estimates
             continue
         n, mean, largest = aggregates.split()
