@@ -1,7 +1,8 @@
 """The GETs: health, robots and their status, accuracy, history, runs, versions, jobs, audit.
 
 Each reads the store in one session and answers with the JSON forms the
-commands give (validated on the way out by :mod:`service.api.schemas`).
+commands give (validated on the way out by :mod:`service.api.schemas`;
+the history pages are encoded directly, :mod:`service.api.json_bytes`).
 "Now" is the store's clock. Any token may read (role ``read`` and up); only
 ``/health`` needs none.
 """
