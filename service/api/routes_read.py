@@ -1,7 +1,8 @@
 """The GETs: health, robots and their status, accuracy, history, runs, versions, jobs, audit.
 
 Each reads the store in one session and answers with the JSON forms the
-commands give (validated on the way out by :mod:`service.api.schemas`).
+commands give (validated on the way out by :mod:`service.api.schemas`;
+the history pages are encoded directly, :mod:`service.api.json_bytes`).
 "Now" is the store's clock. Any token may read (role ``read`` and up); only
 ``/health`` needs none.
 """
@@ -18,6 +19,7 @@ from sqlalchemy.exc import SQLAlchemyError
 from service.api import history as pages
 from service.api import queries
 from service.api.auth import Context, Reader
+from service.api.json_bytes import json_reply
 from service.api.schemas import (
     AccuracyReply,
     AuditList,
@@ -101,7 +103,9 @@ def robot(ctx: Context, _caller: Reader, name: RobotName) -> Any:
     """Return the robot's settings, active version, estimate now, state, alerts and booking."""
     policy = ctx.config.policy(name)
     with ctx.reads.sessions() as session:
-        status = robot_status(session, ctx.monitor, name, policy, ctx.reads.clock())
+        status = robot_status(
+            session, ctx.monitor, name, policy, ctx.reads.clock(), cache=ctx.accuracy
+        )
         record = registry.robot(session, name)
     config = RobotConfig.from_thresholds(record.thresholds, f"robot {name!r} config")
     return {
@@ -126,7 +130,14 @@ def robot(ctx: Context, _caller: Reader, name: RobotName) -> Any:
 def accuracy(ctx: Context, _caller: Reader, name: RobotName) -> Any:
     """Return the estimated TCP error now ([m] and [mm]); null before the first run."""
     with ctx.reads.sessions() as session:
-        found = accuracy_now(session, ctx.monitor, name, ctx.config.policy(name), ctx.reads.clock())
+        found = accuracy_now(
+            session,
+            ctx.monitor,
+            name,
+            ctx.config.policy(name),
+            ctx.reads.clock(),
+            cache=ctx.accuracy,
+        )
     if found is None:
         return {"robot": name, "estimate": None}
     doc = found.to_json()
@@ -157,34 +168,41 @@ def estimate_history(
         str | None, Query(max_length=512, description="next_cursor of the page before")
     ] = None,
 ) -> Any:
-    """Return one page of the robot's estimates (or buckets) and the cursor to the next."""
+    """Return one page of the robot's estimates (or buckets) and the cursor to the next.
+
+    Encoded here (:mod:`service.api.json_bytes`): a page is up to 10,000 rows,
+    and FastAPI's validation of them against ``HistoryPage`` would cost more
+    than reading them.
+    """
     query = pages.query_of(since, until, every, limit)
     with ctx.reads.sessions() as session:
         robot_id = registry.robot_row(session, name).id
         found = pages.page(session, robot_id, query, cursor)
-    return {
-        "robot": name,
-        "since": since,
-        "until": until,
-        "every_s": None if query.every is None else query.every.total_seconds(),
-        "estimates": [
-            {"t": e.t, "tcp_error_m": e.tcp_error_m, "tcp_error_std_m": e.tcp_error_std_m}
-            for e in found.estimates
-        ],
-        "buckets": [
-            {
-                "start": b.start,
-                "end": b.end,
-                "n": b.n,
-                "tcp_error_mean_m": b.tcp_error_mean_m,
-                "tcp_error_max_m": b.tcp_error_max_m,
-                "tcp_error_std_m": b.tcp_error_std_m,
-                "last_t": b.last_t,
-            }
-            for b in found.buckets
-        ],
-        "next_cursor": found.next_cursor,
-    }
+    return json_reply(
+        {
+            "robot": name,
+            "since": since,
+            "until": until,
+            "every_s": None if query.every is None else query.every.total_seconds(),
+            "estimates": [
+                {"t": t, "tcp_error_m": error, "tcp_error_std_m": std}
+                for t, error, std in found.estimates
+            ],
+            "buckets": [
+                {
+                    "start": b.start,
+                    "end": b.end,
+                    "n": b.n,
+                    "tcp_error_mean_m": b.tcp_error_mean_m,
+                    "tcp_error_max_m": b.tcp_error_max_m,
+                    "tcp_error_std_m": b.tcp_error_std_m,
+                    "last_t": b.last_t,
+                }
+                for b in found.buckets
+            ],
+            "next_cursor": found.next_cursor,
+        }
+    )
 
 
 @router.get("/robots/{name}/runs", response_model=RunList, summary="the robot's runs, newest first")

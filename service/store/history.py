@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -47,8 +47,11 @@ __all__ = [
     "HistoryError",
     "add_estimates",
     "downsampled",
+    "estimate_by_id",
+    "estimate_rows",
     "estimates",
     "latest_estimate",
+    "latest_estimate_id",
     "parse_every",
     "robot_id_of",
 ]
@@ -238,6 +241,37 @@ def latest_estimate(session: Session, robot_id: int) -> EstimateRecord | None:
     return EstimateRecord(**row._asdict())  # not row.t: a Row's .t is the row as a tuple
 
 
+def latest_estimate_id(session: Session, robot_id: int) -> int | None:
+    """Return the id of the estimate :func:`latest_estimate` would read; None if there is none.
+
+    From the ``(robot_id, t)`` index, without the row's filter state: a
+    cache of what that state gives checks it is still the newest this way.
+    """
+    found: int | None = session.scalar(_LATEST_ID, {"robot_id": robot_id})
+    return found
+
+
+# Built once (an accuracy read asks it every time): building a statement and its
+# cache key cost more than the index read.
+_LATEST_ID = (
+    select(AccuracyEstimate.id)
+    .where(AccuracyEstimate.robot_id == bindparam("robot_id"))
+    .order_by(AccuracyEstimate.t.desc(), AccuracyEstimate.id.desc())
+    .limit(1)
+)
+
+
+def estimate_by_id(session: Session, estimate_id: int) -> EstimateRecord | None:
+    """Return the estimate ``estimate_id`` with its filter state; None if there is none."""
+    e = AccuracyEstimate
+    row = session.execute(
+        select(e.t, e.tcp_error_m, e.tcp_error_std_m, e.filter_state, e.state_version).where(
+            e.id == estimate_id
+        )
+    ).one_or_none()
+    return None if row is None else EstimateRecord(**row._asdict())
+
+
 def estimates(
     session: Session,
     robot_id: int,
@@ -254,6 +288,46 @@ def estimates(
     ``with_state`` (it is most of a row's size). Raises :class:`HistoryError`
     for a naive bound, ``since`` after ``until`` or a ``limit`` below 1.
     """
+    rows = _range_rows(session, robot_id, since, until, limit, with_state=with_state)
+    if with_state:
+        return [
+            EstimateRecord(
+                t=t, tcp_error_m=error, tcp_error_std_m=std, filter_state=state, state_version=v
+            )
+            for t, error, std, state, v in rows
+        ]
+    return [EstimateRecord(t=t, tcp_error_m=error, tcp_error_std_m=std) for t, error, std in rows]
+
+
+def estimate_rows(
+    session: Session,
+    robot_id: int,
+    *,
+    since: datetime | None,
+    until: datetime | None,
+    limit: int | None = None,
+) -> list[tuple[datetime, float, float]]:
+    """Return what :func:`estimates` does as plain ``(t, tcp_error_m, tcp_error_std_m)`` tuples.
+
+    For a page served as it is read (the API's history): building a frozen
+    record of each row takes more time than reading the rows (a 1,000-row
+    page: about 60 % of it).
+    """
+    return [
+        (t, error, std) for t, error, std in _range_rows(session, robot_id, since, until, limit)
+    ]
+
+
+def _range_rows(
+    session: Session,
+    robot_id: int,
+    since: datetime | None,
+    until: datetime | None,
+    limit: int | None,
+    *,
+    with_state: bool = False,
+) -> Sequence[Any]:
+    """Return the rows of ``[since, until)`` in ``(t, id)`` order (see :func:`estimates`)."""
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
         raise HistoryError("limit", f"expected an int >= 1 or None, got {limit!r}")
     e = AccuracyEstimate
@@ -265,15 +339,7 @@ def estimates(
         query = query.limit(limit)
     # Plain tuples: building a dict of each Row would take most of a day's read time.
     with _postgres_reads(session):
-        rows = session.execute(query).all()
-    if with_state:
-        return [
-            EstimateRecord(
-                t=t, tcp_error_m=error, tcp_error_std_m=std, filter_state=state, state_version=v
-            )
-            for t, error, std, state, v in rows
-        ]
-    return [EstimateRecord(t=t, tcp_error_m=error, tcp_error_std_m=std) for t, error, std in rows]
+        return session.execute(query).all()
 
 
 def _in_range(
@@ -473,7 +539,7 @@ def _probed(
     }
     buckets = []
     fromtimestamp = datetime.fromtimestamp  # a year of hours is 8,760 buckets: keep the loop lean
-    for start_s, aggregates, last_row in session.execute(_PROBES, parameters):
+    for start_s, aggregates, last_row in session.execute(_PROBES, parameters).all():
         if last_row is None:  # an interval without estimates
             continue
         n, mean, largest = aggregates.split()
