@@ -92,8 +92,12 @@ def test_serve_runs_the_api_and_opcua_and_stops_them_on_sigterm(tmp_path: Path):
             process.wait()
         if process.stderr is not None:
             process.stderr.close()
-    with socket.socket() as sock:  # the OPC UA port is free again
+    with socket.socket() as sock:  # the OPC UA port is free again: nothing listens on it
+        # SO_REUSEADDR: the closed connections' TIME_WAIT entries (which side closed
+        # first is TCP's business) do not block a new listener; a live one would.
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind(("127.0.0.1", opcua_port))
+        sock.listen()
 
 
 def test_a_port_in_use_is_refused_at_start_naming_it(tmp_path: Path):
