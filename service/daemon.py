@@ -6,7 +6,7 @@ in the store is judged by :func:`service.scheduler.decide` from its drift
 filter (the probability of exceeding its threshold over time), its plan's
 idle windows, its forced requests and its measured time per contact. The
 decision is booked in the store; an operation whose start has come runs at
-once with the :class:`~service.scheduler.DeadlineGuard` armed for its
+once with the :class:`~service.deadline.DeadlineGuard` armed for its
 window's deadline, so it stops safely (arm retracted, run ``aborted``) before
 the next job. A knock the monitor flags raises an alert and a forced
 calibration. A window that cannot hold what is needed raises an alert.
@@ -35,6 +35,7 @@ from monitors.accuracy import tcp_error
 from monitors.drift import FORMAT, DriftFilter
 from service.commands.robot import Store
 from service.config import RobotPolicy, ServiceConfig
+from service.deadline import DeadlineGuard
 from service.drivers.connect import load_stored_setup
 from service.monitoring import Monitor
 from service.operations import Operations
@@ -42,7 +43,6 @@ from service.policy_state import robot_check_information, scheduling_state
 from service.run_outcomes import CalibrationOutcome
 from service.run_records import Request, end_run_now
 from service.scheduler import (
-    DeadlineGuard,
     Decision,
     RobotSchedulingState,
     SchedulerConfig,

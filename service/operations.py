@@ -46,6 +46,7 @@ from calibration.sampler import ContactPoses, poses_from_joints
 from calibration.samples import ContactSamples
 from calibration.setup import CellSetup
 from calibration.solver import solve
+from service.deadline import DeadlineReached
 from service.drivers.connect import UrFactory, connect, load_stored_setup
 from service.drivers.ur import UrRobot
 from service.gates import GateReport, evaluate_gates, held_out_mask
@@ -62,7 +63,6 @@ from service.run_records import (
     enter_phase,
     stored_samples,
 )
-from service.scheduler import DeadlineReached
 from service.store import registry
 from service.store.locks import RobotHold, hold_robot
 from service.store.models import ContactRole, Robot, RunKind, RunState

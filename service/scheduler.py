@@ -69,7 +69,8 @@ The rule, in order:
 
 An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
-:class:`DeadlineGuard` stops a run that overruns (:class:`DeadlineReached`).
+:class:`service.deadline.DeadlineGuard` stops a run that overruns
+(:class:`service.deadline.DeadlineReached`).
 
 The daemon's APScheduler 3.x triggers (derived from the store's truth, never
 stored) are in :mod:`service.triggers`.
@@ -82,13 +83,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 
-from calibration.errors import InputError, ZerocalError
+from calibration.errors import InputError
 from service.check_first import calibration_gains, next_start, settling_moment
 from service.plan import Window
 
 SOURCE = "scheduler"
 DEFAULT_SECONDS_PER_CONTACT = 4.6  # [s] a UR5's contact with its transit, until measured
-Clock = Callable[[], datetime]
 Exceedance = Callable[[datetime], float]
 CheckedExceedance = Callable[[datetime, datetime], float]  # (run's end, t) -> probability
 ACTIONS = ("calibrate", "check", "idle", "alert")
@@ -528,53 +528,6 @@ def _in(
         duration=duration,
         run_id=run_id,
     )
-
-
-class DeadlineReached(ZerocalError):
-    """A run was stopped to leave the robot free for ``job`` (at ``at``, deadline ``deadline``)."""
-
-    def __init__(self, job: str | None, deadline: datetime, at: datetime) -> None:
-        self.job, self.deadline, self.at = job, deadline, at
-        before = f"job {job}" if job is not None else "the end of the plan's horizon"
-        super().__init__(f"stopped before {before} at {_iso(at)} (deadline {_iso(deadline)})")
-
-
-class DeadlineGuard:
-    """A phase hook that stops the run once ``clock()`` reaches the armed deadline.
-
-    Pass it as :class:`service.operations.Operations`' ``phase_hook``; arm it
-    before a run with the decision's deadline and the job that follows, disarm
-    it after. The hook is called after each contact is stored (the arm then
-    stands retracted at clearance), so raising there is a safe stop.
-    """
-
-    def __init__(self, clock: Clock) -> None:
-        self.clock = clock
-        self.deadline: datetime | None = None
-        self.job: str | None = None
-
-    def arm(self, deadline: datetime, job: str | None) -> None:
-        """Stop runs from ``deadline`` on, naming ``job`` (the one that follows)."""
-        self.deadline, self.job = deadline, job
-
-    def disarm(self) -> None:
-        """Let runs go on without a deadline."""
-        self.deadline, self.job = None, None
-
-    def __call__(self, phase: str) -> None:
-        """Raise :class:`DeadlineReached` when the armed deadline has come."""
-        if self.deadline is None:
-            return
-        now = self.clock()
-        if now >= self.deadline:
-            raise DeadlineReached(self.job, self.deadline, now)
-
-
-def deadline_guard(deadline: datetime, clock: Clock, job: str | None = None) -> DeadlineGuard:
-    """Return a :class:`DeadlineGuard` armed with ``deadline`` (before ``job``)."""
-    guard = DeadlineGuard(clock)
-    guard.arm(deadline, job)
-    return guard
 
 
 def _iso(moment: datetime) -> str:

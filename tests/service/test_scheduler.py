@@ -30,14 +30,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from calibration.errors import InputError
+from service.deadline import DeadlineGuard, DeadlineReached, deadline_guard
 from service.plan import Job, Plan, Window, free_windows, idle_windows, parse_plan
 from service.scheduler import (
     DEFAULT_SECONDS_PER_CONTACT,
-    DeadlineGuard,
-    DeadlineReached,
     ForcedRequest,
     RobotSchedulingState,
-    deadline_guard,
     decide,
     estimate_duration,
     seconds_per_contact,

@@ -22,13 +22,12 @@ from sqlalchemy import select
 from calibration.errors import InputError
 from service.commands.robot import Store, open_store, robot_add, robot_force
 from service.commands.schedule import robot_jobs, robot_plan
+from service.deadline import DeadlineGuard, DeadlineReached
 from service.operations import Operations
 from service.plan import Job, Plan
 from service.run_records import Request
 from service.scheduler import (
     DEFAULT_SECONDS_PER_CONTACT,
-    DeadlineGuard,
-    DeadlineReached,
     RobotSchedulingState,
     SchedulerConfig,
     decide,
