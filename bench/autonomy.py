@@ -9,7 +9,9 @@
 the service's. ``--policies``: run only these rows, e.g. ``"this
 policy,oracle"`` for a risk sweep; the targets are printed when every row
 they compare ran. ``--first-seed K``: shifts K..K+99 instead of 0..99, to
-see how much of a difference between two runs is the seeds'.)
+see how much of a difference between two runs is the seeds'. The physics
+subset runs with ``--risk``; its ``check_band`` and ``check_every`` are the
+service's.)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
@@ -430,7 +432,7 @@ def physics(shifts: list[Shift], cell: Cell) -> str:
             setup=EXAMPLE,  # the fast emulation's cell and robot settings
             robot_config=None,
             threshold_m=THRESHOLD_M,
-            risk=DEFAULT_RISK,
+            risk=cell.scheduler.risk,  # --risk's, as the fast emulation's row
         )
         started = time.perf_counter()
         with tempfile.TemporaryDirectory() as directory:
