@@ -61,7 +61,7 @@ from sqlalchemy.engine import make_url
 
 from bench.api_seed import Seeded, now_utc, reuse, seed
 from bench.api_serve import Served, cpu_seconds, serving
-from bench.store import postgres_url, sqlite_url
+from bench.store import each_backend
 
 TARGET_P99_MS = 50.0
 TIMEOUT_S = 30.0
@@ -351,12 +351,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.database_url:
         run(make_url(args.database_url).get_backend_name(), args.database_url, args)
         return
-    if args.backend in ("sqlite", "both"):
-        with sqlite_url() as url:
-            run("sqlite", url, args)
-    if args.backend in ("postgresql", "both"):
-        with postgres_url(args.postgres) as url:
-            run("postgresql", url, args)
+    for backend, url in each_backend(args.backend, args.postgres):
+        run(backend, url, args)
 
 
 if __name__ == "__main__":

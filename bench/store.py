@@ -76,6 +76,19 @@ def postgres_url(admin_url: str) -> Iterator[str]:
         admin.dispose()
 
 
+def each_backend(backend: str, postgres: str) -> Iterator[tuple[str, str]]:
+    """Yield (name, URL) of a fresh store per backend ``backend`` names ("both": SQLite first).
+
+    Each store lives until the caller asks for the next one (or the loop ends).
+    """
+    if backend in ("sqlite", "both"):
+        with sqlite_url() as url:
+            yield "sqlite", url
+    if backend in ("postgresql", "both"):
+        with postgres_url(postgres) as url:
+            yield "postgresql", url
+
+
 def add_robots(engine: Engine, n_robots: int) -> list[int]:
     """Store ``n_robots`` emulated robots of the example cell; return their ids."""
     with Session(engine) as session, session.begin():
@@ -218,12 +231,8 @@ def main() -> None:
     )
     args = parser.parse_args()
     print(f"{args.robots} robots x {args.days} days of one-minute estimates")
-    if args.backend in ("sqlite", "both"):
-        with sqlite_url() as url:
-            run("sqlite", url, args)
-    if args.backend in ("postgresql", "both"):
-        with postgres_url(args.postgres) as url:
-            run("postgresql", url, args)
+    for backend, url in each_backend(args.backend, args.postgres):
+        run(backend, url, args)
 
 
 if __name__ == "__main__":
