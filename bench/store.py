@@ -44,8 +44,9 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.orm import Session
 
 from service.store import migrate, registry
+from service.store.downsample import downsampled
 from service.store.engine import make_engine
-from service.store.history import add_estimates, downsampled, estimates, latest_estimate
+from service.store.history import add_estimates, estimates, latest_estimate
 from service.store.models import Robot
 
 CELL = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"

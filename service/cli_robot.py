@@ -25,7 +25,7 @@ from service.commands import robot as commands
 from service.commands import robot_versions as versions
 from service.commands import schedule as schedule_commands
 from service.config import DEFAULT_THRESHOLD_MM
-from service.store.history import parse_every
+from service.store.downsample import parse_every
 
 Handler = Callable[[argparse.Namespace, Console], int]
 

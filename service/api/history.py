@@ -5,7 +5,7 @@ the last row's time and how many rows at that time were given already (an
 estimate may share its time with another), so no row is skipped or repeated
 between pages, and a page costs one index range read of ``limit`` rows.
 
-Downsampled (``every``, :func:`service.store.history.parse_every`): the
+Downsampled (``every``, :func:`service.store.downsample.parse_every`): the
 buckets are aligned to the Unix epoch, so a page is the ``limit`` intervals
 from the bucket of the first estimate at or after the page's start, and the
 cursor is the next interval's start; a gap in the data is jumped, never
@@ -27,8 +27,9 @@ from datetime import UTC, datetime, timedelta
 
 from sqlalchemy.orm import Session
 
-from service.store import history
-from service.store.history import EstimateBucket, HistoryError
+from service.store import downsample, history
+from service.store.downsample import EstimateBucket
+from service.store.history import HistoryError
 
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 MAX_LIMIT = 10_000
@@ -75,7 +76,7 @@ def query_of(
         )
     if not 1 <= limit <= MAX_LIMIT:
         raise HistoryError("limit", f"must be in [1, {MAX_LIMIT}], got {limit}")
-    interval = None if every is None else history.parse_every(every)
+    interval = None if every is None else downsample.parse_every(every)
     return HistoryQuery(since=since, until=until, every=interval, limit=limit)
 
 
@@ -116,7 +117,7 @@ def _buckets(
         end = None
     until = query.until if end is None else end
     lo = first[0].t if start is None else start
-    buckets = history.downsampled(session, robot_id, since=lo, until=until, every=every)
+    buckets = downsample.downsampled(session, robot_id, since=lo, until=until, every=every)
     more = end is not None and bool(
         history.estimates(session, robot_id, since=end, until=query.until, limit=1)
     )

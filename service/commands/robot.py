@@ -31,9 +31,10 @@ from service.monitoring import Monitor
 from service.operations import CalibrationOutcome, CheckOutcome, Operations
 from service.robot_config import RobotConfig
 from service.run_records import Request
-from service.store import history, migrate, registry
+from service.store import downsample, history, migrate, registry
+from service.store.downsample import EstimateBucket
 from service.store.engine import make_engine, resolve_database_url, unavailable_as_store_error
-from service.store.history import EstimateBucket, EstimateRecord
+from service.store.history import EstimateRecord
 from service.store.locks import LockInfo, lock_status
 from service.store.models import Contact, Driver, Requester, Run, RunKind, RunState
 from service.store.records import RobotRecord, UnknownRun
@@ -416,7 +417,7 @@ def robot_history(
         else:
             found, buckets = (
                 [],
-                history.downsampled(session, row.id, since=since, until=until, every=every),
+                downsample.downsampled(session, row.id, since=since, until=until, every=every),
             )
     return HistoryListing(
         robot=name, since=since, until=until, every=every, estimates=found, buckets=buckets

@@ -12,6 +12,6 @@
   the identity hash in :mod:`service.store.identity`.
 - :mod:`service.store.locks`: one run per robot across processes (PostgreSQL
   advisory lock, SQLite lease row); ``RobotBusy``/``LockLost`` in errors.
-- :mod:`service.store.history`: accuracy estimates: add, latest, a range, and
-  downsampled to one row per interval.
+- :mod:`service.store.history`: accuracy estimates: add, latest, a range;
+  :mod:`service.store.downsample`: the same downsampled to one row per interval.
 """

@@ -13,16 +13,9 @@ from sqlalchemy import func, select, text
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
-from service.store import history, registry
-from service.store.history import (
-    EstimateBucket,
-    HistoryError,
-    add_estimates,
-    downsampled,
-    estimates,
-    latest_estimate,
-    parse_every,
-)
+from service.store import downsample, history, registry
+from service.store.downsample import EstimateBucket, downsampled, parse_every
+from service.store.history import HistoryError, add_estimates, estimates, latest_estimate
 from service.store.models import AccuracyEstimate
 from service.store.records import UnknownRobot
 
@@ -63,7 +56,7 @@ def robot(migrated: Engine) -> int:
 def paths(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
     """Run a downsampling test by both SQLite paths (on PostgreSQL both are the GROUP BY)."""
     if request.param == "group-by":
-        monkeypatch.setattr(history, "MAX_PROBES", 0)
+        monkeypatch.setattr(downsample, "MAX_PROBES", 0)
     return str(request.param)
 
 
@@ -140,12 +133,12 @@ def _expected(rows, every: timedelta, since=None, until=None) -> list[EstimateBu
     for row in rows:
         t = row[0]
         if (since is None or t >= since) and (until is None or t < until):
-            groups[math.floor((t - history.EPOCH).total_seconds() / step)].append(row)
+            groups[math.floor((t - downsample.EPOCH).total_seconds() / step)].append(row)
     buckets = []
     for k in sorted(groups):
         members = groups[k]
         last = max(range(len(members)), key=lambda i: (members[i][0], members[i][2]))
-        start = history.EPOCH + k * every
+        start = downsample.EPOCH + k * every
         buckets.append(
             EstimateBucket(
                 start=start,
