@@ -94,9 +94,10 @@ from bench.autonomy_emulation import (
 from monitors.accuracy import current_error
 from monitors.knock_hazard import DEFAULT_PRIOR
 from service.config import DEFAULT_RISK, DEFAULT_THRESHOLD_MM
+from service.durations import durations, seconds_per_contact
 from service.plan import Window
 from service.policy_state import scheduling_state
-from service.scheduler import SchedulerConfig, decide, durations, seconds_per_contact
+from service.scheduler import SchedulerConfig, decide
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 THRESHOLD_M = DEFAULT_THRESHOLD_MM * 1e-3

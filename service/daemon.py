@@ -37,19 +37,13 @@ from service.commands.robot import Store
 from service.config import RobotPolicy, ServiceConfig
 from service.deadline import DeadlineGuard
 from service.drivers.connect import load_stored_setup
+from service.durations import durations, seconds_per_contact
 from service.monitoring import Monitor
 from service.operations import Operations
 from service.policy_state import robot_check_information, scheduling_state
 from service.run_outcomes import CalibrationOutcome
 from service.run_records import Request, end_run_now
-from service.scheduler import (
-    Decision,
-    RobotSchedulingState,
-    SchedulerConfig,
-    decide,
-    durations,
-    seconds_per_contact,
-)
+from service.scheduler import Decision, RobotSchedulingState, SchedulerConfig, decide
 from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, BookingState, Requester, Run, RunKind, RunState
 from service.store.ownership import claim, owner_name, release

@@ -55,8 +55,9 @@ from monitors.accuracy import exceedance_at
 from monitors.drift import DriftFilter
 from monitors.knock_hazard import KnockHazard, combined
 from monitors.noise_learning import N_STATE
+from service.durations import Durations
 from service.robot_config import RobotConfig
-from service.scheduler import Durations, RobotSchedulingState
+from service.scheduler import RobotSchedulingState
 from service.store.models import Robot
 
 SOURCE = "policy state"

@@ -5,11 +5,8 @@ forced requests, the configuration); it reads no clock and no database, so
 the daemon, the demo and the benchmark share it. It returns one
 :class:`Decision`: the next operation to run and the window it runs in.
 
-Durations (:func:`estimate_duration`): ``(contacts x seconds per contact +
-overhead) x (1 + margin_fraction) + margin_s``, the seconds per contact the
-median of the robot's earlier runs' ``cell_time_s / contacts``
-(:func:`seconds_per_contact`; 4.6 s until a run is measured). The default
-margin is 20 % + 10 s.
+The durations it books are :mod:`service.durations`'s (the robot's measured
+seconds per contact, with a margin).
 
 The rule, in order:
 
@@ -78,17 +75,16 @@ stored) are in :mod:`service.triggers`.
 
 from __future__ import annotations
 
-import statistics
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 
 from calibration.errors import InputError
 from service.check_first import calibration_gains, next_start, settling_moment
+from service.durations import Durations
 from service.plan import Window
 
 SOURCE = "scheduler"
-DEFAULT_SECONDS_PER_CONTACT = 4.6  # [s] a UR5's contact with its transit, until measured
 Exceedance = Callable[[datetime], float]
 CheckedExceedance = Callable[[datetime, datetime], float]  # (run's end, t) -> probability
 ACTIONS = ("calibrate", "check", "idle", "alert")
@@ -96,7 +92,7 @@ ACTIONS = ("calibrate", "check", "idle", "alert")
 
 @dataclass(frozen=True, kw_only=True)
 class SchedulerConfig:
-    """The policy's parameters (SI; the durations' margin documented in the module)."""
+    """The policy's parameters (SI; the durations' margin: :mod:`service.durations`)."""
 
     risk: float = 0.05  # acceptable probability of exceeding the threshold
     check_band: float = 0.25  # a check is worth it from check_band x risk on
@@ -122,18 +118,6 @@ class SchedulerConfig:
         for name in ("check_contacts", "calibration_contacts"):
             if getattr(self, name) < 1:
                 raise InputError(SOURCE, f"{name} must be at least 1")
-
-
-@dataclass(frozen=True, kw_only=True)
-class Durations:
-    """The estimated robot time of a check and of a calibration, margin included."""
-
-    check: timedelta
-    calibration: timedelta
-
-    def of(self, kind: str) -> timedelta:
-        """Return the duration of ``kind`` ("check" or "calibration")."""
-        return self.check if kind == "check" else self.calibration
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -218,38 +202,6 @@ class Decision:
             "duration_s": None if self.duration is None else self.duration.total_seconds(),
             "run_id": self.run_id,
         }
-
-
-def seconds_per_contact(runs: Sequence[tuple[float | None, int]]) -> float:
-    """Return the median robot seconds per contact of ``runs`` ((cell_time_s, contacts) pairs).
-
-    Runs without a measured time or without contacts are left out; with none
-    left, :data:`DEFAULT_SECONDS_PER_CONTACT`.
-    """
-    rates = [t / n for t, n in runs if t is not None and n > 0 and t >= 0]
-    return statistics.median(rates) if rates else DEFAULT_SECONDS_PER_CONTACT
-
-
-def estimate_duration(
-    contacts: int, per_contact_s: float, overhead_s: float, config: SchedulerConfig
-) -> timedelta:
-    """Return the time to book for ``contacts`` contacts: measured rate, overhead, margin."""
-    if contacts < 1 or per_contact_s < 0 or overhead_s < 0:
-        raise InputError(SOURCE, f"cannot estimate {contacts} contacts at {per_contact_s} s each")
-    base = contacts * per_contact_s + overhead_s
-    return timedelta(seconds=base * (1.0 + config.margin_fraction) + config.margin_s)
-
-
-def durations(per_contact_s: float, config: SchedulerConfig) -> Durations:
-    """Return the check's and the calibration's estimates at ``per_contact_s``."""
-    return Durations(
-        check=estimate_duration(
-            config.check_contacts, per_contact_s, config.check_overhead_s, config
-        ),
-        calibration=estimate_duration(
-            config.calibration_contacts, per_contact_s, config.calibration_overhead_s, config
-        ),
-    )
 
 
 @dataclass(frozen=True)

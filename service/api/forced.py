@@ -16,14 +16,9 @@ from datetime import datetime, timedelta
 
 from service.commands.robot import Store
 from service.config import RobotPolicy
+from service.durations import durations, seconds_per_contact
 from service.plan import Window
-from service.scheduler import (
-    RobotSchedulingState,
-    SchedulerConfig,
-    decide,
-    durations,
-    seconds_per_contact,
-)
+from service.scheduler import RobotSchedulingState, SchedulerConfig, decide
 from service.store import schedule
 
 

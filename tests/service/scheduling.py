@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from datetime import UTC, datetime, timedelta
 
-from service.scheduler import DEFAULT_SECONDS_PER_CONTACT, SchedulerConfig, durations
+from service.durations import DEFAULT_SECONDS_PER_CONTACT, durations
+from service.scheduler import SchedulerConfig
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 CONFIG = SchedulerConfig()

@@ -23,16 +23,11 @@ from calibration.errors import InputError
 from service.commands.robot import Store, open_store, robot_add, robot_force
 from service.commands.schedule import robot_jobs, robot_plan
 from service.deadline import DeadlineGuard, DeadlineReached
+from service.durations import DEFAULT_SECONDS_PER_CONTACT, durations
 from service.operations import Operations
 from service.plan import Job, Plan
 from service.run_records import Request
-from service.scheduler import (
-    DEFAULT_SECONDS_PER_CONTACT,
-    RobotSchedulingState,
-    SchedulerConfig,
-    decide,
-    durations,
-)
+from service.scheduler import RobotSchedulingState, SchedulerConfig, decide
 from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, Booking, BookingState, Requester, Run, RunState
 from tests.cells import EXAMPLE
