@@ -47,7 +47,8 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
 from monitors.accuracy import current_error, observe_position_error
-from monitors.drift import FORMAT, DriftFilter, Measurement
+from monitors.drift import FORMAT, DriftFilter
+from monitors.measurement import Measurement
 from service.commands.robot import Store, open_store, robot_add
 from service.drivers.connect import load_stored_setup
 from service.monitoring import Monitor

@@ -51,8 +51,9 @@ import numpy as np
 from calibration.design import CellTime, Design, candidate_pool, select
 from calibration.setup import load_setup
 from monitors.accuracy import cell_metric
-from monitors.drift import DriftFilter, Measurement, UpdateResult
+from monitors.drift import DriftFilter, UpdateResult
 from monitors.knock_hazard import Exposure, job_exposure
+from monitors.measurement import Measurement
 from service.plan import Job, Plan, Window, idle_windows
 from service.policy_state import CheckInformation, check_information, design_check_poses
 from service.robot_config import RobotConfig

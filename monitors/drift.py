@@ -28,12 +28,10 @@ Irregular time steps: ``F`` and ``Q`` are the exact discretisation of the
 continuous model over the elapsed time (closed form), so one 10 h step and
 ten 1 h steps give the same covariance.
 
-Measurements: a contact's residual ``y = n . tcp(q_read + active) - h`` [m]
-under the active version is ``-row . e + noise`` to first order (``row`` its
-offset row of :meth:`calibration.problem.Problem.evaluate`, the noise variance
-:meth:`calibration.noise.NoiseModel.variances`). Offsets the setup cannot
-identify have zero variance and no process noise: never moved, reported as
-not monitored.
+Measurements (:mod:`monitors.measurement`): a contact's residual under the
+active version is ``-row . e + noise`` to first order. Offsets the setup
+cannot identify have zero variance and no process noise: never moved,
+reported as not monitored.
 """
 
 from __future__ import annotations
@@ -48,11 +46,9 @@ from filterpy.kalman import update as kalman_update
 from scipy.stats import chi2
 
 from calibration.errors import InputError
-from calibration.noise import NoiseModel
-from calibration.problem import N_OFFSETS, Planes, Problem
-from calibration.samples import ContactSamples
-from calibration.setup import CellSetup
+from calibration.problem import N_OFFSETS
 from monitors import noise_learning
+from monitors.measurement import Measurement, checked
 from monitors.noise_learning import N_STATE, CheckTerms, transition
 
 SOURCE = "drift filter"
@@ -102,45 +98,6 @@ class DriftModel:
             raise InputError(
                 SOURCE, f"need 1 <= learn_after <= window, got {self.learn_after}, {self.window}"
             )
-
-
-@dataclass(frozen=True, eq=False)
-class Measurement:
-    """Contacts as filter measurements.
-
-    ``residuals`` (m,) [m], ``rows`` (m, 6) [m/rad], ``variances`` (m,) [m^2].
-    """
-
-    residuals: np.ndarray
-    rows: np.ndarray
-    variances: np.ndarray
-
-
-def check_measurement(
-    setup: CellSetup,
-    samples: ContactSamples,
-    offsets: np.ndarray,
-    noise: NoiseModel,
-    planes: Planes | None = None,
-) -> Measurement:
-    """Return contacts' residuals under the active offsets, their offset rows and variances.
-
-    Parameters
-    ----------
-    offsets : ndarray, shape (6,)
-        The active version's offsets [rad].
-    planes : Planes, optional
-        The active version's planes; the setup's by default.
-    """
-    offsets = np.asarray(offsets, dtype=float)
-    if offsets.shape != (N_OFFSETS,) or not np.all(np.isfinite(offsets)):
-        raise InputError(SOURCE, f"offsets must be 6 finite values, got shape {offsets.shape}")
-    if len(samples) == 0:
-        raise InputError(SOURCE, "a check needs at least one contact, got none")
-    problem = Problem.build(setup, samples)
-    residuals, jac, _ = problem.evaluate(offsets, planes or Planes.from_setup(setup))
-    rows = jac[:, :N_OFFSETS]
-    return Measurement(residuals, rows, noise.variances(rows))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -280,7 +237,7 @@ class DriftFilter:
         active while they were made, go through here as well; the new
         version's activation is then :meth:`restart`.
         """
-        y, rows, var = _checked_measurement(measurement)
+        y, rows, var = checked(measurement)
         at = self._at(t)
         x, p, walk_share = self._predicted(at)
         h = np.zeros((len(y), N_STATE))
@@ -466,23 +423,6 @@ class DriftFilter:
 
 FORMAT = 1
 _MODEL_KEYS = tuple(DriftModel.__dataclass_fields__)
-
-
-def _checked_measurement(m: Measurement) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Return the measurement's arrays after checking their shapes and values."""
-    y = np.asarray(m.residuals, dtype=float)
-    rows = np.asarray(m.rows, dtype=float)
-    var = np.asarray(m.variances, dtype=float)
-    n = len(y)
-    if n == 0 or y.shape != (n,) or rows.shape != (n, N_OFFSETS) or var.shape != (n,):
-        raise InputError(
-            SOURCE,
-            f"a measurement needs residuals (m,), rows (m, 6), variances (m,) with m >= 1, "
-            f"got {y.shape}, {rows.shape}, {var.shape}",
-        )
-    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(rows)) and np.all(var > 0)):
-        raise InputError(SOURCE, "residuals and rows must be finite and variances positive")
-    return y, rows, var
 
 
 def _from_state(cls: type[DriftFilter], state: dict[str, object]) -> DriftFilter:

@@ -28,7 +28,8 @@ from calibration.observability import free_offsets
 from calibration.problem import Problem
 from calibration.setup import CellSetup
 from monitors.accuracy import cell_metric, current_error
-from monitors.drift import FORMAT, DriftFilter, UpdateResult, check_measurement
+from monitors.drift import FORMAT, DriftFilter, UpdateResult
+from monitors.measurement import check_measurement
 from service.drivers.connect import load_stored_setup
 from service.robot_config import RobotConfig
 from service.run_records import stored_samples

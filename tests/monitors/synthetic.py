@@ -16,7 +16,7 @@ from calibration.noise import NoiseModel
 from calibration.problem import Problem
 from calibration.sampler import sample_contact_poses
 from calibration.setup import CellSetup
-from monitors.drift import Measurement
+from monitors.measurement import Measurement
 from sim.drift import DriftConfig, offsets_at
 
 T0 = datetime(2026, 12, 15, 6, 0, tzinfo=UTC)

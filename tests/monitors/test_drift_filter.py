@@ -12,14 +12,8 @@ from calibration.errors import InputError
 from calibration.kinematics import tcp_positions
 from calibration.sampler import sample_contact_poses
 from calibration.samples import ContactSamples
-from monitors.drift import (
-    DEFAULT_WALK_STD,
-    KNOCK_STD,
-    DriftFilter,
-    DriftModel,
-    Measurement,
-    check_measurement,
-)
+from monitors.drift import DEFAULT_WALK_STD, KNOCK_STD, DriftFilter, DriftModel
+from monitors.measurement import Measurement, check_measurement
 from monitors.noise_learning import transition
 from sim.drift import DriftConfig, Knock, offsets_at
 

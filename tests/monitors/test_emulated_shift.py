@@ -21,7 +21,8 @@ from calibration.result import CalibrationResult
 from calibration.sampler import sample_contact_poses
 from calibration.solver import solve
 from monitors.accuracy import current_error, tcp_error
-from monitors.drift import DriftFilter, check_measurement
+from monitors.drift import DriftFilter
+from monitors.measurement import check_measurement
 from sim.drift import DriftConfig, Knock, offsets_at
 from sim.emulator import Emulator
 

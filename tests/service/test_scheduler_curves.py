@@ -16,8 +16,9 @@ from calibration.check_design import choose_check_poses
 from calibration.design import candidate_pool
 from calibration.setup import load_setup
 from monitors.accuracy import cell_metric, exceedance_at
-from monitors.drift import DriftFilter, DriftModel, Measurement
+from monitors.drift import DriftFilter, DriftModel
 from monitors.knock_hazard import DEFAULT_PRIOR
+from monitors.measurement import Measurement
 from service.plan import Window
 from service.policy_state import check_information, scheduling_state
 from service.robot_config import RobotConfig
