@@ -1,0 +1,112 @@
+"""The autonomy bench's figures: a policy's outcome over shifts, its table and its targets.
+
+:mod:`bench.autonomy` runs the policies; this module adds up what they did
+(:class:`Outcome`) and prints it (:func:`table`, :func:`targets`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["ZERO", "Outcome", "table", "targets"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Outcome:
+    """A policy's figures over some shifts (seconds, counts)."""
+
+    production_s: float
+    out_of_tolerance_s: float
+    calibrations: int
+    checks: int
+    cell_time_s: float  # the runs' probing time
+    robot_s: float  # the time the runs hold the robot (probing and overheads)
+    overlaps: int
+    wall_s: float
+    calm_production_s: float = 0.0  # in shifts without a knock
+    calm_out_of_tolerance_s: float = 0.0
+
+    def __add__(self, other: Outcome) -> Outcome:
+        return Outcome(
+            **{k: getattr(self, k) + getattr(other, k) for k in self.__dataclass_fields__}
+        )
+
+    @property
+    def share(self) -> float:
+        """Out-of-tolerance share of production time."""
+        return self.out_of_tolerance_s / self.production_s if self.production_s else 0.0
+
+    @property
+    def calm_share(self) -> float:
+        """Out-of-tolerance share of production time in the shifts without a knock."""
+        if not self.calm_production_s:
+            return 0.0
+        return self.calm_out_of_tolerance_s / self.calm_production_s
+
+
+ZERO = Outcome(
+    production_s=0.0,
+    out_of_tolerance_s=0.0,
+    calibrations=0,
+    checks=0,
+    cell_time_s=0.0,
+    robot_s=0.0,
+    overlaps=0,
+    wall_s=0.0,
+)
+
+
+# -- the windows seen from now ----------------------------------------------------
+def table(rows: dict[str, Outcome], shifts: int) -> str:
+    """Return the figures as a text table."""
+    head = (
+        f"{'policy':<18} {'out of tol.':>11} {'no knock':>9} {'calib.':>7} {'checks':>7} "
+        f"{'cell time':>10} {'robot':>7} {'overlaps':>8} {'wall':>7}"
+    )
+    lines = [
+        head,
+        f"{'':<18} {'% of prod.':>11} {'% of prod':>9} {'':>7} {'':>7} {'h':>10} {'h':>7} "
+        f"{'':>8} {'s':>7}",
+    ]
+    for name, o in rows.items():
+        lines.append(
+            f"{name:<18} {100 * o.share:>10.2f}% {100 * o.calm_share:>8.2f}% "
+            f"{o.calibrations:>7d} {o.checks:>7d} "
+            f"{o.cell_time_s / 3600:>10.2f} {o.robot_s / 3600:>7.2f} {o.overlaps:>8d} "
+            f"{o.wall_s:>7.1f}"
+        )
+    production_h = next(iter(rows.values())).production_s / 3600
+    lines.append(f"({shifts} shifts, {production_h:.0f} h of production)")
+    return "\n".join(lines)
+
+
+def targets(rows: dict[str, Outcome], baselines: tuple[str, ...]) -> list[str]:
+    """Return the target lines, MET or MISSED with the figure (``baselines``: the rows (a)-(c))."""
+    ours, best = rows["this policy"], rows["oracle"]
+    verdict = lambda ok: "MET" if ok else "MISSED"  # noqa: E731
+    lines = [
+        f"out of tolerance < 1 % of production: {verdict(ours.share < 0.01)} "
+        f"({100 * ours.share:.2f} %)",
+        "calibrations <= 1.2x the oracle's: "
+        f"{verdict(ours.calibrations <= 1.2 * best.calibrations)} "
+        f"({ours.calibrations} vs {best.calibrations}: "
+        f"{ours.calibrations / max(best.calibrations, 1):.2f}x)",
+        f"no overlaps: {verdict(ours.overlaps == 0)} ({ours.overlaps})",
+    ]
+    blind = rows["no hazard"]
+    lines.append(
+        f"(the hazard: {100 * ours.share:.2f} % vs {100 * blind.share:.2f} % without it, "
+        f"{ours.checks} checks vs {blind.checks}, {ours.calibrations} calibrations vs "
+        f"{blind.calibrations}, robot time {ours.robot_s / 3600:.2f} h vs "
+        f"{blind.robot_s / 3600:.2f} h)"
+    )
+    for name in baselines:
+        base = rows[name]
+        better = ours.share < base.share
+        cheaper = ours.robot_s <= base.robot_s
+        lines.append(
+            f"better than {name} at equal or lower cell time: {verdict(better and cheaper)} "
+            f"({100 * ours.share:.2f} % vs {100 * base.share:.2f} %, "
+            f"robot time {ours.robot_s / 3600:.2f} h vs {base.robot_s / 3600:.2f} h)"
+        )
+    return lines
