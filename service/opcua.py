@@ -367,4 +367,8 @@ class OpcuaThread:
         try:
             self._loop.run_forever()
         finally:
+            # A refresh's store read may still run in the loop's executor (asyncio.to_thread):
+            # wait for it, so its connection goes back to the store before the store closes.
+            # loop.close() alone would leave the thread to return it to a disposed pool.
+            self._loop.run_until_complete(self._loop.shutdown_default_executor())
             self._loop.close()
