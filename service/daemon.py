@@ -1,15 +1,25 @@
 """``zerocal serve``: the store, the monitor, the scheduler and the operations in one process.
 
-At every tick (``[service] tick_s``, an APScheduler interval trigger; the
-store is the truth, so nothing is lost when the process restarts) each robot
-in the store is judged by :func:`service.scheduler.decide` from its drift
-filter (the probability of exceeding its threshold over time), its plan's
-idle windows, its forced requests and its measured time per contact. The
-decision is booked in the store; an operation whose start has come runs at
-once with the :class:`~service.deadline.DeadlineGuard` armed for its
-window's deadline, so it stops safely (arm retracted, run ``aborted``) before
-the next job. A knock the monitor flags raises an alert and a forced
-calibration. A window that cannot hold what is needed raises an alert.
+At every tick (the store is the truth, so nothing is lost when the process
+restarts) each robot in the store is judged by
+:func:`service.scheduler.decide` from its drift filter (the probability of
+exceeding its threshold over time), its plan's idle windows, its forced
+requests and its measured time per contact. The decision is booked in the
+store; an operation whose start has come runs at once with the
+:class:`~service.deadline.DeadlineGuard` armed for its window's deadline, so
+it stops safely (arm retracted, run ``aborted``) before the next job. A knock
+the monitor flags raises an alert and a forced calibration. A window that
+cannot hold what is needed raises an alert.
+
+When it ticks (:meth:`Daemon.serve`, APScheduler 3.x): at the start of every
+idle window and at every booked start (one-off date triggers from
+:mod:`service.triggers`, rebuilt after every tick from what the tick read),
+right after every run that ended (what it measured may change the decision),
+at once after a write that the API or the OPC UA server of the same process
+took (:meth:`Daemon.wake`: a plan, an event, an observation, a forced
+calibration, an activation), and every ``[service] tick_s`` besides (a plan
+or a request written by another process: the CLI, another ``zerocal serve``).
+Ticks never overlap: a wake-up during a tick makes that tick run once more.
 
 SIGTERM and SIGINT stop it gracefully: the guard is armed for now, so a
 running operation stops at its next contact (retracted, ``aborted``,
@@ -22,9 +32,12 @@ import logging
 import signal
 import threading
 from collections.abc import Callable
+from dataclasses import replace
 from datetime import UTC, datetime
 from types import FrameType
 
+from apscheduler.jobstores.memory import MemoryJobStore
+from apscheduler.schedulers.base import BaseScheduler
 from apscheduler.schedulers.blocking import BlockingScheduler
 from apscheduler.triggers.interval import IntervalTrigger
 
@@ -47,10 +60,13 @@ from service.scheduler import Decision, RobotSchedulingState, SchedulerConfig, d
 from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, BookingState, Requester, Run, RunKind, RunState
 from service.store.ownership import claim, owner_name, release
+from service.triggers import Wakeup, install_triggers, wakeups
 
 Clock = Callable[[], datetime]
 log = logging.getLogger("zerocal.daemon")
 STOPPING = "service stopping"
+WAKEUPS = "wakeups"  # the jobstore of the one-off triggers (replaced after every tick)
+MAX_TICKS_AT_ONCE = 10  # ticks in a row asked for by runs and writes, then the triggers' turn
 
 
 class Daemon:
@@ -79,6 +95,10 @@ class Daemon:
         self.stopping = threading.Event()
         self.owner = owner_name()
         self.owned: set[str] = set()
+        self.wakeups: dict[str, list[Wakeup]] = {}  # by robot: its windows' and booking's
+        self._scheduler: BaseScheduler | None = None
+        self._ticking = threading.Lock()
+        self._again = threading.Event()  # another tick is wanted (a run ended, a write came)
 
     # -- the fleet ----------------------------------------------------------------
     def claim(self) -> set[str]:
@@ -148,6 +168,15 @@ class Daemon:
                     if r.kind == "check" or by.get(r.run_id or -1) == Requester.OPERATOR
                 ]
         decision = decide(now, state, windows, requests, scheduler, horizon_end=end)
+        booked = None
+        if decision.kind is not None and decision.start is not None:
+            if decision.deadline is not None and decision.duration is not None:
+                booked = (decision.start, decision.deadline, decision.duration)
+        self.wakeups[name] = [  # from now on: this tick has decided at now
+            replace(w, id=f"{name} {w.id}")
+            for w in wakeups(now, windows, booked, scheduler)
+            if w.at > now
+        ]
         if held is not None and decision.kind == "calibration" and decision.run_id is None:
             decision = Decision(
                 action="idle",
@@ -267,6 +296,7 @@ class Daemon:
             self.guard.disarm()
             self._set_booking(booking_id, BookingState.DONE)
         log.info("operation ended", extra={"robot": name, "run": run_id, "event": "ended"})
+        self._again.set()  # decide again now: what the run measured may change the decision
         if rejected is not None:
             self._rejected(name, run_id, rejected)
         if accuracy is not None and accuracy.update.knock_suspected:
@@ -337,9 +367,49 @@ class Daemon:
         count = release(self.store.engine, self.owner)
         log.info("robots released", extra={"event": "released", "robots": count})
 
+    def wake(self) -> None:
+        """Tick now, from any thread (a write that may change a decision was stored).
+
+        Outside :meth:`serve` (no scheduler running) it only marks that a tick is wanted.
+        """
+        self._again.set()
+        scheduler = self._scheduler
+        if scheduler is not None and scheduler.running and not self.stopping.is_set():
+            scheduler.add_job(self.ticks, id="wake", replace_existing=True, misfire_grace_time=None)
+
+    def ticks(self, _wakeup: Wakeup | None = None) -> None:
+        """Tick until no run or write asked for another meanwhile; then rebuild the triggers.
+
+        Called by every trigger (the interval, a window's start, a booking, a
+        wake-up). When a tick is already running it returns at once: the
+        running one ticks again (the wish is in ``_again``, set before the
+        lock is tried, so none is lost between a tick's end and its release).
+        """
+        self._again.set()
+        for _ in range(MAX_TICKS_AT_ONCE):
+            if not self._again.is_set() or self.stopping.is_set():
+                return
+            if not self._ticking.acquire(blocking=False):
+                return
+            try:
+                self._again.clear()
+                self.tick()
+                self._install_wakeups()
+            finally:
+                self._ticking.release()
+
+    def _install_wakeups(self) -> None:
+        """Replace the one-off triggers by the robots' (those this process serves) of the tick."""
+        scheduler = self._scheduler
+        if scheduler is None or not scheduler.running:
+            return
+        found = [w for name in sorted(self.owned) for w in self.wakeups.get(name, [])]
+        install_triggers(scheduler, sorted(found, key=lambda w: w.at), self.ticks, WAKEUPS)
+
     def serve(self) -> None:
-        """Tick every ``tick_s`` until SIGTERM or SIGINT."""
+        """Tick (see the module docstring) until SIGTERM or SIGINT."""
         scheduler = BlockingScheduler(timezone=UTC)
+        scheduler.add_jobstore(MemoryJobStore(), alias=WAKEUPS)
         scheduler.add_job(  # renew the fleet leases also while a long run holds the tick
             self.claim,
             IntervalTrigger(seconds=max(1.0, self.lease_s / 3)),
@@ -347,13 +417,14 @@ class Daemon:
             coalesce=True,
         )
         scheduler.add_job(
-            self.tick,
+            self.ticks,
             IntervalTrigger(seconds=self.config.tick_s),
             next_run_time=datetime.now(UTC),
             max_instances=1,
             coalesce=True,
             misfire_grace_time=max(1, int(self.config.tick_s)),
         )
+        self._scheduler = scheduler
 
         def stop(signum: int, frame: FrameType | None) -> None:
             self.stop(signum, frame)

@@ -31,7 +31,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
-from collections.abc import Coroutine, Mapping
+from collections.abc import Callable, Coroutine, Mapping
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
@@ -97,13 +97,15 @@ class OpcuaServer:
         private_key: Path | None = None,
         trusted_certificates: Path | None = None,
         certificate_users: Mapping[str, Path] | None = None,
+        on_write: Callable[[], None] | None = None,
     ) -> None:
         """``port`` 0 takes a free port (see :attr:`port` once started).
 
         ``anonymous``: ``"read"`` lets anonymous sessions browse, read and
         subscribe; ``"off"`` refuses them. ``trusted_certificates``: the trust
         list's folder; ``certificate_users``: token name -> user certificate
-        file. Both need the server's certificate.
+        file. Both need the server's certificate. ``on_write``: called after
+        every write a method took (``zerocal serve``: the daemon's wake-up).
         """
         if anonymous not in ANONYMOUS_MODES:
             raise ValueError(f"anonymous must be one of {ANONYMOUS_MODES}, got {anonymous!r}")
@@ -119,6 +121,7 @@ class OpcuaServer:
         self.certificate, self.private_key = certificate, private_key
         self.trusted_certificates = trusted_certificates
         self.certificate_users = dict(certificate_users or {})
+        self.on_write = on_write
         self._server: Server | None = None
         self._types: Types | None = None
         self._emitter: DueEmitter | None = None
@@ -273,6 +276,8 @@ class OpcuaServer:
 
     def _refresh_soon(self) -> None:
         """Refresh at once after a write (the event loop's thread): its events go out now."""
+        if self.on_write is not None:
+            self.on_write()
         self._spawn(self.refresh())
 
     def _spawn(self, coroutine: Coroutine[Any, Any, None]) -> None:

@@ -6,7 +6,8 @@ uvicorn in a thread of its own (one worker: several would each start a
 scheduler), on a socket bound here first, so that a port in use is a clear
 error before anything starts; the OPC UA server runs its asyncio loop in
 another thread (:class:`service.opcua.OpcuaThread`). All three share the
-store and the monitor (one cache of working-volume metrics). A graceful stop
+store and the monitor (one cache of working-volume metrics), and a write
+taken by either interface wakes the daemon at once (:meth:`Daemon.wake`). A graceful stop
 stops the daemon first (a running operation retracts and is marked
 aborted), then the API (requests in flight finish), then OPC UA.
 """
@@ -54,7 +55,13 @@ class ApiThread:
     def __init__(self, store: Store, config: ServiceConfig, daemon: Daemon) -> None:
         api = config.api
         self.sock = bind(api.host, api.port)
-        app = create_app(store, config, monitor=daemon.monitor, max_body_bytes=api.max_body_bytes)
+        app = create_app(
+            store,
+            config,
+            monitor=daemon.monitor,
+            max_body_bytes=api.max_body_bytes,
+            on_write=daemon.wake,
+        )
         self.server = uvicorn.Server(
             uvicorn.Config(
                 app,
@@ -144,6 +151,7 @@ class Service:
                     private_key=opcua.private_key,
                     trusted_certificates=opcua.trusted_certificates,
                     certificate_users=opcua.certificate_users,
+                    on_write=self.daemon.wake,
                 )
                 self.opcua = OpcuaThread(server)
                 self.opcua.start()

@@ -1,8 +1,8 @@
 """The daemon's APScheduler 3.x triggers, derived from the store's truth and never stored.
 
 :func:`wakeups` derives them from the idle windows and the live booking;
-:func:`install_triggers` puts them in the scheduler as one-off date triggers,
-at every start and after every change.
+:func:`install_triggers` puts them in the scheduler as one-off date triggers;
+the daemon rebuilds them after every tick (:meth:`service.daemon.Daemon.ticks`).
 """
 
 from __future__ import annotations
@@ -61,20 +61,25 @@ def wakeups(
 
 
 def install_triggers(
-    apscheduler: BaseScheduler, found: Sequence[Wakeup], call: Callable[[Wakeup], None]
+    apscheduler: BaseScheduler,
+    found: Sequence[Wakeup],
+    call: Callable[[Wakeup], None],
+    jobstore: str = "default",
 ) -> None:
-    """Replace ``apscheduler``'s jobs by one-off date triggers at ``found`` (APScheduler 3.x).
+    """Replace the jobs of ``apscheduler``'s ``jobstore`` by one-off date triggers at ``found``.
 
-    ``coalesce`` and ``max_instances=1``: a trigger fires once, never twice
-    at a time; a restart after its grace reports it missed.
+    APScheduler 3.x. ``coalesce`` and ``max_instances=1``: a trigger fires
+    once, never twice at a time; one past its grace is missed, not run late.
+    Jobs of other jobstores (the daemon's interval tick) stay.
     """
-    apscheduler.remove_all_jobs()
+    apscheduler.remove_all_jobs(jobstore=jobstore)
     for wakeup in found:
         apscheduler.add_job(
             call,
             DateTrigger(run_date=wakeup.at),
             args=[wakeup],
             id=wakeup.id,
+            jobstore=jobstore,
             misfire_grace_time=max(1, int(wakeup.grace.total_seconds())),
             coalesce=True,
             max_instances=1,

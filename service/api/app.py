@@ -7,15 +7,20 @@ is touched. The routes are sync functions, run by FastAPI in its thread
 pool, each in its own short session; "now" is the store's clock.
 
 Served by uvicorn with one worker (several would each start a scheduler),
-bound to 127.0.0.1 unless configured otherwise.
+bound to 127.0.0.1 unless configured otherwise. For every write it
+answers with a 2xx, ``on_write`` is called (``zerocal serve``: the daemon's
+:meth:`~service.daemon.Daemon.wake`, so a new plan or a forced calibration is
+decided at once, not at the next interval tick).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from fastapi import APIRouter, FastAPI, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.api import routes_read, routes_write
 from service.api.auth import ApiContext, Context, Reader
@@ -48,10 +53,12 @@ def create_app(
     *,
     monitor: Monitor,
     max_body_bytes: int = 1_000_000,
+    on_write: Callable[[], None] | None = None,
 ) -> FastAPI:
     """Return the HTTP API over ``store`` (its clock is "now"), ``config`` and ``monitor``.
 
     ``max_body_bytes``: the largest request body accepted (413 above it).
+    ``on_write``: called for every write answered with a 2xx (in the event loop's thread).
     """
     if isinstance(max_body_bytes, bool) or not isinstance(max_body_bytes, int):
         raise TypeError(f"max_body_bytes must be an int, got {max_body_bytes!r}")
@@ -70,6 +77,8 @@ def create_app(
     app.state.zerocal = ctx
     install_handlers(app)
     app.add_middleware(BodyLimit, max_bytes=max_body_bytes)
+    if on_write is not None:
+        app.add_middleware(AfterWrite, on_write=on_write)
     app.include_router(routes_read.health_router, prefix=PREFIX, tags=["health"])
     app.include_router(routes_read.router, prefix=PREFIX, tags=["read"])
     app.include_router(routes_write.router, prefix=PREFIX, tags=["write"])
@@ -97,3 +106,30 @@ def _metrics_router(ctx: ApiContext) -> APIRouter:
         return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
 
     return router
+
+
+READS = frozenset({"GET", "HEAD", "OPTIONS"})
+
+
+class AfterWrite:
+    """ASGI middleware: call ``on_write`` as a write's 2xx answer starts.
+
+    The route has returned by then, its transaction committed; the caller
+    gets its answer after the call (a wake-up is quick: it only asks).
+    """
+
+    def __init__(self, app: ASGIApp, on_write: Callable[[], None]) -> None:
+        self.app, self.on_write = app, on_write
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Pass the request on; when a write's answer is a 2xx, call ``on_write`` first."""
+        if scope["type"] != "http" or scope["method"] in READS:
+            await self.app(scope, receive, send)
+            return
+
+        async def watched(message: Message) -> None:
+            if message["type"] == "http.response.start" and 200 <= message["status"] < 300:
+                self.on_write()
+            await send(message)
+
+        await self.app(scope, receive, watched)

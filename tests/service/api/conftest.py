@@ -66,6 +66,7 @@ class Live:
     app: FastAPI
     robots: list[str] = field(default_factory=list)
     clients: list[httpx.Client] = field(default_factory=list)
+    woken: list[str] = field(default_factory=list)  # one entry a write that called on_write
 
     def client(self, role: str | None = None) -> httpx.Client:
         """Return an HTTP client on the API, with the token of ``role`` (None: no token).
@@ -146,7 +147,14 @@ def live(database: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Li
     with open_store(database, environ={}, config={}, clock=clock) as store:
         secrets = add_tokens(store, clock)
         monitor = Monitor(store.sessions)
-        app = create_app(store, config, monitor=monitor, max_body_bytes=MAX_BODY)
+        woken: list[str] = []
+        app = create_app(
+            store,
+            config,
+            monitor=monitor,
+            max_body_bytes=MAX_BODY,
+            on_write=lambda: woken.append("write"),
+        )
         with serving(app) as base:
             served = Live(
                 base=base,
@@ -157,6 +165,7 @@ def live(database: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Li
                 secrets=secrets,
                 tmp=tmp_path_factory.mktemp("robots"),
                 app=app,
+                woken=woken,
             )
             try:
                 yield served

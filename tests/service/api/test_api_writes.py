@@ -53,8 +53,10 @@ def test_a_plan_is_stored_and_a_wrong_one_refused_naming_the_job(live: Live, cli
     reader, controller, _ = clients
     name = live.add_robot("plan")
     good = _plan(name, [("J1", 0, 45), ("J2", 60, 180)])
+    woken = len(live.woken)
     reply = controller.put(f"/robots/{name}/plan", json=good)
     assert reply.status_code == 200, reply.text
+    assert len(live.woken) == woken + 1  # the daemon is told (zerocal serve: it decides now)
     stored = reply.json()
     assert [(w["start"], w["end"]) for w in stored["windows"]] == [
         (_iso(45), _iso(60)),
@@ -80,6 +82,7 @@ def test_a_plan_is_stored_and_a_wrong_one_refused_naming_the_job(live: Live, cli
         assert reply.status_code == 422, (what, reply.text)
         assert all(w in reply.json()["detail"] for w in words), (what, reply.json())
     assert controller.put(f"/robots/{name}/plan", json=[1, 2]).status_code == 422
+    assert len(live.woken) == woken + 1  # a refused write wakes no one
     jobs = reader.get(f"/robots/{name}/jobs").json()["jobs"]
     assert [j["job"] for j in jobs] == ["J1", "J2"]  # only the good plan's
     entries = reader.get(f"/robots/{name}/audit").json()["entries"]

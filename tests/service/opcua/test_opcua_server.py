@@ -48,11 +48,12 @@ ROBOTS = (
     "unplanned",
     "knocked",
 )
+WOKEN: list[str] = []  # one entry a write that woke the (stand-in) daemon: on_write's calls
 
 
 @pytest.fixture(scope="module")
 def cell(module_database_url: str) -> Iterator[Cell]:
-    with serving(module_database_url) as served:
+    with serving(module_database_url, on_write=lambda: WOKEN.append("write")) as served:
         for name in ROBOTS:
             robot_add(served.store, name, setup=EXAMPLE, driver="sim", who="test")
         # An estimate for "values" (a power cycle widens the filter from its prior).
@@ -195,8 +196,10 @@ def test_an_operator_forces_a_calibration_in_her_name_once(cell):
             second = await call(client, "forced", "ForceCalibration", "again")
             return first, second
 
+    woken = len(WOKEN)
     first, second = run(main())
     assert first.StatusCode.is_good()
+    assert len(WOKEN) == woken + 1  # the daemon is woken by the write, not by the refusal
     (run_id,) = [v.Value for v in first.OutputArguments]
     (planned,) = _runs(cell, "forced")
     assert (planned.id, planned.kind, planned.state) == (run_id, "calibration", "planned")
@@ -215,6 +218,7 @@ def test_read_controller_and_anonymous_users_may_not_force_a_calibration(cell):
         async with cell.client(user) as client:
             return await call(client, "refused", "ForceCalibration", "let me")
 
+    woken = len(WOKEN)
     for user in ("rita", "carl", None):
         status, messages = _bad(run(attempt(user)))
         assert status == "BadUserAccessDenied", user
@@ -228,6 +232,7 @@ def test_read_controller_and_anonymous_users_may_not_force_a_calibration(cell):
     with pytest.raises(ua.uaerrors.BadUserAccessDenied):
         run(high_level())
     assert _runs(cell, "refused") == []
+    assert len(WOKEN) == woken  # nothing written: no one woken
     with cell.store.sessions() as session:
         assert audit(session, robot="refused") == []
 
