@@ -47,6 +47,7 @@ from service.store.models import (
     RunKind,
     RunState,
 )
+from service.store.wake import announce
 
 SOURCE = "controller report"
 MAX_STD_M = 0.1  # an observation vaguer than 10 cm tells the filter nothing
@@ -180,6 +181,7 @@ def _report(
             request_run_id=run_id,
         )
         session.add(event)
+        announce(session, name)
         if result.knock_suspected or kind in KNOCKS:
             schedule.raise_alert(
                 session,

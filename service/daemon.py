@@ -17,8 +17,9 @@ idle window and at every booked start (one-off date triggers from
 right after every run that ended (what it measured may change the decision),
 at once after a write that the API or the OPC UA server of the same process
 took (:meth:`Daemon.wake`: a plan, an event, an observation, a forced
-calibration, an activation), and every ``[service] tick_s`` besides (a plan
-or a request written by another process: the CLI, another ``zerocal serve``).
+calibration, an activation), and every ``[service] tick_s`` besides. On
+PostgreSQL the writes of other processes (the CLI, another ``zerocal serve``)
+wake it too (:mod:`service.store.wake`); on SQLite the interval tick sees them.
 Ticks never overlap: a wake-up during a tick makes that tick run once more.
 
 SIGTERM and SIGINT stop it gracefully: the guard is armed for now, so a
@@ -60,6 +61,7 @@ from service.scheduler import Decision, RobotSchedulingState, SchedulerConfig, d
 from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, BookingState, Requester, Run, RunKind, RunState
 from service.store.ownership import claim, owner_name, release
+from service.store.wake import Listener
 from service.triggers import Wakeup, install_triggers, wakeups
 
 Clock = Callable[[], datetime]
@@ -432,8 +434,15 @@ class Daemon:
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
+        listener = None
+        if self.store.engine.dialect.name == "postgresql":  # other processes' writes wake it too
+            listener = Listener(self.store.engine, lambda _robot: self.wake()).start()
         log.info("serving", extra={"event": "serving", "tick_s": self.config.tick_s})
-        scheduler.start()
+        try:
+            scheduler.start()
+        finally:
+            if listener is not None:
+                listener.stop()
         self.release()
 
 

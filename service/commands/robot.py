@@ -38,6 +38,7 @@ from service.store.history import EstimateRecord
 from service.store.locks import LockInfo, lock_status
 from service.store.models import Contact, Driver, Requester, Run, RunKind, RunState
 from service.store.records import RobotRecord, UnknownRun
+from service.store.wake import announce
 
 Clock = Callable[[], datetime]
 
@@ -281,6 +282,7 @@ def robot_force(
         )
         session.add(run)
         session.flush()
+        announce(session, name)
         record = _runs(session, row.id, name, only=run.id)[0]
         if audit is not None:
             audit(session, record)

@@ -23,6 +23,7 @@ from service.commands.robot import Store
 from service.drivers.connect import load_stored_setup
 from service.store import registry
 from service.store.records import EventRecord, UnknownVersion, VersionRecord
+from service.store.wake import announce
 
 Audit = Callable[[Session, VersionRecord], None]
 
@@ -96,6 +97,7 @@ def robot_activate(
         record = registry.activate(
             session, name, version, who=who, reason=reason, clock=store.clock
         )
+        announce(session, name)
         if audit is not None:
             audit(session, record)
         return record
@@ -107,6 +109,7 @@ def robot_rollback(
     """Make the previously active version active again."""
     with store.sessions.begin() as session:
         record = registry.rollback(session, name, who=who, reason=reason, clock=store.clock)
+        announce(session, name)
         if audit is not None:
             audit(session, record)
         return record

@@ -24,6 +24,7 @@ from service.scheduler import Decision, SchedulerConfig
 from service.store import schedule, traceability
 from service.store.schedule import BookingRecord
 from service.store.traceability import JobRecord
+from service.store.wake import announce
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -108,6 +109,7 @@ def robot_plan_document(
     stop_s = (config or SchedulerConfig()).stop_s
     with store.sessions.begin() as session:
         plan_id = schedule.store_plan(session, plan, clock=store.clock)
+        announce(session, name)
         booking = None
         if decide_again is not None:
             booking = schedule.rebook_on_plan_change(

@@ -4,7 +4,8 @@ One real process (SQLite file, MuJoCo arm, uvicorn on loopback) with
 ``tick_s = 3600``: after its first tick nothing but a trigger can make it
 decide within the test. A plan put over HTTP wakes it at once (the booking
 is in the store within seconds), and the booked calibration starts at the
-window's start (a one-off trigger), not an hour later. The tick loop's own
+window's start (a one-off trigger), not an hour later. On PostgreSQL a plan
+stored by another process (the CLI) wakes it too (NOTIFY). The tick loop's own
 rule (ticks never overlap, and a wake-up during a tick is never lost) is
 tested on a daemon in this process, its tick held on an event.
 """
@@ -29,6 +30,7 @@ from service.daemon import Daemon
 from service.store import tokens
 from service.store.models import TokenRole
 from tests.cells import EXAMPLE
+from tests.service.store.conftest import fresh_postgres_url  # noqa: F401 (a fixture)
 
 ROOT = Path(__file__).resolve().parents[2]
 ZEROCAL = Path(sys.executable).with_name("zerocal")
@@ -80,13 +82,31 @@ def _poll(check, what: str):
     raise AssertionError(f"{what}: not within {WAIT_S} s")
 
 
-def test_a_put_plan_is_decided_at_once_and_its_booking_starts_at_the_window(tmp_path: Path):
-    url = f"sqlite:///{tmp_path / 'z.db'}"
+def _plan(now: datetime) -> tuple[dict, datetime]:
+    """Return a plan whose running job ends :data:`JOB_LEFT_S` after ``now``, and that end."""
+    window = now + timedelta(seconds=JOB_LEFT_S)
+    begin, later, end = now - timedelta(minutes=1), now + HOUR, now + 2 * HOUR
+    plan = {
+        "robot": "cell1",
+        "horizon": {"start": _iso(begin), "end": _iso(end)},
+        "jobs": [
+            {"id": "J1", "start": _iso(begin), "end": _iso(window)},
+            {"id": "J2", "start": _iso(later), "end": _iso(end)},
+        ],
+    }
+    return plan, window
+
+
+def _serve(url: str, folder: Path) -> tuple[subprocess.Popen[str], Logs, str, str]:
+    """Start ``zerocal serve`` (tick_s 3600) over ``url`` with robot cell1; wait for its tick.
+
+    Return the process, its logs, the API's URL and a reader token.
+    """
     with open_store(url, environ={}, config={}) as store:
         robot_add(store, "cell1", setup=EXAMPLE, driver="sim", who="test")
         with store.sessions.begin() as session:
             _, secret = tokens.add_token(session, "mes", TokenRole.CONTROLLER, clock=store.clock)
-    config = tmp_path / "zerocal.toml"
+    config = folder / "zerocal.toml"
     config.write_text(
         "[service]\ntick_s = 3600\n\n[api]\nport = 0\n\n[opcua]\nenabled = false\n",
         encoding="utf-8",
@@ -99,23 +119,25 @@ def test_a_put_plan_is_decided_at_once_and_its_booking_starts_at_the_window(tmp_
         text=True,
     )
     logs = Logs(process)
+    api = logs.wait_for("listening")["api"]
+    # The first tick (at start) has judged the robot: no plan, nothing booked.
+    _poll(lambda: any(line.get("robot") == "cell1" for line in logs.lines), "first tick")
+    return process, logs, api, secret
+
+
+def _stopped(process: subprocess.Popen[str], logs: Logs) -> None:
+    if process.poll() is None:
+        process.kill()
+        process.wait()
+    logs.close(process)
+
+
+def test_a_put_plan_is_decided_at_once_and_its_booking_starts_at_the_window(tmp_path: Path):
+    process, logs, api, secret = _serve(f"sqlite:///{tmp_path / 'z.db'}", tmp_path)
     try:
-        api = logs.wait_for("listening")["api"]
-        # The first tick (at start) has judged the robot: no plan, nothing booked.
-        _poll(lambda: any(line.get("robot") == "cell1" for line in logs.lines), "first tick")
         headers = {"Authorization": f"Bearer {secret}"}
         with httpx.Client(base_url=api, timeout=10, headers=headers) as http:
-            now = datetime.now(UTC)
-            window = now + timedelta(seconds=JOB_LEFT_S)
-            begin, later, end = now - timedelta(minutes=1), now + timedelta(hours=1), now + 2 * HOUR
-            plan = {
-                "robot": "cell1",
-                "horizon": {"start": _iso(begin), "end": _iso(end)},
-                "jobs": [
-                    {"id": "J1", "start": _iso(begin), "end": _iso(window)},
-                    {"id": "J2", "start": _iso(later), "end": _iso(end)},
-                ],
-            }
+            plan, window = _plan(datetime.now(UTC))
             put = http.put("/robots/cell1/plan", json=plan)
             assert put.status_code == 200, put.text
 
@@ -138,10 +160,37 @@ def test_a_put_plan_is_decided_at_once_and_its_booking_starts_at_the_window(tmp_
         process.send_signal(signal.SIGTERM)
         assert process.wait(timeout=WAIT_S) == 0
     finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-        logs.close(process)
+        _stopped(process, logs)
+
+
+def test_on_postgresql_a_plan_stored_by_another_process_wakes_the_service(
+    tmp_path: Path,
+    fresh_postgres_url: str,  # noqa: F811 (the fixture)
+):
+    process, logs, api, secret = _serve(fresh_postgres_url, tmp_path)
+    try:
+        logs.wait_for("listening_writes")
+        plan, window = _plan(datetime.now(UTC))
+        path = tmp_path / "plan.json"
+        path.write_text(json.dumps(plan), encoding="utf-8")
+        stored = subprocess.run(
+            [str(ZEROCAL), "robot", "plan", "cell1", str(path)],
+            cwd=ROOT,
+            env={**os.environ, "ZEROCAL_DATABASE_URL": fresh_postgres_url},
+            capture_output=True,
+            text=True,
+            timeout=WAIT_S,
+        )
+        assert stored.returncode == 0, stored.stderr
+        headers = {"Authorization": f"Bearer {secret}"}
+        with httpx.Client(base_url=api, timeout=10, headers=headers) as http:
+            booking = _poll(lambda: http.get("/robots/cell1").json().get("booking"), "booking")
+        assert booking["kind"] == "calibration"
+        assert abs(datetime.fromisoformat(booking["start"]) - window) < timedelta(seconds=1)
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=WAIT_S) == 0
+    finally:
+        _stopped(process, logs)
 
 
 def test_a_wake_up_during_a_tick_makes_it_tick_once_more(tmp_path: Path):
