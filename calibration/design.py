@@ -32,6 +32,7 @@ from typing import Literal
 
 import numpy as np
 
+from calibration.bounds import MAX_CONTACTS, MAX_POOL
 from calibration.errors import InputError
 from calibration.noise import NoiseModel
 from calibration.observability import free_offsets, nominal_information
@@ -44,16 +45,6 @@ Criterion = Literal["A", "D", "E"]
 RIDGE = 1e-9  # relative regulariser so that the greedy start is defined
 SCREEN = 64  # E-criterion: candidates ranked exactly after a first-order screen
 CANDIDATE_CONE_DEG = 40.0  # tool-axis cone of the candidate pool (see the module docstring)
-# Bounds on what a design is asked for (measured on a loaded 2-core machine).
-# MAX_CONTACTS: 1,000 contacts are 1.4 h of cell time at 4.9 s each, and the
-# offset std falls only as 1/sqrt(n), so past a few hundred contacts a run
-# buys little; choosing 1,000 from 20,000 candidates takes 3-5 s (greedy
-# plus exchange, each step over the whole pool; the 2-opt tour 0.1 s).
-# MAX_POOL: sampling costs about 0.5-1 ms a candidate (20,000 in 10-20 s,
-# with progress) and the selection grows with the pool, which past 10-100x
-# the contacts adds little to the design (30 of 5,000 is the default).
-MAX_CONTACTS = 1_000
-MAX_POOL = 20_000
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calibration.bounds import P_STD_RANGE_M, Q_STD_RANGE_RAD
 from calibration.errors import InputError
 
 # The resolution of the joint readings [rad]: one count of a 17-bit-per-turn
@@ -28,12 +29,6 @@ from calibration.errors import InputError
 ENCODER_RESOLUTION_RAD = 2.0 * math.pi / 2**17
 # Rounding a reading to a count is uniform noise of that width: std = width / sqrt 12.
 QUANTISATION_STD_RAD = ENCODER_RESOLUTION_RAD / math.sqrt(12.0)
-
-# Plausible standard deviations: below 1e-9 (a nanoradian, a nanometre) no
-# encoder or probe measures; above 0.1 (6 deg, 10 cm) the linearisation the
-# weights rest on is meaningless. 0 means "this noise is absent".
-Q_STD_RANGE_RAD = (1e-9, 0.1)
-P_STD_RANGE_M = (1e-9, 0.1)
 
 
 def _checked(value: object, quantity: str, unit: str, what: str, limits: tuple[float, float]):

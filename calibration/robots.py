@@ -18,21 +18,11 @@ import numpy as np
 import pinocchio as pin
 
 from calibration.errors import ModelError
+from calibration.ur_dh import BUILTIN_MODELS, UR_DH
 
 N_JOINTS = 6
 UR_ALPHA = (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0)
 
-# Public standard-DH values from Universal Robots ("DH parameters for
-# calculations of kinematics and dynamics"): (d1, a2, a3, d4, d5, d6) in metres.
-_UR_DH = {
-    "ur3": (0.1519, -0.24365, -0.21325, 0.11235, 0.08535, 0.0819),
-    "ur5": (0.089159, -0.425, -0.39225, 0.10915, 0.09465, 0.0823),
-    "ur10": (0.1273, -0.612, -0.5723, 0.163941, 0.1157, 0.0922),
-    "ur3e": (0.15185, -0.24355, -0.2132, 0.13105, 0.08535, 0.0921),
-    "ur5e": (0.1625, -0.425, -0.3922, 0.1333, 0.0997, 0.0996),
-    "ur10e": (0.1807, -0.6127, -0.57155, 0.17415, 0.11985, 0.11655),
-    "ur16e": (0.1807, -0.4784, -0.36, 0.17415, 0.11985, 0.11655),
-}
 # Every UR joint turns +-360 deg; the elbow is limited to +-180 deg in UR's own
 # description packages because the forearm would hit the upper arm beyond it.
 _UR_LIMITS = (
@@ -47,7 +37,6 @@ UR_JOINT_NAMES = (
     "wrist_2_joint",
     "wrist_3_joint",
 )
-BUILTIN_MODELS = tuple(_UR_DH)
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,11 +182,11 @@ def _rotation_z_to(axis: np.ndarray) -> np.ndarray:
 def dh_model(name: str) -> RobotModel:
     """Return the built-in standard-DH model ``name`` (``"ur5"``, ``"ur10e"``, ...)."""
     key = name.lower()
-    if key not in _UR_DH:
+    if key not in UR_DH:
         raise ModelError(
             "robot.model", f"unknown built-in model {name!r}; known: {', '.join(BUILTIN_MODELS)}"
         )
-    d1, a2, a3, d4, d5, d6 = _UR_DH[key]
+    d1, a2, a3, d4, d5, d6 = UR_DH[key]
     table = DHTable(
         d=np.array([d1, 0.0, 0.0, d4, d5, d6]),
         a=np.array([0.0, a2, a3, 0.0, 0.0, 0.0]),

@@ -41,9 +41,9 @@ The ``[api]`` and ``[opcua]`` tables' file paths, when relative, are taken
 from the config file's folder, so a config and its certificates move
 together (a document given as a dict, without a file: the working
 directory).
-Defaults (:data:`DEFAULT_THRESHOLD_MM` and the others) are documented in the
-README with their sources. A robot in the store but not in the file takes
-the defaults.
+Defaults (:data:`DEFAULT_THRESHOLD_MM` and the others, in
+:mod:`service.config_defaults`) are documented in the README with their
+sources. A robot in the store but not in the file takes the defaults.
 """
 
 from __future__ import annotations
@@ -59,19 +59,18 @@ from cryptography.hazmat.primitives import serialization
 
 from calibration.errors import InputError
 from monitors.knock_hazard import KnockPrior
+from service.config_defaults import (
+    ANONYMOUS,
+    DEFAULT_API_PORT,
+    DEFAULT_HORIZON_H,
+    DEFAULT_KNOCK_EVERY_H,
+    DEFAULT_OPCUA_PORT,
+    DEFAULT_RISK,
+    DEFAULT_THRESHOLD_MM,
+    LOG_LEVELS,
+)
 from service.gates import GateConfig
 from service.opcua_trust import TrustFolderError, read_certificate, scan_trust_folder
-
-# 0.5 mm: a quarter of a typical 2 mm assembly tolerance, and 20x the UR5's
-# 0.025 mm repeatability (the best a calibration can reach).
-DEFAULT_THRESHOLD_MM = 0.5
-DEFAULT_RISK = 0.05
-DEFAULT_HORIZON_H = 24.0
-DEFAULT_KNOCK_EVERY_H = 40.0  # monitors.knock_hazard.DEFAULT_PRIOR's mean interval
-LOG_LEVELS = ("debug", "info", "warning", "error")
-DEFAULT_API_PORT = 8470
-DEFAULT_OPCUA_PORT = 4840  # IANA's port of OPC UA TCP
-ANONYMOUS = ("read", "off")
 
 
 class ServiceConfigError(InputError):

@@ -31,12 +31,12 @@ from calibration.sampler import ContactPoses, poses_from_joints, sample_contact_
 from calibration.samples import load_poses, write_samples
 from calibration.setup import CellSetup, load_setup
 from calibration.solver import CalibrationResult, NoiseModel, solve
+from service.commands.cell_defaults import TRUE_OFFSETS_RAD
 from sim.config import drift_config, emulator_config
 from sim.emulator import HOME, Emulator, EmulatorConfig
 
-# What the emulated cell hides unless told otherwise [rad]: a few mrad, as after
-# a gearbox change or a knock; the example cell starts several mm off with it.
-DEFAULT_TRUE_OFFSETS = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
+# What the emulated cell hides unless told otherwise [rad] (service.commands.cell_defaults).
+DEFAULT_TRUE_OFFSETS = np.array(TRUE_OFFSETS_RAD)
 # Noise model of the emulated contacts for the solver's weights: encoder noise
 # and the contact position error of a slow stiff approach (ECOSYSTEM.md).
 EMULATED_NOISE = NoiseModel(q_std=1.2e-5, p_std=5e-6)

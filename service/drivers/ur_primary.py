@@ -30,14 +30,13 @@ from calibration.errors import InputError, RobotConnectionLost, RobotError
 from calibration.kinematics import tcp_positions
 from calibration.robots import BUILTIN_MODELS, DHTable, RobotModel, dh_model, from_dh
 from service.drivers.errors import ImplausibleKinematics
+from service.drivers.ur_primary_defaults import DEFAULT_TIMEOUT_S, PRIMARY_PORT
 
-PRIMARY_PORT = 30001
 MESSAGE_ROBOT_STATE = 16
 PACKAGE_KINEMATICS_INFO = 5
 _HEADER = struct.Struct(">iB")
 _KINEMATICS = struct.Struct(">6I24dI")
 MAX_MESSAGE_BYTES = 1 << 16  # a robot-state message is a few kB: more is a broken stream
-DEFAULT_TIMEOUT_S = 10.0  # a controller sends robot state at 10 Hz: kinematics within 1 s
 # A factory calibration corrects manufacturing tolerances: the flange moves by
 # millimetres. 20 mm over the workspace is far beyond that and below the
 # smallest gap between two families' nominal models (UR3 and UR3e: 29 mm), so

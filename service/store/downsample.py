@@ -17,7 +17,6 @@ checks it.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -25,17 +24,15 @@ from typing import Any
 from sqlalchemy import ColumnElement, bindparam, func, literal_column, select, text
 from sqlalchemy.orm import Session
 
-from service.store.history import HistoryError, in_range, postgres_reads
+from service.store.history import in_range, postgres_reads
+from service.store.intervals import MAX_EVERY, checked_every, parse_every
 from service.store.models import AccuracyEstimate
 from service.store.types import UTCDateTime
 
 __all__ = ["MAX_EVERY", "MAX_PROBES", "EstimateBucket", "downsampled", "parse_every"]
 
-MAX_EVERY = timedelta(days=366)  # one bucket a year at the coarsest
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 MAX_PROBES = 200_000  # SQLite: calendar intervals probed at most, else one GROUP BY
-_UNITS = {"s": 1, "m": 60, "min": 60, "h": 3600, "d": 86400}
-_EVERY = re.compile(r"\s*(\d+)\s*(s|min|m|h|d)\s*")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,31 +66,6 @@ class EstimateBucket:
     last_t: datetime
 
 
-def parse_every(text: str) -> timedelta:
-    """Return the interval that ``text`` names: ``30s``, ``15min`` (or ``15m``), ``1h``, ``1d``.
-
-    One whole number and one unit; more than zero and at most :data:`MAX_EVERY`.
-    Raises :class:`HistoryError` naming the value otherwise.
-    """
-    match = _EVERY.fullmatch(text) if isinstance(text, str) else None
-    if match is None:
-        raise HistoryError(
-            f"interval {text!r}", "expected a whole number and a unit: 30s, 15min, 1h, 1d"
-        )
-    every = timedelta(seconds=int(match[1]) * _UNITS[match[2]])
-    return _checked_every(every, f"interval {text!r}")
-
-
-def _checked_every(every: timedelta, source: str) -> timedelta:
-    if not isinstance(every, timedelta):
-        raise HistoryError(source, f"expected a timedelta, got {type(every).__name__}")
-    if every <= timedelta(0) or every > MAX_EVERY:
-        raise HistoryError(source, f"must be more than 0 s and at most {MAX_EVERY.days} days")
-    if every.microseconds:
-        raise HistoryError(source, "must be a whole number of seconds")
-    return every
-
-
 def downsampled(
     session: Session,
     robot_id: int,
@@ -110,7 +82,7 @@ def downsampled(
     :func:`estimates` does, or for an ``every`` that :func:`parse_every`
     would refuse.
     """
-    step = int(_checked_every(every, "every").total_seconds())
+    step = int(checked_every(every, "every").total_seconds())
     e = AccuracyEstimate
     first = session.scalar(in_range(select(e.t), robot_id, since, until).order_by(e.t).limit(1))
     if first is None:

@@ -5,13 +5,15 @@ unavailable or inconsistent"); the HTTP API will map it to 503.
 :class:`RobotLockError` is not a store failure (the database works; the robot
 is taken): it is its own category, for the edges to map (a "busy" exit code,
 HTTP 409).
+:class:`HistoryError` is not a store failure either: it is an input error
+(a bad estimate, time range or interval of the accuracy history).
 """
 
 from __future__ import annotations
 
 from datetime import UTC, datetime
 
-from calibration.errors import ZerocalError
+from calibration.errors import InputError, ZerocalError
 
 
 class StoreError(ZerocalError):
@@ -72,6 +74,10 @@ class LockLost(RobotLockError):
         self.robot = robot
         self.detail = detail
         super().__init__(f"lock on robot {robot!r} lost: {detail}")
+
+
+class HistoryError(InputError):
+    """An estimate, a time range or an interval that cannot be stored or asked for."""
 
 
 def _utc_text(moment: datetime) -> str:

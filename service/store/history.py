@@ -26,7 +26,7 @@ from typing import Any
 from sqlalchemy import Select, bindparam, insert, select, text
 from sqlalchemy.orm import Session
 
-from calibration.errors import InputError
+from service.store.errors import HistoryError
 from service.store.models import AccuracyEstimate, Robot
 from service.store.records import UnknownRobot
 
@@ -46,10 +46,6 @@ __all__ = [
 ]
 
 CHUNK_ROWS = 5_000  # rows per INSERT statement: bounded memory for any length of input
-
-
-class HistoryError(InputError):
-    """An estimate, a time range or an interval that cannot be stored or asked for."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -14,14 +14,7 @@ from sqlalchemy import ForeignKey, Index, String
 from sqlalchemy.orm import Mapped, mapped_column
 
 from service.store.model_base import HASH_LENGTH, NAME_LENGTH, Base, _one_of
-
-
-class TokenRole(StrEnum):
-    """What an API token (and an OPC UA user) may do."""
-
-    READ = "read"  # every GET
-    CONTROLLER = "controller"  # and the plan, events, observations
-    OPERATOR = "operator"  # and force a calibration, activate, roll back
+from service.store.roles import TokenRole
 
 
 class ApiToken(Base):
