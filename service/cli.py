@@ -25,7 +25,9 @@ driver gets its category's code):
 130  interrupted (Ctrl-C); nothing written
 ===  ==========================================================================
 
-Progress goes to stderr, and only when stderr is a terminal.
+Progress goes to stderr, and only when stderr is a terminal. Each command's
+modules are imported when it runs, so that ``zerocal --help`` starts in well
+under a second.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from enum import IntEnum
 from importlib import metadata
+from typing import TYPE_CHECKING
 
 from calibration.errors import (
     IKFailed,
@@ -48,17 +51,17 @@ from calibration.errors import (
     RobotError,
     ZerocalError,
 )
-from calibration.solver import CalibrationResult
-from service import cli_format
 from service.cli_console import Console
 from service.cli_demo import add_demo_command, demo
 from service.cli_options import add_commands
-from service.cli_robot import add_robot_command, robot
+from service.cli_robot import add_robot_command
 from service.cli_serve import add_serve_command, serve
 from service.cli_token import add_token_command, token
-from service.commands import cell, files, store, study
 from service.drivers.errors import DriverUnavailable
 from service.store.errors import RobotLockError, StoreError
+
+if TYPE_CHECKING:
+    from calibration.solver import CalibrationResult
 
 
 class Exit(IntEnum):
@@ -138,6 +141,9 @@ def _untrustworthy(console: Console, result: CalibrationResult, exported: bool) 
 
 
 def _solve(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import files
+
     outcome = files.solve_files(
         args.setup,
         args.samples,
@@ -158,6 +164,9 @@ def _solve(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _synth(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import files
+
     outcome = files.synth_file(
         args.setup,
         args.output,
@@ -174,6 +183,9 @@ def _synth(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _plan(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import files
+
     outcome = files.plan_file(
         args.setup,
         args.output,
@@ -191,6 +203,9 @@ def _plan(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _probe(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import cell
+
     outcome = cell.probe_sim(
         args.setup,
         n=args.count,
@@ -207,6 +222,9 @@ def _probe(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _calibrate(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import cell
+
     outcome = cell.calibrate_sim(
         args.setup,
         n=args.count,
@@ -221,6 +239,9 @@ def _calibrate(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _study(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import study
+
     outcome = study.run(
         args.setup,
         args.output_dir,
@@ -234,6 +255,9 @@ def _study(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _advise(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import files
+
     advice = files.advise_file(
         args.setup,
         seed=args.seed,
@@ -246,6 +270,9 @@ def _advise(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _ur_model(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import files
+
     outcome = files.ur_model_file(
         args.host, args.family, args.output, port=args.port, timeout=args.timeout
     )
@@ -254,11 +281,20 @@ def _ur_model(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _db(args: argparse.Namespace, console: Console) -> Exit:
+    from service import cli_format
+    from service.commands import store
+
     # No service config file yet: the option and the environment choose the database.
     do = store.db_upgrade if args.db_command == "upgrade" else store.db_current
     status = do(args.database_url, environ=os.environ, config={})
     console.show(args.json, status.to_json(), cli_format.format_schema(status))
     return Exit.OK
+
+
+def _robot(args: argparse.Namespace, console: Console) -> Exit:
+    from service.cli_robot_handlers import robot
+
+    return Exit(robot(args, console))
 
 
 COMMANDS: dict[str, Callable[[argparse.Namespace, Console], Exit]] = {
@@ -271,7 +307,7 @@ COMMANDS: dict[str, Callable[[argparse.Namespace, Console], Exit]] = {
     "advise": _advise,
     "ur-model": _ur_model,
     "db": _db,
-    "robot": lambda args, console: Exit(robot(args, console)),
+    "robot": _robot,
     "serve": lambda args, console: Exit(serve(args, console)),
     "demo": lambda args, console: Exit(demo(args, console)),
     "token": lambda args, console: Exit(token(args, console)),

@@ -11,9 +11,10 @@ from __future__ import annotations
 import json
 import os
 import sys
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
-from calibration.probing_result import ProbingProgress
+if TYPE_CHECKING:
+    from calibration.probing_result import ProbingProgress
 
 
 class Progress:

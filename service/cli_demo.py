@@ -20,16 +20,14 @@ from collections.abc import Callable
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from calibration.errors import InputError
-from calibration.setup import load_setup
 from service.cli_console import Console
-from service.commands.cell import DEFAULT_TRUE_OFFSETS
-from service.plan import Plan, parse_plan
-from service.shift import ROBOT, ShiftSpec, demo_data, generated_jobs, run_shift
-from service.shift_report import plot, report_json, report_text
-from sim.config import drift_config
+
+if TYPE_CHECKING:
+    from service.plan import Plan
+    from service.shift import ShiftSpec
 
 SOURCE = "demo"
 DEFAULT_HOURS = 8.0
@@ -84,6 +82,9 @@ def add_demo_command(command: Callable[..., argparse.ArgumentParser]) -> None:
 
 def demo(args: argparse.Namespace, console: Console) -> int:
     """Run ``zerocal demo``: the report on stdout, progress on stderr, files in ``-o DIR``."""
+    from service.shift import run_shift
+    from service.shift_report import plot, report_json, report_text
+
     if args.seed < 0:
         raise InputError("--seed", f"must be a non-negative integer, got {args.seed}")
     spec = demo_spec(args.setup, args.plan, args.hours, args.seed, today=datetime.now(UTC))
@@ -108,6 +109,11 @@ def demo_spec(
     setup: Path | None, plan: Path | None, hours: float | None, seed: int, *, today: datetime
 ) -> ShiftSpec:
     """Return the shift to run: the cell, its drift, and the plan (given or generated)."""
+    from calibration.setup import load_setup
+    from service.commands.cell import DEFAULT_TRUE_OFFSETS
+    from service.shift import ShiftSpec, demo_data, generated_jobs
+    from sim.config import drift_config
+
     setup_path = setup if setup is not None else demo_data("cell.toml")
     cell = load_setup(setup_path)
     drift = replace(drift_config(cell, DEFAULT_TRUE_OFFSETS), seed=seed)
@@ -143,6 +149,9 @@ def demo_spec(
 
 def load_demo_plan(path: Path, start: datetime) -> Plan:
     """Return the plan in ``path`` with relative times (``"+H:MM[:SS]"``) from ``start``."""
+    from service.plan import parse_plan
+    from service.shift import ROBOT
+
     source = str(path)
     try:
         document = json.loads(path.read_text(encoding="utf-8"))

@@ -12,24 +12,24 @@ import argparse
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+from calibration.bounds import MAX_CONTACTS, MAX_POOL, P_STD_RANGE_M, Q_STD_RANGE_RAD
+from calibration.ur_dh import BUILTIN_MODELS
+from service.commands.cell_defaults import TRUE_OFFSETS_RAD
+from service.drivers.ur_primary_defaults import DEFAULT_TIMEOUT_S, PRIMARY_PORT
 
-from calibration.design import MAX_CONTACTS, MAX_POOL
-from calibration.noise import P_STD_RANGE_M, Q_STD_RANGE_RAD
-from calibration.robots import BUILTIN_MODELS
-from service.commands.cell import DEFAULT_TRUE_OFFSETS
-from service.drivers.ur_primary import DEFAULT_TIMEOUT_S, PRIMARY_PORT
+if TYPE_CHECKING:
+    import numpy as np
 
 # Noise levels outside the noise model's plausible range are typing slips, not
-# noise (calibration.noise says why); checked here too so that the message
+# noise (calibration.bounds says why); checked here too so that the message
 # names the option. synth alone also takes 0: exact data.
 Q_NOISE_RANGE = Q_STD_RANGE_RAD
 P_NOISE_RANGE = P_STD_RANGE_M
 # Documented bounds on counts: beyond them a command would run for hours or
 # exhaust memory rather than fail with a message. The design's bounds live in
-# calibration.design (MAX_CONTACTS, MAX_POOL, with the reasons); they hold for
+# calibration.bounds (MAX_CONTACTS, MAX_POOL, with the reasons); they hold for
 # probe and calibrate too, whose poses come from the design or a file. synth
 # streams its output, so its bound is one of time, not of memory.
 MAX_SYNTH_CONTACTS = 1_000_000
@@ -82,6 +82,8 @@ def count(high: int, *, low: int = 1) -> Callable[[str], int]:
 
 def six_offsets(text: str) -> np.ndarray:
     """Return six comma-separated offsets [rad] (an argparse type)."""
+    import numpy as np
+
     try:
         values = np.array([float(v) for v in text.replace(" ", "").split(",")])
     except ValueError as exc:
@@ -205,7 +207,7 @@ def _cell(default_count: int) -> argparse.ArgumentParser:
     return parent
 
 
-def _offsets_text(values: np.ndarray) -> str:
+def _offsets_text(values: Sequence[float]) -> str:
     return ",".join(f"{v:g}" for v in values)
 
 
@@ -237,7 +239,7 @@ def add_commands(
     _solve(command)
     _synth(command)
     _plan(command)
-    true = _true_offsets(_offsets_text(DEFAULT_TRUE_OFFSETS), "the emulated arm's hidden offsets")
+    true = _true_offsets(_offsets_text(TRUE_OFFSETS_RAD), "the emulated arm's hidden offsets")
     command(
         "probe",
         "probe the cell and write the contacts",

@@ -13,15 +13,14 @@ import os
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from calibration.errors import InputError
-from service import logs
 from service.cli_console import Console
 from service.cli_options import database_url_option
-from service.commands.robot import open_store, utc_now
-from service.config import ServiceConfig
-from service.daemon import Daemon
-from service.serve import Service
+
+if TYPE_CHECKING:
+    from service.config import ServiceConfig
 
 
 def add_serve_command(command: Callable[..., argparse.ArgumentParser]) -> None:
@@ -79,6 +78,12 @@ def overridden(config: ServiceConfig, args: argparse.Namespace) -> ServiceConfig
 
 def serve(args: argparse.Namespace, console: Console) -> int:
     """Run ``zerocal serve``: JSON logs on stderr, the decisions of ``--once`` on stdout."""
+    from service import logs
+    from service.commands.robot import open_store, utc_now
+    from service.config import ServiceConfig
+    from service.daemon import Daemon
+    from service.serve import Service
+
     config = overridden(ServiceConfig.load(args.config), args)
     logs.configure(config.log_level)
     with open_store(

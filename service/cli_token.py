@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import os
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from service.cli_console import Console
 from service.cli_options import database_url_option
-from service.commands.robot import open_store, utc_now
-from service.store import tokens
-from service.store.models import TokenRole
+from service.store.roles import TokenRole
+
+if TYPE_CHECKING:
+    from service.store.tokens import TokenRecord
 
 
 def add_token_command(command: Callable[..., argparse.ArgumentParser]) -> None:
@@ -66,6 +68,9 @@ def add_token_command(command: Callable[..., argparse.ArgumentParser]) -> None:
 
 def token(args: argparse.Namespace, console: Console) -> int:
     """Run ``zerocal token SUBCOMMAND``."""
+    from service.commands.robot import open_store, utc_now
+    from service.store import tokens
+
     with open_store(args.database_url, environ=os.environ, config={}, clock=utc_now) as store:
         with store.sessions.begin() as session:
             if args.token_command == "add":
@@ -98,7 +103,7 @@ def token(args: argparse.Namespace, console: Console) -> int:
     return 0
 
 
-def _listing(records: list[tokens.TokenRecord]) -> str:
+def _listing(records: list[TokenRecord]) -> str:
     if not records:
         return "no tokens: add one with zerocal token add NAME --role ROLE"
     lines = [f"{'name':<24} {'role':<10} {'created':<25} revoked"]
