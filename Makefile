@@ -39,12 +39,15 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-# Two workers (the CI machine's two cores); the tests that bind ur-rtde's fixed
-# ports (marker ur_ports) run after them, one at a time.
+# Two workers (the CI machine's two cores), a test module a unit (--dist loadscope):
+# module fixtures (a served store, an OPC UA server, the demo's shift) are made once.
+# Not loadgroup: pytest-xdist 3.8 marks a group by rewriting item._nodeid, which
+# pytest 9 no longer reads, so xdist_group marks were silently ignored. The tests
+# that bind ur-rtde's fixed ports (marker ur_ports) run after them, one at a time.
 PYTEST_WORKERS ?= 2
 
 test: lint
-	$(BIN)/pytest -q -n $(PYTEST_WORKERS) --dist loadgroup -m "not ur_ports"
+	$(BIN)/pytest -q -n $(PYTEST_WORKERS) --dist loadscope -m "not ur_ports"
 	$(BIN)/pytest -q -m ur_ports
 
 bench: $(STAMP)

@@ -22,7 +22,6 @@ from service.shift import demo_data
 from service.store import registry
 from service.store.models import OffsetVersion
 
-pytestmark = pytest.mark.xdist_group("demo")  # one worker: the shift runs once, not once a worker
 KNOCK = "knocks = [{time = 3600.0, delta = [0.0, 0.0, 0.005, 0.0, 0.0, 0.0]}]"
 
 

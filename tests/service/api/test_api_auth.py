@@ -27,8 +27,6 @@ from service.store.models import (
 )
 from tests.service.api.conftest import T0, Live
 
-pytestmark = pytest.mark.xdist_group("api-auth")  # one served store a module
-
 
 def _plan(name: str) -> dict:
     start, end = T0, T0 + timedelta(hours=8)

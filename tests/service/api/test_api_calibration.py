@@ -11,13 +11,10 @@ from __future__ import annotations
 
 from datetime import timedelta
 
-import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from service.daemon import Daemon
 from tests.service.api.conftest import T0, Live
-
-pytestmark = pytest.mark.xdist_group("api-calibration")  # one served store a module
 
 
 def _iso(minutes: float) -> str:

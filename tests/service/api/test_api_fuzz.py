@@ -31,8 +31,6 @@ from monitors.drift import FORMAT
 from service.store import history, registry
 from tests.service.api.conftest import T0, Live
 
-pytestmark = pytest.mark.xdist_group("api-fuzz")  # one served store a module
-
 EXAMPLES = {GenerationMode.POSITIVE: 8, GenerationMode.NEGATIVE: 6}
 CHECKS = [
     not_a_server_error,

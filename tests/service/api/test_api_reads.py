@@ -19,8 +19,6 @@ from service.status import accuracy_now
 from service.store import history, registry
 from tests.service.api.conftest import T0, Live
 
-pytestmark = pytest.mark.xdist_group("api-reads")  # one served store a module
-
 N_ESTIMATES = 1_500
 
 

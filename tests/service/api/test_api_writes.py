@@ -12,8 +12,6 @@ from service.commands.schedule import robot_plan_document
 from service.store import registry
 from tests.service.api.conftest import MAX_BODY, T0, Live
 
-pytestmark = pytest.mark.xdist_group("api-writes")  # one served store a module
-
 
 def _iso(minutes: float) -> str:
     return (T0 + timedelta(minutes=minutes)).isoformat().replace("+00:00", "Z")

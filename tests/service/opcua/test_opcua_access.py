@@ -30,9 +30,6 @@ from service.store.tokens import revoke
 from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import Cell, call, connected, robot_node, run, serving
 
-# One server per module: with ``--dist loadgroup`` the module stays on one worker.
-pytestmark = pytest.mark.xdist_group("opcua-access")
-
 
 def _credentials(folder: Path, name: str, uri: str, usage: x509.ObjectIdentifier) -> Path:
     """Write ``name``.pem and ``name``-key.pem (self-signed, for ``uri``); return the first."""

@@ -34,9 +34,6 @@ from service.store.tokens import audit
 from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import T0, Cell, call, robot_node, run, serving
 
-# One server per module: with ``--dist loadgroup`` the module stays on one worker.
-pytestmark = pytest.mark.xdist_group("opcua-server")
-
 ROBOTS = (
     "values",
     "fresh",

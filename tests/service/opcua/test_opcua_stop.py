@@ -15,13 +15,10 @@ import threading
 import time
 from pathlib import Path
 
-import pytest
-
 from service.commands.robot import open_store
 from service.store import migrate
 from tests.service.opcua.conftest import serving
 
-pytestmark = pytest.mark.xdist_group("opcua-stop")
 READ_S = 3.0  # the injected read: longer than the server's own stop (0.6 s was not)
 
 

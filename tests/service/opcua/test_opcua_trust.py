@@ -34,7 +34,6 @@ from tests.cells import EXAMPLE
 from tests.service.opcua.certs import Credentials, issue, revocation_list
 from tests.service.opcua.conftest import Cell, call, robot_node, run, serving
 
-pytestmark = pytest.mark.xdist_group("opcua-trust")
 EXPIRED = (timedelta(days=-3), timedelta(days=-1))
 
 
