@@ -375,9 +375,11 @@ class Daemon:
         Outside :meth:`serve` (no scheduler running) it only marks that a tick is wanted.
         """
         self._again.set()
+        if self._ticking.locked():  # the running tick sees the wish as it ends (see ticks)
+            return
         scheduler = self._scheduler
         if scheduler is not None and scheduler.running and not self.stopping.is_set():
-            scheduler.add_job(self.ticks, id="wake", replace_existing=True, misfire_grace_time=None)
+            scheduler.add_job(self.ticks, misfire_grace_time=None)  # once, now
 
     def ticks(self, _wakeup: Wakeup | None = None) -> None:
         """Tick until no run or write asked for another meanwhile; then rebuild the triggers.

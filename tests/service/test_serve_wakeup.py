@@ -159,6 +159,9 @@ def test_a_put_plan_is_decided_at_once_and_its_booking_starts_at_the_window(tmp_
             assert window - timedelta(seconds=1) <= begun < window + timedelta(seconds=60)
         process.send_signal(signal.SIGTERM)
         assert process.wait(timeout=WAIT_S) == 0
+        # No trigger was skipped or missed (APScheduler warns of both).
+        assert [line for line in logs.lines if line.get("logger", "").startswith("apscheduler")
+                and line.get("level") != "info"] == []  # fmt: skip
     finally:
         _stopped(process, logs)
 
