@@ -174,11 +174,17 @@ class UrRobot:
 
     # -- moving ---------------------------------------------------------------
     def move_joints(self, q_read: np.ndarray, *, speed: float, acceleration: float) -> None:
-        """Move in joint space (``moveJ``) to the readings ``q_read`` (6,) [rad]."""
+        """Move in joint space (``moveJ``) to the readings ``q_read`` (6,) [rad].
+
+        Returns once the receive interface has samples taken after the move
+        ended: the control interface answers when the controller is done, and
+        the RTDE stream, read by another thread, can still hold an earlier one.
+        """
         target = check_joints(np.asarray(q_read, dtype=float)[None], "q_read")[0]
         self._ready()
         if not self._call("moveJ", target.tolist(), speed, acceleration):
             self._refused("moveJ")
+        self._wait_samples(2)
 
     def approach(
         self, direction: np.ndarray, *, speed: float, force_threshold: float, max_travel: float
@@ -216,12 +222,16 @@ class UrRobot:
                 return ContactReading(False, q, wrench, t, travel, peak)
 
     def retract(self, offset_in_base: np.ndarray, *, speed: float) -> None:
-        """Move the TCP straight by ``offset_in_base`` (3,) [m] with ``moveL``."""
+        """Move the TCP straight by ``offset_in_base`` (3,) [m] with ``moveL``.
+
+        Returns, as :meth:`move_joints` does, with samples taken after the move.
+        """
         self._ready()
         pose = np.array(self._read("getActualTCPPose"), dtype=float)
         pose[:3] += np.asarray(offset_in_base, dtype=float)
         if not self._call("moveL", pose.tolist(), speed, self.options.linear_acceleration):
             self._refused("moveL")
+        self._wait_samples(2)
 
     def stop(self) -> None:
         """Stop any motion (``stopL`` and ``stopJ``)."""
