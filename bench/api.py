@@ -295,6 +295,12 @@ def run(backend: str, url: str, args: argparse.Namespace) -> None:
     """Seed one backend's store (or reuse the bench's earlier one), serve it, load it; print."""
     every = timedelta(minutes=args.every_min)
     seeded = reuse(url, every=every) if args.database_url else None
+    if seeded is not None and seeded.end - seeded.start < timedelta(days=args.days) - every:
+        raise SystemExit(  # an interrupted --seed-only: its year would be a few days
+            f"{backend}: the kept store holds {(seeded.end - seeded.start) / timedelta(days=1):.1f}"
+            f" days of estimates ({seeded.rows:,} rows), not the {args.days:g} of --days "
+            "(an interrupted seeding?): drop it and seed again"
+        )
     if seeded is None:
         print(f"\n{backend}: seeding ...", flush=True)
         seeded = seed(

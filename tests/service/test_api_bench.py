@@ -83,6 +83,15 @@ def test_a_store_the_bench_did_not_seed_is_not_reused(tmp_path):
     assert reuse(f"sqlite:///{tmp_path / 'empty.db'}", every=timedelta(minutes=10)) is None
 
 
+def test_a_kept_store_short_of_the_days_asked_for_is_refused_not_reused(tmp_path):
+    url = f"sqlite:///{tmp_path / 'partial.db'}"  # as an interrupted --seed-only leaves it
+    seed(url, robots=1, days=1, every=timedelta(hours=1), end=END, rng=np.random.default_rng(0))
+    with pytest.raises(SystemExit) as refused:
+        bench_api.main(["--database-url", url, "--every-min", "60", "--days", "30", "--seed-only"])
+    assert "holds 1.0 days of estimates (25 rows), not the 30 of --days" in str(refused.value)
+    bench_api.main(["--database-url", url, "--every-min", "60", "--days", "1", "--seed-only"])
+
+
 def _recorded(latencies_ms: list[float], errors: int) -> bench_api.Recorder:
     rec = bench_api.Recorder()
     rec.latencies[bench_api.ACCURACY] = list(latencies_ms)
