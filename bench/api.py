@@ -143,29 +143,26 @@ async def read_history(http: httpx.AsyncClient, robot: str, view: str, rec: Reco
 
 async def client(
     index: int,
-    api: str,
-    token: str,
+    http: httpx.AsyncClient,
     robots: tuple[str, ...],
     load: Load,
     stop_at: float,
     rec: Recorder,
 ) -> None:
     """One dashboard: history and accuracy in turn on its robots until ``stop_at``."""
-    headers = {"Authorization": f"Bearer {token}"}
-    async with httpx.AsyncClient(base_url=api + "/", headers=headers, timeout=TIMEOUT_S) as http:
-        # Dashboards that poll are not in step: client k starts k/n of a pause late.
-        await asyncio.sleep(load.think_s * index / load.clients)
-        turn = index
-        while time.perf_counter() < stop_at:
-            robot = robots[turn % len(robots)]
-            view = (HISTORY_WEEK, HISTORY_MONTH)[(turn // len(robots)) % 2]
-            await read_history(http, robot, view, rec)
-            await asyncio.sleep(load.think_s)
-            if time.perf_counter() >= stop_at:
-                break
-            await timed_get(http, ACCURACY, f"robots/{robot}/accuracy", {}, rec)
-            await asyncio.sleep(load.think_s)
-            turn += 1
+    # Dashboards that poll are not in step: client k starts k/n of a pause late.
+    await asyncio.sleep(load.think_s * index / load.clients)
+    turn = index
+    while time.perf_counter() < stop_at:
+        robot = robots[turn % len(robots)]
+        view = (HISTORY_WEEK, HISTORY_MONTH)[(turn // len(robots)) % 2]
+        await read_history(http, robot, view, rec)
+        await asyncio.sleep(load.think_s)
+        if time.perf_counter() >= stop_at:
+            break
+        await timed_get(http, ACCURACY, f"robots/{robot}/accuracy", {}, rec)
+        await asyncio.sleep(load.think_s)
+        turn += 1
 
 
 async def warm_up(api: str, token: str, robots: tuple[str, ...]) -> Recorder:
@@ -183,14 +180,30 @@ async def warm_up(api: str, token: str, robots: tuple[str, ...]) -> Recorder:
 async def drive(
     api: str, token: str, robots: tuple[str, ...], load: Load
 ) -> tuple[Recorder, float]:
-    """Run ``load.clients`` clients for ``load.seconds``; return the record and wall time [s]."""
+    """Run ``load.clients`` clients for ``load.seconds``; return the record and wall time [s].
+
+    Every client's ``httpx.AsyncClient`` is made before the clock starts:
+    making one takes about 65 ms of CPU (its TLS context, even for http), and
+    made inside the clients they blocked the loop for about 3 s at the
+    start, so the clients whose pauses ended then sent together and stayed
+    in step for the whole run (the think-time tail the bench measured until
+    then).
+    """
     rec = Recorder()
-    start = time.perf_counter()
-    stop_at = start + load.seconds
-    await asyncio.gather(
-        *(client(k, api, token, robots, load, stop_at, rec) for k in range(load.clients))
-    )
-    return rec, time.perf_counter() - start
+    headers = {"Authorization": f"Bearer {token}"}
+    https = [
+        httpx.AsyncClient(base_url=api + "/", headers=headers, timeout=TIMEOUT_S)
+        for _ in range(load.clients)
+    ]
+    try:
+        start = time.perf_counter()
+        stop_at = start + load.seconds
+        await asyncio.gather(
+            *(client(k, http, robots, load, stop_at, rec) for k, http in enumerate(https))
+        )
+        return rec, time.perf_counter() - start
+    finally:
+        await asyncio.gather(*(http.aclose() for http in https))
 
 
 def measure(served: Served, seeded: Seeded, load: Load) -> tuple[Recorder, float, float, float]:

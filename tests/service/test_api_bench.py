@@ -9,7 +9,12 @@ verdict's rule is tested on recorded latencies given here.
 
 from __future__ import annotations
 
+import asyncio
+import http.server
+import threading
+import time
 from datetime import UTC, datetime, timedelta
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -153,3 +158,42 @@ def test_the_whole_bench_runs_against_a_real_zerocal_serve(capsys: pytest.Captur
     assert "history 7 d: 25 items in 1 pages; history 30 d 1h: 25 items in 1 pages" in out
     assert "target p99 < 50 ms and no errors: " in out
     assert "the server logged" not in out
+
+
+class _Dashboards(http.server.BaseHTTPRequestHandler):
+    """A loopback server that answers every GET with an empty page and notes when it came."""
+
+    protocol_version = "HTTP/1.1"  # keep-alive: a client's port names it
+    firsts: ClassVar[dict[str, float]] = {}  # the client's port -> its first request's arrival
+
+    def do_GET(self) -> None:
+        self.firsts.setdefault(str(self.client_address[1]), time.perf_counter())
+        body = b'{"estimates": [], "buckets": [], "next_cursor": null}'
+        self.send_response(200)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, format: str, *args: object) -> None:
+        return  # quiet
+
+
+def test_the_clients_first_requests_are_spread_over_one_pause_not_sent_in_a_burst():
+    # Each httpx client takes ~65 ms to make; made inside the clients, 20 of them
+    # blocked the loop ~1.3 s and the clients whose pauses ended then sent at once.
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Dashboards)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        api = f"http://127.0.0.1:{server.server_address[1]}"
+        load = bench_api.Load(clients=20, seconds=2.5, think_s=2.0)
+        asyncio.run(bench_api.drive(api, "token", ("r1",), load))
+    finally:
+        server.shutdown()
+        server.server_close()
+    firsts = sorted(_Dashboards.firsts.values())
+    assert len(firsts) == 20
+    gaps = np.diff(firsts)
+    # Spread evenly: a client every 100 ms; in a burst, most gaps are ~0.
+    assert np.median(gaps) > 0.05, gaps
