@@ -76,6 +76,7 @@ import argparse
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -90,7 +91,7 @@ from bench.autonomy_emulation import (
     build_cell,
     random_shift,
 )
-from bench.autonomy_report import ZERO, Outcome, table, targets
+from bench.autonomy_report import ZERO, Outcome, at_equal_time, matched_budgets, table, targets
 from monitors.accuracy import current_error
 from monitors.knock_hazard import DEFAULT_PRIOR
 from service.config import DEFAULT_RISK, DEFAULT_THRESHOLD_MM
@@ -153,6 +154,9 @@ def this_policy(
         if hazard
         else None,
     )
+    budget = robot.budget(now)
+    if budget is not None:
+        state = replace(state, budget=budget)
     windows = [w for w in shift.windows if w.end > now]
     decision = decide(now, state, windows, robot.forced, cell.scheduler, horizon_end=shift.end)
     if decision.kind is not None and decision.start is not None and decision.start <= now:
@@ -268,10 +272,16 @@ def run(policy: str, cell: Cell, shift: Shift) -> Outcome:
     return run_robot(policy, cell, [shift])
 
 
-def run_robot(policy: str, cell: Cell, shifts: list[Shift]) -> Outcome:
-    """Return ``policy``'s outcome on one robot's consecutive ``shifts`` (its own noise stream)."""
+def run_robot(
+    policy: str, cell: Cell, shifts: list[Shift], *, budget_share: float | None = None
+) -> Outcome:
+    """Return ``policy``'s outcome on one robot's consecutive ``shifts`` (its own noise stream).
+
+    ``budget_share``: the robot's cell-time budget, a share of its job time
+    (:mod:`service.budget`).
+    """
     rng = np.random.default_rng([shifts[0].seed, POLICIES.index(policy)])
-    robot = EmulatedRobot(cell, shifts[0], rng)
+    robot = EmulatedRobot(cell, shifts[0], rng, budget_share=budget_share)
     total = ZERO
     for k, shift in enumerate(shifts):
         if k:
@@ -389,6 +399,12 @@ def main(argv: list[str] | None = None) -> None:
         default=SchedulerConfig().check_band,
         help="the policy's check_band (default: the service's)",
     )
+    parser.add_argument(
+        "--budget-percent",
+        type=float,
+        help="give this policy a cell-time budget [%% of job time] (service.budget); "
+        "without it, the policy also runs with each baseline's robot time as its budget",
+    )
     args = parser.parse_args(argv)
     unknown = [name for name in args.policies if name not in POLICIES]
     if unknown:
@@ -404,13 +420,28 @@ def main(argv: list[str] | None = None) -> None:
     robots = [shifts[k : k + args.per_robot] for k in range(0, len(shifts), args.per_robot)]
     chosen = [name for name in POLICIES if name in args.policies]
     rows = {name: ZERO for name in chosen}
+    share = None if args.budget_percent is None else args.budget_percent / 100.0
     for robot in robots:
         for name in chosen:
-            rows[name] = rows[name] + run_robot(name, cell, robot)
+            given = share if name == "this policy" else None
+            rows[name] = rows[name] + run_robot(name, cell, robot, budget_share=given)
     print(f"risk {config.risk:g}, check_band {config.check_band:g}, check_every {every}")
+    if share is not None:
+        print(f"this policy with a budget of {args.budget_percent:g} % of job time")
     print(table(rows, len(shifts)))
     if chosen == list(POLICIES):
         print("\n".join(targets(rows, POLICIES[3:6])))
+    if "this policy" in chosen and share is None:
+        baselines = [n for n in POLICIES[3:6] if n in chosen]
+        matched = matched_budgets(rows, baselines, len(robots))
+        budgeted = {name: ZERO for name in matched}
+        for robot in robots:
+            for name, matched_share in matched.items():
+                budgeted[name] = budgeted[name] + run_robot(
+                    "this policy", cell, robot, budget_share=matched_share
+                )
+        if budgeted:
+            print(at_equal_time(rows, budgeted, matched, len(shifts)))
     if args.physics > 0 and "this policy" in chosen:
         print(physics(shifts[: args.physics], cell))
     print(f"bench wall time {time.perf_counter() - started:.0f} s")

@@ -54,6 +54,8 @@ from monitors.accuracy import cell_metric
 from monitors.drift import DriftFilter, UpdateResult
 from monitors.knock_hazard import Exposure, job_exposure
 from monitors.measurement import Measurement
+from service.budget import SHIFT, Budget, replay, typical
+from service.durations import expected_durations, seconds_per_contact
 from service.plan import Job, Plan, Window, idle_windows
 from service.policy_state import CheckInformation, check_information, design_check_poses
 from service.robot_config import RobotConfig
@@ -233,6 +235,9 @@ class EmulatedRobot:
     knocks: int = 0
     added: datetime = field(init=False)
     operated: list[tuple[datetime, datetime]] = field(default_factory=list)  # every shift so far
+    budget_share: float | None = None  # its cell-time budget's share of job time, if any
+    spent: list[tuple[str, datetime, timedelta]] = field(default_factory=list)  # every run so far
+    worked: list[tuple[datetime, datetime]] = field(default_factory=list)  # every job so far
 
     def __post_init__(self) -> None:
         cell, shift = self.cell, self.shift
@@ -245,6 +250,7 @@ class EmulatedRobot:
         self.filt.event(shift.start, "power_cycle")
         self.measured = [(cell.design.cell_time_s, len(cell.design.poses))]
         self.operated = [(shift.start, shift.end)]
+        self.worked = [(job.start, job.end) for job in shift.plan.jobs]
 
     def next_shift(self, shift: Shift) -> None:
         """Carry the robot over the night into ``shift`` (see the module docstring)."""
@@ -254,6 +260,7 @@ class EmulatedRobot:
         error = self.shift.true_at(end) - self.active - self.shift.warmed_at(end)
         self.shift = shift
         self.operated.append((shift.start, shift.end))
+        self.worked += [(job.start, job.end) for job in shift.plan.jobs]
         self.active = shift.true[0] - (error + shift.overnight)
         self.changes = [(0.0, self.active)]
         self.runs = []
@@ -301,8 +308,33 @@ class EmulatedRobot:
         route = self.cell.calibration_time_s - self.cell.scheduler.calibration_overhead_s
         self._ran("calibration", start, end, route)
 
+    def budget(self, now: datetime) -> Budget | None:
+        """Return the robot's budget at ``now`` (None: no budget; see :mod:`service.budget`).
+
+        Replayed over the robot's whole life from a full bucket when it was put
+        in service (the daemon replays a week from a full one): what it spends
+        is then at most the cap plus ``budget_share`` of its job time.
+        """
+        if self.budget_share is None:
+            return None
+        share, cap = self.budget_share, SHIFT * self.budget_share
+        runs = [(start, held) for _, start, held in self.spent]
+        level = replay(
+            share, cap, start=self.added, level=cap, jobs=self.worked, runs=runs, until=now
+        )
+        estimate = expected_durations(seconds_per_contact(self.measured), self.cell.scheduler)
+        return Budget(
+            share=share,
+            cap=cap,
+            level=level,
+            at=now,
+            jobs=[job for job in self.worked if job[1] > now],
+            expected=typical([(kind, held) for kind, _, held in self.spent[-40:]], estimate),
+        )
+
     def _ran(self, kind: str, start: datetime, end: datetime, route_s: float) -> None:
         self.runs.append(RunRecord(kind=kind, start=start, end=end, cell_time_s=route_s))
+        self.spent.append((kind, start, end - start))
         self.last_check = end
         contacts = self.cell.check_contacts if kind == "check" else len(self.cell.design.poses)
         self.measured.append((route_s, contacts))

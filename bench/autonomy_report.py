@@ -8,7 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ZERO", "Outcome", "table", "targets"]
+from service.budget import SHIFT
+
+__all__ = ["ZERO", "Outcome", "at_equal_time", "matched_budgets", "table", "targets"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -110,3 +112,46 @@ def targets(rows: dict[str, Outcome], baselines: tuple[str, ...]) -> list[str]:
             f"robot time {ours.robot_s / 3600:.2f} h vs {base.robot_s / 3600:.2f} h)"
         )
     return lines
+
+
+def matched_budgets(
+    rows: dict[str, Outcome], baselines: list[str], robots: int
+) -> dict[str, float]:
+    """Return, per baseline, a row name and the budget share that spends its robot time.
+
+    Each of the ``robots`` starts with a full bucket, the cap (8 h of jobs'
+    worth; :meth:`bench.autonomy_emulation.EmulatedRobot.budget`), and earns
+    the share of its job time: at most ``share x (production + robots x 8
+    h)`` in all, which the share makes the baseline's robot time over the
+    same shifts.
+    """
+    saved_s = robots * SHIFT.total_seconds()
+    return {
+        f"this @ {name[:3]} time": rows[name].robot_s / (rows[name].production_s + saved_s)
+        for name in baselines
+        if rows[name].robot_s > 0 and rows[name].production_s > 0
+    }
+
+
+def at_equal_time(
+    rows: dict[str, Outcome],
+    budgeted: dict[str, Outcome],
+    matched: dict[str, float],
+    shifts: int,
+) -> str:
+    """Return this policy held to each baseline's robot time: its table and the target lines."""
+    lines = [
+        "",
+        "this policy with each baseline's robot time as its budget (a share of job time):",
+        table(budgeted, shifts),
+    ]
+    verdict = lambda ok: "MET" if ok else "MISSED"  # noqa: E731
+    for (name, ours), share in zip(budgeted.items(), matched.values(), strict=True):
+        base = rows[next(b for b in rows if name == f"this @ {b[:3]} time")]
+        ok = ours.share < base.share and ours.robot_s <= base.robot_s
+        lines.append(
+            f"better than {name[7:10]} at its cell time (budget {100 * share:.2f} % of job time): "
+            f"{verdict(ok)} ({100 * ours.share:.2f} % vs {100 * base.share:.2f} %, robot time "
+            f"{ours.robot_s / 3600:.2f} h vs {base.robot_s / 3600:.2f} h)"
+        )
+    return "\n".join(lines)

@@ -33,6 +33,8 @@ threshold_mm = 0.5  # the TCP error over the working volume the cell tolerates [
 risk = 0.05         # the probability of being over it the service accepts
 horizon_h = 24      # how far ahead the crossing is predicted [h]
 knock_every_h = 40  # the knock rate's prior mean interval (monitors/knock_hazard.py) [h]
+budget_percent = 2  # optional: share of job time its own runs may take (service/budget.py) [%]
+budget_cap_min = 10  # optional, with it: the most budget saved [min] (default: 8 h's worth)
 [robots.cell1.gates]  # optional: overrides the robot's stored gate settings
 max_jump_rad = 0.02
 ```
@@ -86,6 +88,8 @@ class RobotPolicy:
     horizon_s: float = DEFAULT_HORIZON_H * 3600.0
     gates: GateConfig | None = None  # None: the robot's stored gate settings
     knock_every_s: float = DEFAULT_KNOCK_EVERY_H * 3600.0  # the knock prior's mean interval
+    budget_share: float | None = None  # share of job time its own runs may take (service.budget)
+    budget_cap_s: float | None = None  # the most budget saved [s] (None: 8 h of jobs' worth)
 
     @property
     def knock_prior(self) -> KnockPrior:
@@ -329,7 +333,15 @@ def _path(
 def _policy(table: Any, source: str, where: str) -> RobotPolicy:
     if not isinstance(table, Mapping):
         raise ServiceConfigError(source, f"{where} must be a table")
-    keys = {"threshold_mm", "risk", "horizon_h", "gates", "knock_every_h"}
+    keys = {
+        "threshold_mm",
+        "risk",
+        "horizon_h",
+        "gates",
+        "knock_every_h",
+        "budget_percent",
+        "budget_cap_min",
+    }
     _known(table, keys, source, f"{where}.")
     gates = None
     if "gates" in table:
@@ -338,6 +350,13 @@ def _policy(table: Any, source: str, where: str) -> RobotPolicy:
         except InputError as exc:
             raise ServiceConfigError(source, f"{where}.{exc.source}: {exc.problem}") from exc
     prefix = f"{where}."
+    share = cap_s = None
+    if "budget_percent" in table:
+        share = _number(table, "budget_percent", 0.0, (0.01, 100.0), source, prefix) / 100.0
+    if "budget_cap_min" in table:
+        if share is None:
+            raise ServiceConfigError(source, f"{prefix}budget_cap_min needs budget_percent")
+        cap_s = 60.0 * _number(table, "budget_cap_min", 0.0, (0.5, 7 * 24.0 * 60), source, prefix)
     return RobotPolicy(
         threshold_m=_number(
             table, "threshold_mm", DEFAULT_THRESHOLD_MM, (1e-3, 100.0), source, prefix
@@ -351,6 +370,8 @@ def _policy(table: Any, source: str, where: str) -> RobotPolicy:
             table, "knock_every_h", DEFAULT_KNOCK_EVERY_H, (0.1, 24.0 * 3650), source, prefix
         )
         * 3600.0,
+        budget_share=share,
+        budget_cap_s=cap_s,
     )
 
 

@@ -34,7 +34,7 @@ import signal
 import threading
 from collections.abc import Callable
 from dataclasses import replace
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from types import FrameType
 
 from apscheduler.jobstores.memory import MemoryJobStore
@@ -47,11 +47,12 @@ from calibration.problem import N_OFFSETS
 from calibration.robot_protocol import Robot as RobotArm
 from monitors.accuracy import tcp_error
 from monitors.drift import FORMAT, DriftFilter
+from service.budget import LOOKBACK, SHIFT, Budget, replay, typical
 from service.commands.robot import Store
 from service.config import RobotPolicy, ServiceConfig
 from service.deadline import DeadlineGuard
 from service.drivers.connect import load_stored_setup
-from service.durations import durations, seconds_per_contact
+from service.durations import durations, expected_durations, seconds_per_contact
 from service.monitoring import Monitor
 from service.operations import Operations
 from service.policy_state import robot_check_information, scheduling_state
@@ -158,6 +159,8 @@ class Daemon:
         scheduler = SchedulerConfig(risk=policy.risk)
         with self.store.sessions.begin() as session:
             state = self._state(session, name, now, policy, scheduler)
+            if policy.budget_share is not None:
+                state = replace(state, budget=self._budget(session, name, now, policy, scheduler))
             windows = schedule.windows(session, name, since=now)
             requests = schedule.forced_requests(session, name)
             end = schedule.horizon_end(session, name)
@@ -232,6 +235,32 @@ class Daemon:
             knock=hazard,
         )
 
+    @staticmethod
+    def _budget(
+        session, name: str, now: datetime, policy: RobotPolicy, config: SchedulerConfig
+    ) -> Budget:
+        """Return the robot's budget at ``now``: the last week replayed from a full bucket."""
+        assert policy.budget_share is not None
+        share = policy.budget_share
+        cap = (
+            SHIFT * share if policy.budget_cap_s is None else timedelta(seconds=policy.budget_cap_s)
+        )
+        start = now - LOOKBACK
+        robot_id = registry.robot_row(session, name).id
+        jobs = [(j.start, j.end) for j in schedule.stored_jobs(session, robot_id, since=start)]
+        runs = schedule.spent_runs(session, name, since=start, now=now)
+        level = replay(share, cap, start=start, level=cap, jobs=jobs, runs=runs, until=now)
+        per_contact = seconds_per_contact(schedule.measured_runs(session, name))
+        estimate = expected_durations(per_contact, config)
+        return Budget(
+            share=share,
+            cap=cap,
+            level=level,
+            at=now,
+            jobs=[j for j in jobs if j[1] > now],
+            expected=typical(schedule.recent_robot_times(session, name), estimate),
+        )
+
     def _record_jobs(self, name: str, now: datetime) -> None:
         """Record on each job started by ``now`` the active version and its error bound.
 
@@ -266,7 +295,9 @@ class Daemon:
     def _run(self, name: str, decision: Decision, booking_id: int | None) -> None:
         """Run the decided operation with the guard armed for its window."""
         assert decision.deadline is not None and decision.window is not None
-        request = Request(Requester.SCHEDULER, "zerocal serve", decision.reason[:500])
+        request = Request(
+            Requester.SCHEDULER, "zerocal serve", decision.reason[:500], serves=decision.run_id
+        )
         self.guard.arm(decision.deadline, decision.window.before_job or "horizon end")
         extra = {"robot": name, "event": "start", "kind": decision.kind}
         log.info("operation starts", extra=extra)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import statistics
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import timedelta
 from typing import TYPE_CHECKING
 
@@ -26,6 +26,7 @@ __all__ = [
     "Durations",
     "durations",
     "estimate_duration",
+    "expected_durations",
     "seconds_per_contact",
 ]
 
@@ -75,3 +76,8 @@ def durations(per_contact_s: float, config: SchedulerConfig) -> Durations:
             config.calibration_contacts, per_contact_s, config.calibration_overhead_s, config
         ),
     )
+
+
+def expected_durations(per_contact_s: float, config: SchedulerConfig) -> Durations:
+    """Return the check's and the calibration's expected robot time: no margin (the budget's)."""
+    return durations(per_contact_s, replace(config, margin_fraction=0.0, margin_s=0.0))

@@ -33,11 +33,15 @@ REASON_LENGTH = 2000  # a failure's reason is kept to this many characters
 
 @dataclass(frozen=True)
 class Request:
-    """Who asks for a run and why: ``by`` scheduler/operator/api, ``who`` their name."""
+    """Who asks for a run and why: ``by`` scheduler/operator/api, ``who`` their name.
+
+    ``serves``: the planned run (a forced request) the run serves, if any.
+    """
 
     by: Requester
     who: str
     reason: str
+    serves: int | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.by, Requester):
@@ -73,6 +77,7 @@ def begin_run(
             cell_time_s=None,
             phase="planning",
             solve_config=solve_config,
+            serves_run_id=request.serves,
         )
         session.add(run)
         session.flush()

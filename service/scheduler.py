@@ -62,7 +62,13 @@ The rule, in order:
    window after it, the floor of any policy that acts between jobs (a
    calibration needs a check to know it is due; the oracle of
    bench/autonomy.py calibrates there);
-6. otherwise idle.
+6. otherwise idle;
+7. last, the robot's cell-time budget, when it has one
+   (:mod:`service.budget`): a calibration the budget does not hold yet
+   moves to the first window from the moment it does (an alert when no
+   window does), a check that would not leave a calibration's worth is
+   dropped (idle). A person's forced request is outside the budget; the
+   monitor's (after a knock) is not.
 
 An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
@@ -80,6 +86,7 @@ from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 
 from calibration.errors import InputError
+from service.budget import Budget
 from service.check_first import calibration_gains, next_start, settling_moment
 from service.durations import Durations
 from service.plan import Window
@@ -136,7 +143,8 @@ class RobotSchedulingState:
     when the last check or calibration ended; ``durations`` the estimates
     of the robot's runs; ``knock_since(t)`` the probability that a knock
     has happened between ``last_check`` and ``t`` (None: no knock hazard,
-    no check after a job for it).
+    no check after a job for it); ``budget`` the robot's cell-time budget
+    with what it has spent (None: no budget).
     """
 
     exceedance: Exceedance
@@ -145,6 +153,7 @@ class RobotSchedulingState:
     exceedance_after_check: CheckedExceedance | None = None
     exceedance_after_calibration: CheckedExceedance | None = None
     knock_since: Exceedance | None = None
+    budget: Budget | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -239,11 +248,47 @@ def decide(
     ]
     slots = [s for s in slots if s.start < s.deadline]
     if requests:
-        return _forced(min(requests, key=lambda r: r.created_at), slots, state.durations, config)
+        request = min(requests, key=lambda r: r.created_at)
+        forced = _forced(request, slots, state.durations, config)
+        return forced if request.at_once else _within_budget(forced, state, slots)
     if not windows:
         return Decision(action="idle", reason="no plan: no idle window known")
     decision = _by_risk(now, state, slots, windows, config, horizon_end)
-    return _after_job(now, state, slots, config, decision) or decision
+    decision = _after_job(now, state, slots, config, decision) or decision
+    return _within_budget(decision, state, slots)
+
+
+def _within_budget(decision: Decision, state: RobotSchedulingState, slots: list[_Slot]) -> Decision:
+    """Return ``decision`` within the robot's budget (rule 7 of the module docstring)."""
+    budget, kind, start = state.budget, decision.kind, decision.start
+    if budget is None or kind is None or start is None or budget.holds(kind, start):
+        return decision
+    if kind == "check":
+        return Decision(
+            action="idle",
+            reason=f"{decision.reason}; but the check would not leave a calibration's worth of "
+            f"the {budget.describe(start)}",
+        )
+    duration = state.durations.calibration
+    from_ = budget.earliest(kind, start)
+    if from_ is not None:
+        for slot in slots:
+            at = max(slot.start, from_, start)  # never earlier than the policy chose
+            if slot.window.end > start and at + duration <= slot.deadline:
+                return replace(
+                    decision,
+                    window=slot.window,
+                    start=at,
+                    deadline=slot.deadline,
+                    reason=f"{decision.reason}; moved to {_iso(at)} by the "
+                    f"{budget.describe(start)}",
+                )
+    return Decision(
+        action="alert",
+        reason=f"{decision.reason}; but no idle window holds the calibration within the "
+        f"{budget.describe(start)}",
+        run_id=decision.run_id,
+    )
 
 
 def _by_risk(

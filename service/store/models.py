@@ -150,6 +150,8 @@ class Run(Base):
     started_at: Mapped[datetime | None]
     ended_at: Mapped[datetime | None]
     cell_time_s: Mapped[float | None] = mapped_column(Float)  # robot time used [s]
+    # the planned run (a request) this run served, if any (revision 0009)
+    serves_run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="RESTRICT"))
     phase: Mapped[str | None] = mapped_column(String(64))  # e.g. "probing": where a crash hit
     # What a re-solve needs beside the contacts: noise model, prior, options.
     solve_config: Mapped[dict[str, Any] | None] = mapped_column(JSON)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 
 from sqlalchemy import delete, func, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, aliased
 
 from monitors.knock_hazard import WALL_TIME, Exposure, job_exposure
 from service.plan import Job, Plan, Window, free_windows
@@ -176,6 +176,50 @@ def measured_runs(session: Session, robot: str) -> list[tuple[float | None, int]
         .group_by(Run.id, Run.cell_time_s)
     )
     return [(t, int(n)) for t, n in session.execute(counted).all()]
+
+
+def spent_runs(
+    session: Session, robot: str, *, since: datetime, now: datetime
+) -> list[tuple[datetime, timedelta]]:
+    """Return (start, robot time) of the service's own runs started after ``since`` (the budget's).
+
+    Its own: requested by the scheduler (the policy's and the monitor's), not
+    serving a person's request (an operator's, a controller's; revision
+    0009). A run still going counts until ``now``.
+    """
+    robot_id = registry.robot_row(session, robot).id
+    served = aliased(Run)
+    rows = session.execute(
+        select(Run.started_at, Run.ended_at)
+        .outerjoin(served, served.id == Run.serves_run_id)
+        .where(
+            Run.robot_id == robot_id,
+            Run.requested_by == Requester.SCHEDULER,
+            Run.started_at.is_not(None),
+            Run.started_at > since,
+            (served.id.is_(None)) | (served.requested_by == Requester.SCHEDULER),
+        )
+    ).all()
+    return [(start, (end or now) - start) for start, end in rows if start is not None]
+
+
+def recent_robot_times(
+    session: Session, robot: str, *, last: int = 40
+) -> list[tuple[str, timedelta]]:
+    """Return (kind, robot time) of the robot's ``last`` succeeded runs, newest first."""
+    robot_id = registry.robot_row(session, robot).id
+    rows = session.execute(
+        select(Run.kind, Run.started_at, Run.ended_at)
+        .where(
+            Run.robot_id == robot_id,
+            Run.state == RunState.SUCCEEDED,
+            Run.started_at.is_not(None),
+            Run.ended_at.is_not(None),
+        )
+        .order_by(Run.ended_at.desc())
+        .limit(last)
+    ).all()
+    return [(str(kind), end - start) for kind, start, end in rows if start and end]
 
 
 def knock_history(session: Session, robot: str) -> tuple[int, datetime]:

@@ -15,7 +15,9 @@ from datetime import UTC, datetime, timedelta
 import numpy as np
 import pytest
 
+from bench.autonomy import run_robot
 from bench.autonomy_emulation import EmulatedRobot, build_cell, random_shift
+from service.budget import SHIFT
 from service.scheduler import SchedulerConfig
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
@@ -117,3 +119,16 @@ def test_the_cool_down_over_a_night_is_not_taken_for_a_knock(cell):
             break
     assert nights == 40
     assert flagged <= 2, flagged
+
+
+def test_a_budgeted_robot_spends_at_most_its_cap_and_its_share_of_the_job_time(cell):
+    """Three shifts of this policy with a budget of 1 % of job time (cap: 8 h of jobs' worth)."""
+    shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in range(3)]
+    share = 0.01
+    free = run_robot("this policy", cell, shifts)
+    capped = run_robot("this policy", cell, shifts, budget_share=share)
+    allowed = share * (capped.production_s + SHIFT.total_seconds())
+    assert capped.robot_s <= allowed + 1e-6
+    assert free.robot_s > allowed  # the budget binds: without it the policy spends more
+    assert capped.calibrations >= 1  # and the budget is spent, not hoarded
+    assert capped.overlaps == 0

@@ -20,8 +20,15 @@ def test_the_example_config_parses_to_its_documented_values():
     assert (cell.threshold_m, cell.risk, cell.horizon_s) == (0.5e-3, 0.05, 24 * 3600.0)
     assert cell.gates is not None and cell.gates.max_jump_rad == 0.02
     assert cell.knock_prior == DEFAULT_PRIOR  # the documented default, 40 h
+    assert cell.budget_share is None  # commented out in the example: no budget
     other = config.policy("not-in-the-file")
-    assert other.risk == DEFAULT_RISK and other.gates is None
+    assert other.risk == DEFAULT_RISK and other.gates is None and other.budget_share is None
+    doc = {
+        "robots": {"a": {"budget_percent": 2.5}, "b": {"budget_percent": 1, "budget_cap_min": 5}}
+    }
+    capped = ServiceConfig.from_dict(doc, "x.toml")
+    assert (capped.policy("a").budget_share, capped.policy("a").budget_cap_s) == (0.025, None)
+    assert (capped.policy("b").budget_share, capped.policy("b").budget_cap_s) == (0.01, 300.0)
     assert ServiceConfig.load(None) == ServiceConfig()
     assert (config.api.host, config.api.port, config.api.tls_cert) == ("127.0.0.1", 8470, None)
     assert config.api.max_body_bytes == 1024 * 1024
@@ -66,6 +73,9 @@ def test_tls_takes_both_files(tmp_path: Path):
         ("[api]\nmax_body_kb = 0\n", "api.max_body_kb must be in"),
         ("[api]\nbind = 1\n", "unknown key api.bind"),
         ("[robots.a]\nknock_every_h = 0\n", "robots.a.knock_every_h must be in"),
+        ("[robots.a]\nbudget_percent = 0\n", "robots.a.budget_percent must be in"),
+        ('[robots.a]\nbudget_percent = "lots"\n', "robots.a.budget_percent must be a"),
+        ("[robots.a]\nbudget_cap_min = 10\n", "robots.a.budget_cap_min needs budget_percent"),
     ],
 )
 def test_a_bad_config_is_refused_naming_the_file_and_the_key(tmp_path: Path, text: str, words: str):
