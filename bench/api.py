@@ -62,6 +62,7 @@ from sqlalchemy.engine import make_url
 from bench.api_seed import Seeded, now_utc, reuse, seed
 from bench.api_serve import Served, cpu_seconds, serving
 from bench.store import each_backend
+from service.store.errors import StoreError
 
 TARGET_P99_MS = 50.0
 TIMEOUT_S = 30.0
@@ -368,7 +369,10 @@ def main(argv: list[str] | None = None) -> None:
     """Run the bench on the backends asked for."""
     args = parser().parse_args(argv)
     if args.database_url:
-        run(make_url(args.database_url).get_backend_name(), args.database_url, args)
+        try:
+            run(make_url(args.database_url).get_backend_name(), args.database_url, args)
+        except StoreError as exc:  # a store the bench cannot open: say which and why
+            raise SystemExit(f"bench.api: {exc}") from exc
         return
     for backend, url in each_backend(args.backend, args.postgres):
         run(backend, url, args)

@@ -117,6 +117,8 @@ def robot(ctx: Context, _caller: Reader, name: RobotName) -> Any:
             "threshold_m": policy.threshold_m,
             "risk": policy.risk,
             "horizon_s": policy.horizon_s,
+            "budget_share": policy.budget_share,
+            "budget_cap_s": policy.budget_cap_s,
         },
         "config": config.to_json(),
     }

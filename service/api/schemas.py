@@ -224,6 +224,12 @@ class Policy(BaseModel):
     threshold_m: float
     risk: float
     horizon_s: float
+    budget_share: float | None = Field(
+        default=None, description="share of job time its own runs may take; null: no budget"
+    )
+    budget_cap_s: float | None = Field(
+        default=None, description="the most budget saved [s]; null with a budget: 8 h's worth"
+    )
 
 
 class RobotDetail(BaseModel):

@@ -88,6 +88,12 @@ def test_a_store_the_bench_did_not_seed_is_not_reused(tmp_path):
     assert reuse(f"sqlite:///{tmp_path / 'empty.db'}", every=timedelta(minutes=10)) is None
 
 
+def test_a_kept_store_the_bench_cannot_open_is_a_clear_error_not_a_traceback(tmp_path):
+    url = f"sqlite:///{tmp_path / 'no-such-folder' / 'api.sqlite'}"
+    with pytest.raises(SystemExit, match=r"bench\.api: database sqlite:///.*no-such-folder"):
+        bench_api.main(["--database-url", url, "--seed-only"])
+
+
 def test_a_kept_store_short_of_the_days_asked_for_is_refused_not_reused(tmp_path):
     url = f"sqlite:///{tmp_path / 'partial.db'}"  # as an interrupted --seed-only leaves it
     seed(url, robots=1, days=1, every=timedelta(hours=1), end=END, rng=np.random.default_rng(0))
