@@ -39,6 +39,7 @@ from service.monitoring import Monitor
 from service.operations import Operations
 from service.status import AccuracyCache
 from service.store import tokens
+from service.store.downsample import BucketCache
 from service.store.engine import SQLITE_BEGIN
 from service.store.models import TokenRole
 from service.store.tokens import TokenRecord
@@ -106,7 +107,10 @@ class ApiContext:
     queueing behind one another and behind every write. ``accuracy`` is the
     reads' memory of each robot's newest estimate
     (:class:`service.status.AccuracyCache`: a write is seen by the next read);
-    ``tokens`` the live tokens looked up in the last second (:class:`TokenCache`).
+    ``buckets`` the whole intervals of recent downsampled history reads
+    (:class:`service.store.downsample.BucketCache`, checked by a count at
+    every read); ``tokens`` the live tokens looked up in the last second
+    (:class:`TokenCache`).
     """
 
     store: Store
@@ -114,6 +118,7 @@ class ApiContext:
     config: ServiceConfig
     monitor: Monitor
     accuracy: AccuracyCache
+    buckets: BucketCache
     tokens: TokenCache
 
     @classmethod
@@ -127,6 +132,7 @@ class ApiContext:
             config=config,
             monitor=monitor,
             accuracy=AccuracyCache(),
+            buckets=BucketCache(),
             tokens=TokenCache(),
         )
 

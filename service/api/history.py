@@ -28,7 +28,7 @@ from datetime import UTC, datetime, timedelta
 from sqlalchemy.orm import Session
 
 from service.store import downsample, history
-from service.store.downsample import EstimateBucket
+from service.store.downsample import BucketCache, EstimateBucket
 from service.store.history import HistoryError
 
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
@@ -80,12 +80,21 @@ def query_of(
     return HistoryQuery(since=since, until=until, every=interval, limit=limit)
 
 
-def page(session: Session, robot_id: int, query: HistoryQuery, cursor: str | None) -> Page:
-    """Return the page of ``query`` that ``cursor`` points to (the first without one)."""
+def page(
+    session: Session,
+    robot_id: int,
+    query: HistoryQuery,
+    cursor: str | None,
+    cache: BucketCache | None = None,
+) -> Page:
+    """Return the page of ``query`` that ``cursor`` points to (the first without one).
+
+    ``cache``: the downsampled reads' whole intervals (the answer is the same).
+    """
     start, skip = (query.since, 0) if cursor is None else _decoded(cursor, query)
     if query.every is None:
         return _estimates(session, robot_id, query, start, skip)
-    return _buckets(session, robot_id, query, start, query.every)
+    return _buckets(session, robot_id, query, start, query.every, cache)
 
 
 def _estimates(
@@ -103,7 +112,12 @@ def _estimates(
 
 
 def _buckets(
-    session: Session, robot_id: int, query: HistoryQuery, start: datetime | None, every: timedelta
+    session: Session,
+    robot_id: int,
+    query: HistoryQuery,
+    start: datetime | None,
+    every: timedelta,
+    cache: BucketCache | None,
 ) -> Page:
     first = history.estimates(session, robot_id, since=start, until=query.until, limit=1)
     if not first:
@@ -117,7 +131,9 @@ def _buckets(
         end = None
     until = query.until if end is None else end
     lo = first[0].t if start is None else start
-    buckets = downsample.downsampled(session, robot_id, since=lo, until=until, every=every)
+    buckets = downsample.downsampled(
+        session, robot_id, since=lo, until=until, every=every, cache=cache
+    )
     more = end is not None and bool(
         history.estimates(session, robot_id, since=end, until=query.until, limit=1)
     )

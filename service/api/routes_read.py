@@ -179,7 +179,7 @@ def estimate_history(
     query = pages.query_of(since, until, every, limit)
     with ctx.reads.sessions() as session:
         robot_id = registry.robot_row(session, name).id
-        found = pages.page(session, robot_id, query, cursor)
+        found = pages.page(session, robot_id, query, cursor, ctx.buckets)
     return json_reply(
         {
             "robot": name,

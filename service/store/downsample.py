@@ -13,10 +13,21 @@ Buckets are aligned to the Unix epoch (UTC) in whole multiples of ``every``:
 with ``every`` = 1 h a bucket starts on the hour, with 1 d at midnight UTC.
 Times are aware UTC; the range is checked as :func:`service.store.history.estimates`
 checks it.
+
+A dashboard asks for the same last 30 days every few seconds, each time
+from a ``since`` a few seconds later. With a :class:`BucketCache` the whole
+intervals of the range are kept, under the robot, ``every`` and their span,
+with how many estimates they hold: the next read counts the estimates in
+that span (an index-only count) and reuses them while the count is the
+same. Estimates are never changed or deleted, so any estimate added in the
+span, late or out of order, changes the count. The partial intervals at the
+range's ends are read anew each time.
 """
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -29,7 +40,14 @@ from service.store.intervals import MAX_EVERY, checked_every, parse_every
 from service.store.models import AccuracyEstimate
 from service.store.types import UTCDateTime
 
-__all__ = ["MAX_EVERY", "MAX_PROBES", "EstimateBucket", "downsampled", "parse_every"]
+__all__ = [
+    "MAX_EVERY",
+    "MAX_PROBES",
+    "BucketCache",
+    "EstimateBucket",
+    "downsampled",
+    "parse_every",
+]
 
 EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 MAX_PROBES = 200_000  # SQLite: calendar intervals probed at most, else one GROUP BY
@@ -66,6 +84,52 @@ class EstimateBucket:
     last_t: datetime
 
 
+class BucketCache:
+    """The whole intervals of recent downsampled reads, checked by a count (see the module).
+
+    Keyed by (robot, ``every``, span); the ``size`` most recent spans are
+    kept. Thread-safe: entries are immutable and replaced whole under a
+    lock. ``hits`` and ``misses`` count the reads that reused a span or
+    read it.
+    """
+
+    def __init__(self, *, size: int = 64) -> None:
+        if size < 1:
+            raise ValueError(f"size must be at least 1, got {size!r}")
+        self.size = size
+        self.hits = self.misses = 0
+        self._lock = threading.Lock()
+        self._known: OrderedDict[tuple[int, int, int, int], tuple[int, list[EstimateBucket]]] = (
+            OrderedDict()
+        )
+
+    def buckets(
+        self, session: Session, robot_id: int, step: int, first_s: int, end_s: int
+    ) -> list[EstimateBucket]:
+        """Return the buckets of the whole intervals ``[first_s, end_s)`` [s after the epoch]."""
+        key = (robot_id, step, first_s, end_s)
+        lo, hi = _at(first_s), _at(end_s)
+        count = session.scalar(in_range(select(func.count()), robot_id, lo, hi))
+        with self._lock:
+            known = self._known.get(key)
+            if known is not None and known[0] == count:
+                self._known.move_to_end(key)
+                self.hits += 1
+                return known[1]
+            self.misses += 1
+        buckets = _read(session, robot_id, since=lo, until=hi, step=step)
+        with self._lock:  # the buckets' own count: the snapshot they were read in
+            self._known[key] = (sum(b.n for b in buckets), buckets)
+            self._known.move_to_end(key)
+            while len(self._known) > self.size:
+                self._known.popitem(last=False)
+        return buckets
+
+
+def _at(seconds: int) -> datetime:
+    return EPOCH + timedelta(seconds=seconds)
+
+
 def downsampled(
     session: Session,
     robot_id: int,
@@ -73,6 +137,7 @@ def downsampled(
     since: datetime | None,
     until: datetime | None,
     every: timedelta,
+    cache: BucketCache | None = None,
 ) -> list[EstimateBucket]:
     """Return one :class:`EstimateBucket` per ``every`` of ``[since, until)`` that has estimates.
 
@@ -80,9 +145,33 @@ def downsampled(
     a bucket may begin before ``since``; it then holds only the estimates at
     or after ``since``). Oldest first. Raises :class:`HistoryError` as
     :func:`estimates` does, or for an ``every`` that :func:`parse_every`
-    would refuse.
+    would refuse. ``cache``: reuse the range's whole intervals (the module
+    says how); the answer is the same.
     """
     step = int(checked_every(every, "every").total_seconds())
+    if cache is None or since is None:
+        return _read(session, robot_id, since=since, until=until, step=step)
+    e = AccuracyEstimate
+    top = until
+    if top is None:  # the newest estimate's interval is the open end
+        newest = in_range(select(e.t), robot_id, since, None).order_by(e.t.desc()).limit(1)
+        top = session.scalar(newest)
+        if top is None:
+            return []
+    first_s = -(-(since - EPOCH) // timedelta(seconds=step)) * step  # the first whole interval
+    end_s = _floor(top, step)
+    if end_s - first_s < 2 * step:  # too short to be worth a count
+        return _read(session, robot_id, since=since, until=until, step=step)
+    head = _read(session, robot_id, since=since, until=_at(first_s), step=step)
+    middle = cache.buckets(session, robot_id, step, first_s, end_s)
+    tail = _read(session, robot_id, since=_at(end_s), until=until, step=step)
+    return head + middle + tail
+
+
+def _read(
+    session: Session, robot_id: int, *, since: datetime | None, until: datetime | None, step: int
+) -> list[EstimateBucket]:
+    """Return the buckets of ``[since, until)`` from the store (no cache)."""
     e = AccuracyEstimate
     first = session.scalar(in_range(select(e.t), robot_id, since, until).order_by(e.t).limit(1))
     if first is None:

@@ -318,3 +318,44 @@ def test_postgresql_settings_changed_for_the_reads_are_put_back(migrated, robot)
         after = session.execute(text("SELECT current_setting('jit'), current_setting('TimeZone')"))
         assert after.one() == before_row == ("on", "Europe/Berlin")
     assert all(r.t.tzinfo is UTC for r in got)
+
+
+def test_a_bucket_cache_gives_the_same_buckets_and_sees_an_estimate_added_late(
+    migrated, robot, paths
+):
+    rows = _random_rows(np.random.default_rng(11), 2000)
+    _add(migrated, robot, rows)
+    every, cache = timedelta(hours=1), downsample.BucketCache()
+    # A dashboard's view: from a since a few seconds later each time, to the open end.
+    sinces = [T0 + timedelta(hours=5, minutes=20, seconds=s) for s in (0, 4, 9)]
+    for since in sinces:
+        for until in (None, T0 + timedelta(days=2, hours=3, minutes=7)):
+            with Session(migrated) as session:
+                got = downsampled(
+                    session, robot, since=since, until=until, every=every, cache=cache
+                )
+                plain = downsampled(session, robot, since=since, until=until, every=every)
+            assert got == plain
+            _assert_buckets_equal(got, _expected(rows, every, since, until))
+    assert (cache.misses, cache.hits) == (2, 4)  # one span per until, then reused
+    # An estimate added now for an hour in the cached span (late, out of order):
+    late = (T0 + timedelta(hours=30, minutes=1), 0.5, 1e-4, {})
+    _add(migrated, robot, [late])
+    with Session(migrated) as session:
+        got = downsampled(session, robot, since=sinces[0], until=None, every=every, cache=cache)
+    assert cache.misses == 3
+    _assert_buckets_equal(got, _expected([*rows, late], every, sinces[0], None))
+    assert max(b.tcp_error_max_m for b in got) == 0.5
+
+
+def test_a_bucket_cache_keeps_its_most_recent_spans_only(migrated, robot):
+    _add(migrated, robot, _minutes(600))
+    cache = downsample.BucketCache(size=2)
+    every = timedelta(hours=1)
+    with Session(migrated) as session:
+        for hours in (0, 1, 2, 0):  # the span from hour 0 was dropped for hour 2's
+            since = T0 + timedelta(hours=hours, minutes=1)
+            downsampled(session, robot, since=since, until=None, every=every, cache=cache)
+    assert (cache.misses, cache.hits) == (4, 0)
+    with pytest.raises(ValueError, match="size must be at least 1"):
+        downsample.BucketCache(size=0)
