@@ -67,11 +67,8 @@ The rule, in order:
    (:mod:`service.budget`): a calibration the budget does not hold yet
    moves to the first window from the moment it does (an alert when no
    window does), a check that would not leave a calibration's worth is
-   dropped (idle). A check the rules above would make first (2, 4, 5) is
-   passed over when the budget does not hold it, so the rules go on to
-   what it would have settled (a calibration, when one is needed) rather
-   than wait for a check that cannot run. A person's forced request is
-   outside the budget; the monitor's (after a knock) is not.
+   dropped (idle). A person's forced request is outside the budget; the
+   monitor's (after a knock) is not.
 
 An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
@@ -261,16 +258,6 @@ def decide(
     return _within_budget(decision, state, slots)
 
 
-def _affordable(state: RobotSchedulingState, kind: str, at: Decision | datetime) -> bool:
-    """Return whether a ``kind`` run at ``at`` (a decision's start) fits the budget.
-
-    Without a budget, yes. A check the budget does not hold is no reason to
-    wait: the rules go on without it.
-    """
-    start = at.start if isinstance(at, Decision) else at
-    return state.budget is None or start is None or state.budget.holds(kind, start)
-
-
 def _within_budget(decision: Decision, state: RobotSchedulingState, slots: list[_Slot]) -> Decision:
     """Return ``decision`` within the robot's budget (rule 7 of the module docstring)."""
     budget, kind, start = state.budget, decision.kind, decision.start
@@ -319,7 +306,7 @@ def _by_risk(
     if at_horizon > config.risk:
         calibration = _calibration(now, state, slots, config, at_horizon)
         settling = settling_moment(state, slots, config, horizon_end, calibration.window)
-        if settling is not None and _affordable(state, "check", settling[1]):
+        if settling is not None:
             slot, start = settling
             return Decision(
                 action="check",
@@ -343,9 +330,9 @@ def _by_risk(
             return calibration
         booked = next(s for s in slots if s.window == calibration.window)
         check = _check(now, state, slots, config, at_horizon, before=booked)
-        return check if check is not None and _affordable(state, "check", check) else calibration
+        return check if check is not None else calibration
     check = _check(now, state, slots, config, at_horizon, before=None)
-    if check is not None and _affordable(state, "check", check):
+    if check is not None:
         return check
     return Decision(
         action="idle",
@@ -378,7 +365,7 @@ def _after_job(
     if now + duration > room:
         return None
     p_knock = state.knock_since(now)
-    if p_knock < config.check_band * config.risk or not _affordable(state, "check", now):
+    if p_knock < config.check_band * config.risk:
         return None
     return _in(
         slot,

@@ -145,7 +145,7 @@ def test_no_window_within_the_budget_is_an_alert_naming_it():
     assert "no idle window holds the calibration within the budget" in got.reason
 
 
-def test_a_check_first_the_budget_does_not_hold_gives_way_to_the_calibration():
+def test_a_check_that_would_leave_no_calibrations_worth_is_dropped():
     def settle(p: float):  # the risk is uncertainty's: a check brings it to p
         return lambda t_check, t: p
 
@@ -159,14 +159,9 @@ def test_a_check_first_the_budget_does_not_hold_gives_way_to_the_calibration():
     assert free.action == "check"
     roomy = RobotSchedulingState(**{**state.__dict__, "budget": budget(190)})
     assert decide(at(0), roomy, WINDOWS, [], CONFIG) == free  # 40 + 150 <= 190
-    # 189 s: the check would leave no calibration's worth; the calibration it would
-    # settle is needed, and the budget holds that: no waiting for a check that cannot run.
     tight = RobotSchedulingState(**{**state.__dict__, "budget": budget(189)})
     got = decide(at(0), tight, WINDOWS, [], CONFIG)
-    assert got.kind == "calibration" and got.window == WINDOWS[1]  # the last warm one in time
-    poor = RobotSchedulingState(**{**state.__dict__, "budget": budget(100)})
-    got = decide(at(0), poor, WINDOWS, [], CONFIG)
-    assert got.action == "alert" and got.kind is None and "within the budget" in got.reason
+    assert got.action == "idle" and "would not leave a calibration's worth" in got.reason
 
 
 def test_a_persons_request_is_outside_the_budget_and_the_monitors_is_not():
