@@ -81,136 +81,36 @@ stored) are in :mod:`service.triggers`.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 
 from calibration.errors import InputError
-from service.budget import Budget
 from service.check_first import calibration_gains, next_start, settling_moment
+from service.decision import (
+    ACTIONS,
+    SOURCE,
+    CheckedExceedance,
+    Decision,
+    Exceedance,
+    ForcedRequest,
+    RobotSchedulingState,
+    SchedulerConfig,
+    iso,
+)
 from service.durations import Durations
 from service.plan import Window
 
-SOURCE = "scheduler"
-Exceedance = Callable[[datetime], float]
-CheckedExceedance = Callable[[datetime, datetime], float]  # (run's end, t) -> probability
-ACTIONS = ("calibrate", "check", "idle", "alert")
-
-
-@dataclass(frozen=True, kw_only=True)
-class SchedulerConfig:
-    """The policy's parameters (SI; the durations' margin: :mod:`service.durations`)."""
-
-    risk: float = 0.05  # acceptable probability of exceeding the threshold
-    check_band: float = 0.25  # a check is worth it from check_band x risk on
-    check_every: timedelta = timedelta(hours=4)  # no two unforced checks closer
-    recheck_after: timedelta = timedelta(minutes=10)  # a settling check after the last check
-    late_slack: timedelta = timedelta(seconds=60)  # a cold window's calibration: before its end
-    margin_fraction: float = 0.2
-    margin_s: float = 10.0
-    stop_s: float = 30.0  # a safe stop: finish the contact under way, retract
-    check_contacts: int = 6
-    calibration_contacts: int = 40
-    check_overhead_s: float = 20.0  # connect, tare, move to the first pose
-    calibration_overhead_s: float = 60.0  # the same plus the solve and the gates
-
-    def __post_init__(self) -> None:
-        if not 0 < self.risk < 1:
-            raise InputError(SOURCE, f"risk must be in (0, 1), got {self.risk!r}")
-        if not 0 < self.check_band <= 1:
-            raise InputError(SOURCE, f"check_band must be in (0, 1], got {self.check_band!r}")
-        for name in ("margin_fraction", "margin_s", "stop_s"):
-            if getattr(self, name) < 0:
-                raise InputError(SOURCE, f"{name} must not be negative")
-        for name in ("check_contacts", "calibration_contacts"):
-            if getattr(self, name) < 1:
-                raise InputError(SOURCE, f"{name} must be at least 1")
-
-
-@dataclass(frozen=True, kw_only=True)
-class RobotSchedulingState:
-    """What the policy knows of a robot, computed by the caller from its drift filter.
-
-    ``exceedance(t)``: the probability that the TCP error exceeds the
-    threshold at ``t`` (non-decreasing in ``t`` between checks, as the
-    filter's prediction is); ``exceedance_after_check(t_check, t)`` the
-    same after a check at ``t_check`` that reads the predicted mean (the
-    preposterior; None: not known, no check comes first);
-    ``exceedance_after_calibration(t_cal, t)`` the same after a calibration
-    ending at ``t_cal`` (the error reset to 0 with the calibration's
-    covariance, the rates kept; None: every calibration is taken to help);
-    ``last_check``
-    when the last check or calibration ended; ``durations`` the estimates
-    of the robot's runs; ``knock_since(t)`` the probability that a knock
-    has happened between ``last_check`` and ``t`` (None: no knock hazard,
-    no check after a job for it); ``budget`` the robot's cell-time budget
-    with what it has spent (None: no budget).
-    """
-
-    exceedance: Exceedance
-    last_check: datetime | None
-    durations: Durations
-    exceedance_after_check: CheckedExceedance | None = None
-    exceedance_after_calibration: CheckedExceedance | None = None
-    knock_since: Exceedance | None = None
-    budget: Budget | None = None
-
-
-@dataclass(frozen=True, kw_only=True)
-class ForcedRequest:
-    """A run asked for outside the policy: an operator's (a planned run) or the filter's.
-
-    ``at_once``: start at the window's start (a person asked: an operator, a
-    controller's report); False for the monitor's own (after a knock), which
-    in a cold window goes as late as it fits, as the policy's calibrations do.
-    """
-
-    kind: str  # "check" or "calibration"
-    created_at: datetime
-    run_id: int | None = None
-    reason: str = "forced"
-    at_once: bool = True
-
-
-@dataclass(frozen=True, kw_only=True)
-class Decision:
-    """What to do next: an action, in ``window``, from ``start``, stopped by ``deadline``.
-
-    ``action`` is one of :data:`ACTIONS`. For ``idle`` the window and times
-    are None; for ``alert`` they name the earliest window that holds a
-    calibration, if there is one (the daemon raises the alert and books it).
-    """
-
-    action: str
-    reason: str
-    window: Window | None = None
-    start: datetime | None = None
-    deadline: datetime | None = None
-    duration: timedelta | None = None
-    run_id: int | None = None  # the forced request served, if any
-
-    @property
-    def kind(self) -> str | None:
-        """Return the run kind the decision starts ("check"/"calibration"), None if none."""
-        if self.action == "check":
-            return "check"
-        if self.action in ("calibrate", "alert") and self.window is not None:
-            return "calibration"
-        return None
-
-    def to_json(self) -> dict[str, object]:
-        """Return the decision as a JSON-ready dict (times ISO UTC)."""
-        return {
-            "action": self.action,
-            "reason": self.reason,
-            "window": None
-            if self.window is None
-            else {"start": _iso(self.window.start), "end": _iso(self.window.end)},
-            "start": None if self.start is None else _iso(self.start),
-            "deadline": None if self.deadline is None else _iso(self.deadline),
-            "duration_s": None if self.duration is None else self.duration.total_seconds(),
-            "run_id": self.run_id,
-        }
+__all__ = [
+    "ACTIONS",
+    "CheckedExceedance",
+    "Decision",
+    "Exceedance",
+    "ForcedRequest",
+    "RobotSchedulingState",
+    "SchedulerConfig",
+    "decide",
+]
 
 
 @dataclass(frozen=True)
@@ -280,8 +180,7 @@ def _within_budget(decision: Decision, state: RobotSchedulingState, slots: list[
                     window=slot.window,
                     start=at,
                     deadline=slot.deadline,
-                    reason=f"{decision.reason}; moved to {_iso(at)} by the "
-                    f"{budget.describe(start)}",
+                    reason=f"{decision.reason}; moved to {iso(at)} by the {budget.describe(start)}",
                 )
     return Decision(
         action="alert",
@@ -323,7 +222,7 @@ def _by_risk(
             check = _check(now, state, slots, config, at_horizon, before=None, watching=horizon_end)
             return check or Decision(
                 action="idle",
-                reason=f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g} > {config.risk:.3g},"
+                reason=f"P(exceed by {iso(horizon_end)}) = {at_horizon:.3g} > {config.risk:.3g},"
                 " but a calibration would not lower it by more than the risk",
             )
         if calibration.action != "calibrate" or calibration.start == slots[0].start:
@@ -336,10 +235,10 @@ def _by_risk(
         return check
     return Decision(
         action="idle",
-        reason=f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g}, below "
+        reason=f"P(exceed by {iso(horizon_end)}) = {at_horizon:.3g}, below "
         f"{config.check_band * config.risk:.3g}"
         if at_horizon < config.check_band * config.risk
-        else f"P(exceed by {_iso(horizon_end)}) = {at_horizon:.3g}; checked recently or no "
+        else f"P(exceed by {iso(horizon_end)}) = {at_horizon:.3g}; checked recently or no "
         "window holds a check",
     )
 
@@ -422,7 +321,7 @@ def _calibration(
             duration,
             f"no idle window holds a calibration before the predicted crossing "
             f"(P = {state.exceedance(first.start + duration):.3g} > {config.risk:.3g} at the end "
-            f"of the earliest, {_iso(first.start)})",
+            f"of the earliest, {iso(first.start)})",
         )
         if first.window.warm or state.last_check is None:
             return alert  # never measured: at once, what it finds is the first thing known
@@ -525,7 +424,3 @@ def _in(
         duration=duration,
         run_id=run_id,
     )
-
-
-def _iso(moment: datetime) -> str:
-    return moment.astimezone(UTC).isoformat().replace("+00:00", "Z")
