@@ -2,7 +2,7 @@
 
 :func:`service.scheduler.decide` maps (now, :class:`RobotSchedulingState`,
 the idle windows, the :class:`ForcedRequest` list, :class:`SchedulerConfig`)
-to one :class:`Decision`; :mod:`service.scheduler` re-exports these names.
+to one :class:`Decision`; :mod:`service.scheduler` re-exports the four classes.
 """
 
 from __future__ import annotations

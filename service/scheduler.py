@@ -87,30 +87,13 @@ from datetime import datetime, timedelta
 
 from calibration.errors import InputError
 from service.check_first import calibration_gains, next_start, settling_moment
-from service.decision import (
-    ACTIONS,
-    SOURCE,
-    CheckedExceedance,
-    Decision,
-    Exceedance,
-    ForcedRequest,
-    RobotSchedulingState,
-    SchedulerConfig,
-    iso,
-)
+from service.decision import SOURCE, iso
+from service.decision import Decision as Decision  # the policy's types, re-exported here
+from service.decision import ForcedRequest as ForcedRequest
+from service.decision import RobotSchedulingState as RobotSchedulingState
+from service.decision import SchedulerConfig as SchedulerConfig
 from service.durations import Durations
 from service.plan import Window
-
-__all__ = [
-    "ACTIONS",
-    "CheckedExceedance",
-    "Decision",
-    "Exceedance",
-    "ForcedRequest",
-    "RobotSchedulingState",
-    "SchedulerConfig",
-    "decide",
-]
 
 
 @dataclass(frozen=True)
