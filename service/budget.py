@@ -23,7 +23,9 @@ spends the calibration it would call for helps nobody.
 last :data:`LOOKBACK` from a full bucket, the bench a robot's whole life);
 :func:`service.scheduler.decide` applies it last: a calibration the level
 does not hold yet moves to the first window where it does (an alert when
-none does), and a check that does not fit is dropped.
+none does), and a check that does not fit is dropped. A budget that holds
+only one calibration up to the horizon (:meth:`Budget.scarce`) places it
+where it keeps the most production in tolerance (:mod:`service.placement`).
 """
 
 from __future__ import annotations
@@ -112,6 +114,14 @@ class Budget:
     def holds(self, kind: str, t: datetime) -> bool:
         """Return whether a ``kind`` run starting at ``t`` fits in the budget."""
         return self.level_at(t) >= self.need(kind)
+
+    def scarce(self, until: datetime) -> bool:
+        """Return whether the level by ``until``, nothing spent, holds fewer than two calibrations.
+
+        Then the one it holds is placed where it keeps the most production in
+        tolerance (:mod:`service.placement`), not when the risk passes its level.
+        """
+        return self.level_at(until) < 2 * self.need("calibration")
 
     def earliest(self, kind: str, t: datetime) -> datetime | None:
         """Return the first moment from ``t`` on when a ``kind`` run fits.

@@ -64,9 +64,20 @@ The rule, in order:
    bench/autonomy.py calibrates there);
 6. otherwise idle;
 7. last, the robot's cell-time budget, when it has one
-   (:mod:`service.budget`): a calibration the budget does not hold yet
-   moves to the first window from the moment it does (an alert when no
-   window does), a check that would not leave a calibration's worth is
+   (:mod:`service.budget`). When it is *scarce* (what it will have saved
+   by the horizon holds fewer than two calibrations), the state has the
+   curve after a calibration and the probability of exceeding the threshold
+   by the horizon is over ``risk`` (the risk says whether, the placement
+   where), the one calibration it holds goes where it keeps the most
+   production in tolerance: the window (from the moment
+   the budget holds it) with the least expected out-of-tolerance job time to
+   the horizon, when that is lower than without one by more than the
+   calibration's robot time (:mod:`service.placement`); it replaces
+   whatever rules 2-5 chose, and when no calibration the budget holds is
+   worth it, a calibration they chose gives way to idle (the robot saves
+   what it has). Otherwise a calibration the budget does not hold yet moves to
+   the first window from the moment it does (an alert when no window
+   does), and a check that would not leave a calibration's worth is
    dropped (idle). A person's forced request is outside the budget; the
    monitor's (after a knock) is not.
 
@@ -93,6 +104,7 @@ from service.decision import ForcedRequest as ForcedRequest
 from service.decision import RobotSchedulingState as RobotSchedulingState
 from service.decision import SchedulerConfig as SchedulerConfig
 from service.durations import Durations
+from service.placement import best_calibration
 from service.plan import Window
 
 
@@ -138,7 +150,57 @@ def decide(
         return Decision(action="idle", reason="no plan: no idle window known")
     decision = _by_risk(now, state, slots, windows, config, horizon_end)
     decision = _after_job(now, state, slots, config, decision) or decision
-    return _within_budget(decision, state, slots)
+    placed = _placed(now, state, slots, windows, config, horizon_end, decision)
+    return placed or _within_budget(decision, state, slots)
+
+
+def _placed(
+    now: datetime,
+    state: RobotSchedulingState,
+    slots: list[_Slot],
+    windows: Sequence[Window],
+    config: SchedulerConfig,
+    horizon_end: datetime | None,
+    decision: Decision,
+) -> Decision | None:
+    """Return rule 7's decision for a scarce budget (None: not scarce, or nothing to change)."""
+    budget = state.budget
+    horizon = _horizon(windows, horizon_end)
+    if budget is None or state.exceedance_after_calibration is None or not budget.scarce(horizon):
+        return None
+    if state.exceedance(horizon) <= config.risk:
+        return None  # rules 2-6 judge it as without a budget
+    best = best_calibration(now, state, slots, windows, config, horizon)
+    words = (
+        f"the {budget.describe(now)} holds one calibration to {iso(horizon)}: expected "
+        f"{_min(best.none)} min of job time out of tolerance without it"
+    )
+    if best.slot is None or best.start is None:
+        if decision.kind != "calibration" or not best.candidates:
+            return None  # a check or idle, or no window within the budget: as any budget
+        return Decision(
+            action="idle",
+            reason=f"{decision.reason}; but {words}, and no calibration the budget holds "
+            "lowers that by more than its robot time",
+        )
+    duration = state.durations.calibration
+    return Decision(
+        action="calibrate",
+        reason=f"{words}, {_min(best.cost)} min with it from {iso(best.start)}",
+        window=best.slot.window,
+        start=best.start,
+        deadline=best.slot.deadline,
+        duration=duration,
+    )
+
+
+def _horizon(windows: Sequence[Window], horizon_end: datetime | None) -> datetime:
+    """Return the end of what the plan speaks for: the last window's end or ``horizon_end``."""
+    return max([w.end for w in windows] + ([horizon_end] if horizon_end else []))
+
+
+def _min(d: timedelta) -> str:
+    return f"{d.total_seconds() / 60.0:.1f}"
 
 
 def _within_budget(decision: Decision, state: RobotSchedulingState, slots: list[_Slot]) -> Decision:
@@ -182,7 +244,7 @@ def _by_risk(
     horizon_end: datetime | None,
 ) -> Decision:
     """Return the decision of rules 2-4 (and 6) of the module docstring."""
-    horizon_end = max([w.end for w in windows] + ([horizon_end] if horizon_end else []))
+    horizon_end = _horizon(windows, horizon_end)
     at_horizon = state.exceedance(horizon_end)
     booked: _Slot | None = None
     if at_horizon > config.risk:

@@ -15,8 +15,10 @@ from datetime import UTC, datetime, timedelta
 import numpy as np
 import pytest
 
+from bench import autonomy
 from bench.autonomy import run_robot
 from bench.autonomy_emulation import EmulatedRobot, build_cell, random_shift
+from service import scheduler
 from service.budget import SHIFT
 from service.scheduler import SchedulerConfig
 
@@ -132,3 +134,26 @@ def test_a_budgeted_robot_spends_at_most_its_cap_and_its_share_of_the_job_time(c
     assert free.robot_s > allowed  # the budget binds: without it the policy spends more
     assert capped.calibrations >= 1  # and the budget is spent, not hoarded
     assert capped.overlaps == 0
+
+
+def test_a_scarce_budget_places_its_calibration_from_the_real_filters_curves(cell, monkeypatch):
+    """Two shifts at (a)'s budget (0.69 % of job time): rule 7's placement is what decides.
+
+    The spy records the decisions of the real :func:`service.scheduler.decide`, fed by the
+    drift filter's curves as the daemon feeds it; without the curve after a calibration, or
+    with a budget that is never scarce, no decision would name the placement.
+    """
+    decisions = []
+
+    def recorded(*args, **kwargs):
+        decision = scheduler.decide(*args, **kwargs)
+        decisions.append(decision)
+        return decision
+
+    monkeypatch.setattr(autonomy, "decide", recorded)
+    shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in range(2)]
+    outcome = run_robot("this policy", cell, shifts, budget_share=0.0069)
+    placed = [d for d in decisions if "holds one calibration to" in d.reason]
+    assert placed, {d.reason for d in decisions}
+    assert any(d.action == "calibrate" for d in placed)
+    assert outcome.calibrations >= 1 and outcome.overlaps == 0
