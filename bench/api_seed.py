@@ -20,9 +20,11 @@ applies the robot's 5 check contacts
 uses) with residuals ``-row . e_true`` plus the noise model's noise; an
 observation is ``sqrt(e_true^T M e_true)`` plus 50 um of noise
 (:func:`monitors.accuracy.observe_position_error`, as the API's observation
-endpoint applies it). Every row carries the filter's ``state_dict()``, which
-holds the learned walk's window of up to 200 checks: about 50 kB of JSON
-once the window is full (a month in), so the size is the real one.
+endpoint applies it). Every row carries the filter's ``state_dict()`` (about
+4 kB of JSON) and a check's row the terms it added to the learned walk's
+window (``take_joined``), as the monitor writes them, so the size is the
+real one. (Before revision 0010 every state held the whole window of up to
+200 checks, about 50 kB once full.)
 Calibrations are not emulated (the estimates stay relative to version 0; a
 year's walk reaches several mm, which changes no row's size).
 
@@ -62,7 +64,7 @@ CHECK_EVERY = timedelta(hours=4)
 OBSERVATION_STD_M = 5e-5  # the controller's observed TCP error: 50 um (a vision check)
 TOKEN_NAME = "bench"
 PREFIX = "bench-"  # the robots' names: bench-0, bench-1 ...
-Row = tuple[datetime, float, float, dict[str, object]]
+Row = tuple[datetime, float, float, dict[str, object], list[object] | None]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -250,7 +252,9 @@ def _robot_rows(
             seen = abs(true_m + rng.normal(0.0, OBSERVATION_STD_M))
             observe_position_error(robot.filt, t, seen, OBSERVATION_STD_M, robot.metric)
         error = current_error(robot.filt, robot.metric)
-        batch.append((t, error.rms_m, error.std_m, robot.filt.state_dict()))
+        batch.append(
+            (t, error.rms_m, error.std_m, robot.filt.state_dict(), robot.filt.take_joined())
+        )
         t += every
     return batch
 

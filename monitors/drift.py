@@ -37,6 +37,7 @@ reported as not monitored.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
@@ -126,11 +127,24 @@ def _aware(t: datetime, what: str = "t") -> float:
 
 @dataclass
 class _Learning:
-    """The learned walk: ``scale`` times the default intensity, and its window of checks."""
+    """The learned walk: ``scale`` times the default intensity, and its window of checks.
+
+    ``window`` None: the filter was loaded without it (for predictions only,
+    :meth:`DriftFilter.from_state_dict`); a check would have nothing to learn
+    with. ``joined``: the checks added to the window since they were last
+    taken (:meth:`DriftFilter.take_joined`), which the store keeps beside the
+    state (the window itself is not in the state).
+    """
 
     scale: float = 1.0
-    window: list[CheckTerms] = field(default_factory=list)
+    window: list[CheckTerms] | None = field(default_factory=list)
     pending: CheckTerms | None = None  # a flagged check, kept until the next one says why
+    joined: list[CheckTerms] = field(default_factory=list)
+    checks: int = 0  # the window's length when it was not loaded
+
+    def count(self) -> int:
+        """Return how many checks the window holds (loaded or not)."""
+        return self.checks if self.window is None else len(self.window)
 
 
 class DriftFilter:
@@ -239,6 +253,12 @@ class DriftFilter:
         """
         y, rows, var = checked(measurement)
         at = self._at(t)
+        if self.model.learn and self._learning.window is None:
+            raise InputError(
+                SOURCE,
+                "this filter was loaded without its learning window (for predictions only): "
+                "load it with the window to update it",
+            )
         x, p, walk_share = self._predicted(at)
         h = np.zeros((len(y), N_STATE))
         h[:, :N_OFFSETS] = -rows * self.monitored  # y = -row . e (+ the unmonitored, unknown)
@@ -331,7 +351,13 @@ class DriftFilter:
 
     # -- persistence ----------------------------------------------------------
     def state_dict(self) -> dict[str, object]:
-        """Return the whole filter as a JSON-ready dict (``format`` checked on load)."""
+        """Return the filter as a JSON-ready dict (``format`` checked on load), without its window.
+
+        The learning window (up to ``model.window`` checks, most of the
+        filter's size) is not in it: ``checks`` says how many it holds, and
+        the store keeps each check's terms once, beside the estimate of the
+        update that added it (:meth:`take_joined`).
+        """
         return {
             "format": FORMAT,
             "t": self.t_,
@@ -341,14 +367,48 @@ class DriftFilter:
             "P": self.P_.tolist(),
             "model": {k: getattr(self.model, k) for k in _MODEL_KEYS},
             "walk_scale": self._learning.scale,
-            "window": [terms.to_json() for terms in self._learning.window],
+            "checks": self._learning.count(),
             "pending": None if self._learning.pending is None else self._learning.pending.to_json(),
         }
 
+    @property
+    def window_(self) -> list[list[list[float]]]:
+        """The learning window's checks, oldest first, as JSON (:meth:`CheckTerms.to_json`)."""
+        if self._learning.window is None:
+            raise InputError(SOURCE, "this filter was loaded without its learning window")
+        return [terms.to_json() for terms in self._learning.window]
+
+    def take_joined(self) -> list[list[list[float]]] | None:
+        """Return the checks added to the window since the last take, as JSON (None: none).
+
+        Whoever stores :meth:`state_dict` stores these beside it, once
+        (the store's ``walk_terms``); the next take starts empty.
+        """
+        joined, self._learning.joined = self._learning.joined, []
+        return [terms.to_json() for terms in joined] or None
+
     @classmethod
-    def from_state_dict(cls, state: dict[str, object]) -> DriftFilter:
-        """Return the filter :meth:`state_dict` saved; refuses another format."""
-        return _from_state(cls, state)
+    def from_state_dict(
+        cls, state: dict[str, object], window: Sequence[object] | None = None
+    ) -> DriftFilter:
+        """Return the filter :meth:`state_dict` saved; refuses another format.
+
+        ``window``: the learning window's checks, oldest first (JSON, as
+        :attr:`window_`), exactly the state's ``checks`` of them; without it
+        the filter is for predictions only (:meth:`update_contacts` refuses).
+        A state of format 1 holds its window itself.
+        """
+        return _from_state(cls, state, window)
+
+    @staticmethod
+    def window_size(state: dict[str, object]) -> int:
+        """Return how many checks the learning window of ``state`` holds (0 when it is inside)."""
+        if isinstance(state, dict) and state.get("format") == FORMAT:
+            checks = state.get("checks")
+            if isinstance(checks, int) and not isinstance(checks, bool) and checks >= 0:
+                return checks
+            raise InputError(SOURCE, f"filter state has checks {checks!r}, not a count")
+        return 0
 
     # -- inside -------------------------------------------------------------
     def _at(self, t: datetime) -> float:
@@ -380,7 +440,7 @@ class DriftFilter:
         n checks in the window (3.2 after 3, 1.4 after a day of 48): the
         spread of an intensity learned from n checks shrinks as ``1 / sqrt(n)``.
         """
-        n = len(self._learning.window) if self.model.learn else 0
+        n = len(self._learning.window or ()) if self.model.learn else 0
         return float(self.model.walk_doubt ** (1.0 / math.sqrt(1.0 + n)))
 
     def _widening(self) -> np.ndarray:
@@ -411,25 +471,31 @@ class DriftFilter:
         """
         learning = self._learning
         if knock and learning.pending is None:
-            self._learning = _Learning(learning.scale, learning.window, terms)
+            self._learning = _Learning(learning.scale, learning.window, terms, learning.joined)
             return
         new = [terms] if learning.pending is None or not knock else [learning.pending, terms]
+        assert learning.window is not None  # update_contacts refuses a filter without it
         window = [*learning.window, *new][-self.model.window :]
         scale = learning.scale
         if len(window) >= self.model.learn_after:
             scale = noise_learning.learned_scale(window, learning.scale)
-        self._learning = _Learning(scale, window)
+        self._learning = _Learning(scale, window, joined=[*learning.joined, *new])
 
 
-FORMAT = 1
+# 2: the learning window is kept beside the states (each check once), not in each;
+# 1: every state held its whole window (about 50 kB of JSON once full). Both load.
+FORMAT = 2
+READABLE = (1, 2)
 _MODEL_KEYS = tuple(DriftModel.__dataclass_fields__)
 
 
-def _from_state(cls: type[DriftFilter], state: dict[str, object]) -> DriftFilter:
-    """Return the filter of a :meth:`DriftFilter.state_dict`."""
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
+def _from_state(
+    cls: type[DriftFilter], state: dict[str, object], window: Sequence[object] | None
+) -> DriftFilter:
+    """Return the filter of a :meth:`DriftFilter.state_dict` (format 2, or 1 with its window)."""
+    if not isinstance(state, dict) or state.get("format") not in READABLE:
         found = state.get("format") if isinstance(state, dict) else state
-        raise InputError(SOURCE, f"filter state format {found!r} is not {FORMAT}")
+        raise InputError(SOURCE, f"filter state format {found!r} is not one of {READABLE}")
     try:
         model = DriftModel(**state["model"])  # type: ignore[arg-type]
         t = float(state["t"])  # type: ignore[arg-type]
@@ -440,11 +506,29 @@ def _from_state(cls: type[DriftFilter], state: dict[str, object]) -> DriftFilter
         filt.version_id = state["version_id"]  # type: ignore[assignment]
         filt.x_ = np.asarray(state["x"], dtype=float)
         filt.P_ = np.asarray(state["P"], dtype=float)
-        window = [CheckTerms.from_json(v) for v in state["window"]]  # type: ignore[attr-defined]
         pending = None if state["pending"] is None else CheckTerms.from_json(state["pending"])  # type: ignore[arg-type]
-        filt._learning = _Learning(float(state["walk_scale"]), window, pending)  # type: ignore[arg-type]
+        filt._learning = _Learning(
+            float(state["walk_scale"]),  # type: ignore[arg-type]
+            _window(state, window),
+            pending,
+            checks=DriftFilter.window_size(state),
+        )
     except (KeyError, TypeError, ValueError) as error:
         raise InputError(SOURCE, f"filter state is incomplete or malformed: {error}") from error
     if filt.x_.shape != (N_STATE,) or filt.P_.shape != (N_STATE, N_STATE):
         raise InputError(SOURCE, f"filter state has x {filt.x_.shape} and P {filt.P_.shape}")
     return filt
+
+
+def _window(state: dict[str, object], window: Sequence[object] | None) -> list[CheckTerms] | None:
+    """Return the learning window of ``state``: its own (format 1) or ``window``, checked."""
+    if state["format"] == 1:
+        return [CheckTerms.from_json(v) for v in state["window"]]  # type: ignore[attr-defined]
+    checks = DriftFilter.window_size(state)
+    if window is None:
+        return [] if checks == 0 else None  # an empty window is known without loading
+    if len(window) != checks:
+        raise InputError(
+            SOURCE, f"filter state's learning window holds {checks} checks, got {len(window)}"
+        )
+    return [CheckTerms.from_json(v) for v in window]  # type: ignore[arg-type]

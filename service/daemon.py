@@ -46,7 +46,7 @@ from calibration.errors import ZerocalError
 from calibration.problem import N_OFFSETS
 from calibration.robot_protocol import Robot as RobotArm
 from monitors.accuracy import tcp_error
-from monitors.drift import FORMAT, DriftFilter
+from monitors.drift import READABLE, DriftFilter
 from service.budget import LOOKBACK, SHIFT, Budget, replay, typical
 from service.commands.robot import Store
 from service.config import RobotPolicy, ServiceConfig
@@ -214,7 +214,7 @@ class Daemon:
         per_contact = seconds_per_contact(schedule.measured_runs(session, name))
         last_check = schedule.last_check(session, name)
         estimates = durations(per_contact, config)
-        if latest is None or latest.state_version != FORMAT or not latest.filter_state:
+        if latest is None or latest.state_version not in READABLE or not latest.filter_state:
             # never measured: out of tolerance until a run shows not
             return RobotSchedulingState(
                 exceedance=_unknown, last_check=last_check, durations=estimates
@@ -275,7 +275,7 @@ class Daemon:
             row = registry.robot_row(session, name)
             latest = history.latest_estimate(session, row.id)
             filt = None
-            if latest is not None and latest.state_version == FORMAT and latest.filter_state:
+            if latest is not None and latest.state_version in READABLE and latest.filter_state:
                 filt = DriftFilter.from_state_dict(latest.filter_state)
                 metric = self.monitor.metric(row.setup_sha256, load_stored_setup(row))
             for job in started:

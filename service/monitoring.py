@@ -27,8 +27,8 @@ from calibration.design import candidate_pool
 from calibration.observability import free_offsets
 from calibration.problem import Problem
 from calibration.setup import CellSetup
-from monitors.accuracy import cell_metric, current_error
-from monitors.drift import FORMAT, DriftFilter, UpdateResult
+from monitors.accuracy import TcpError, cell_metric, current_error
+from monitors.drift import FORMAT, READABLE, DriftFilter, UpdateResult
 from monitors.measurement import check_measurement
 from service.drivers.connect import load_stored_setup
 from service.robot_config import RobotConfig
@@ -99,12 +99,7 @@ class Monitor:
             else:
                 update = UpdateResult(kind="restart" if fitted else "none")
             error = current_error(filt, self.metric(row.setup_sha256, setup))
-            history.add_estimates(
-                session,
-                row.id,
-                [(filt.time, error.rms_m, error.std_m, filt.state_dict())],
-                FORMAT,
-            )
+            history.add_estimates(session, row.id, [_estimate(filt, error)], FORMAT)
         return MonitorUpdate(
             robot=robot,
             t=filt.time,
@@ -135,9 +130,7 @@ class Monitor:
         metric = self.metric(row.setup_sha256, setup)
         result = update(filt, metric, max(t, filt.time))
         error = current_error(filt, metric)
-        history.add_estimates(
-            session, row.id, [(filt.time, error.rms_m, error.std_m, filt.state_dict())], FORMAT
-        )
+        history.add_estimates(session, row.id, [_estimate(filt, error)], FORMAT)
         return MonitorUpdate(
             robot=robot,
             t=filt.time,
@@ -152,8 +145,11 @@ class Monitor:
     ) -> tuple[DriftFilter, bool]:
         """Return the robot's filter, relative to ``active`` (restarted if it was not)."""
         latest = history.latest_estimate(session, robot_id)
-        if latest is not None and latest.state_version == FORMAT and latest.filter_state:
-            filt = DriftFilter.from_state_dict(latest.filter_state)
+        if latest is not None and latest.state_version in READABLE and latest.filter_state:
+            state = latest.filter_state
+            checks = DriftFilter.window_size(state)
+            window = history.learning_window(session, robot_id, checks) if checks else []
+            filt = DriftFilter.from_state_dict(state, window)
             if filt.version_id == active.version:
                 return filt, False
             filt.restart(max(t, filt.time), active.version, active.covariance)
@@ -166,6 +162,11 @@ class Monitor:
         if key not in self._metrics:
             self._metrics[key] = cell_metric(setup, np.random.default_rng(0))
         return self._metrics[key]
+
+
+def _estimate(filt: DriftFilter, error: TcpError) -> tuple[object, ...]:
+    """Return the estimate row of ``filt``: its state, and the checks it added since the last."""
+    return (filt.time, error.rms_m, error.std_m, filt.state_dict(), filt.take_joined())
 
 
 def locked_robot(session: Session, name: str) -> Robot:

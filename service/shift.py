@@ -36,7 +36,7 @@ import numpy as np
 from calibration.errors import InputError
 from calibration.problem import N_OFFSETS
 from monitors.accuracy import cell_metric, tcp_error
-from monitors.drift import FORMAT, DriftFilter
+from monitors.drift import READABLE, DriftFilter
 from service.commands.robot import Store, open_store, robot_add, robot_runs
 from service.commands.robot_versions import robot_versions, versions_json
 from service.commands.schedule import robot_plan
@@ -276,7 +276,7 @@ def _sample(store: Store, now: datetime, metric: np.ndarray) -> Sample:
         active = registry.active_version(session, ROBOT)
         arm = session.get_one(EmulatedArm, row.id)
         drift, origin = drift_from_json(arm.drift), _emulated(arm, now)
-    assert latest is not None and latest.state_version == FORMAT  # commissioned: estimated
+    assert latest is not None and latest.state_version in READABLE  # commissioned: estimated
     filt = DriftFilter.from_state_dict(latest.filter_state or {})
     x, p = filt.predicted(max(now, filt.time))
     estimate = tcp_error(x[:N_OFFSETS], p[:N_OFFSETS, :N_OFFSETS], metric)

@@ -27,7 +27,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from monitors.accuracy import predicted_crossing, tcp_error
-from monitors.drift import FORMAT, DriftFilter
+from monitors.drift import READABLE, DriftFilter
 from service.config import RobotPolicy
 from service.drivers.connect import load_stored_setup
 from service.monitoring import Monitor
@@ -203,7 +203,7 @@ def accuracy_now(
     row = registry.robot_row(session, name)
     if cache is None:
         latest = history.latest_estimate(session, row.id)
-        if latest is None or latest.state_version != FORMAT or not latest.filter_state:
+        if latest is None or latest.state_version not in READABLE or not latest.filter_state:
             return None
         metric = monitor.metric(row.setup_sha256, load_stored_setup(row))
         return _accuracy(latest.filter_state, metric, policy, now)
@@ -229,7 +229,7 @@ def accuracy_now(
 def _known(session: Session, monitor: Monitor, row: Robot, estimate_id: int) -> _Known:
     """Return what estimate ``estimate_id`` of robot ``row`` gives: its state and the metric."""
     latest = history.estimate_by_id(session, estimate_id)
-    if latest is None or latest.state_version != FORMAT or not latest.filter_state:
+    if latest is None or latest.state_version not in READABLE or not latest.filter_state:
         return _Known(
             estimate_id=estimate_id, setup_sha256=row.setup_sha256, state=None, metric=None
         )

@@ -75,17 +75,19 @@ class EstimateRecord:
 def add_estimates(
     session: Session,
     robot_id: int,
-    rows: Iterable[tuple[datetime, float, float, Mapping[str, Any]]],
+    rows: Iterable[tuple[Any, ...]],
     state_version: int,
 ) -> int:
     """Store the estimates ``rows`` of robot ``robot_id``; return how many were stored.
 
     Parameters
     ----------
-    rows : iterable of (t, tcp_error_m, tcp_error_std_m, filter_state)
+    rows : iterable of (t, tcp_error_m, tcp_error_std_m, filter_state[, walk_terms])
         ``t`` aware (any zone, stored as UTC), errors finite and >= 0 [m],
-        ``filter_state`` a JSON-able mapping. May be a generator: it is read
-        once and written in chunks of :data:`CHUNK_ROWS`.
+        ``filter_state`` a JSON-able mapping, ``walk_terms`` the checks the
+        update added to the filter's learning window (a non-empty list, or
+        None: none; :meth:`monitors.drift.DriftFilter.take_joined`). May be a
+        generator: it is read once and written in chunks of :data:`CHUNK_ROWS`.
     state_version : int
         Format of the filter states, >= 0.
 
@@ -115,9 +117,18 @@ def add_estimates(
 def _checked_row(index: int, row: Any, robot_id: int, state_version: int) -> dict[str, Any]:
     source = f"estimate {index}"
     try:
-        t, error, std, state = row
+        t, error, std, state, *more = row
     except (TypeError, ValueError) as exc:
         raise HistoryError(source, "expected (t, tcp_error_m, tcp_error_std_m, state)") from exc
+    if len(more) > 1:
+        raise HistoryError(
+            source, "expected (t, tcp_error_m, tcp_error_std_m, state[, walk_terms])"
+        )
+    walk_terms = more[0] if more else None
+    if walk_terms is not None and (not isinstance(walk_terms, list) or not walk_terms):
+        raise HistoryError(
+            source, f"walk_terms must be a non-empty list or None, got {walk_terms!r}"
+        )
     _check_aware(t, source)
     for name, value in (("tcp_error_m", error), ("tcp_error_std_m", std)):
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -133,6 +144,7 @@ def _checked_row(index: int, row: Any, robot_id: int, state_version: int) -> dic
         "tcp_error_std_m": float(std),
         "filter_state": dict(state),
         "state_version": state_version,
+        "walk_terms": walk_terms,
     }
 
 
@@ -163,6 +175,43 @@ def latest_estimate(session: Session, robot_id: int) -> EstimateRecord | None:
     if row is None:
         return None
     return EstimateRecord(**row._asdict())  # not row.t: a Row's .t is the row as a tuple
+
+
+def learning_window(session: Session, robot_id: int, checks: int) -> list[Any]:
+    """Return the newest ``checks`` checks of robot ``robot_id``'s learning window, oldest first.
+
+    From the ``walk_terms`` of its newest estimates (revision 0010), through
+    their partial index; what they do not hold comes from the window inside
+    the newest filter state of format 1 (written before 0010, when every state
+    held its window). Raises :class:`HistoryError` when the store holds fewer:
+    its history does not match the state that counts them.
+    """
+    e = AccuracyEstimate
+    rows = session.scalars(
+        select(e.walk_terms)
+        .where(e.robot_id == robot_id, e.walk_terms.is_not(None))
+        .order_by(e.t.desc(), e.id.desc())
+        .limit(checks)
+    ).all()
+    newest_first = [terms for row in rows for terms in reversed(row)][:checks]
+    window = newest_first[::-1]
+    if len(window) < checks:
+        state = session.scalar(
+            select(e.filter_state)
+            .where(e.robot_id == robot_id, e.state_version == 1)
+            .order_by(e.t.desc(), e.id.desc())
+            .limit(1)
+        )
+        inside = state.get("window") if isinstance(state, dict) else None
+        if isinstance(inside, list) and inside:
+            window = inside[-(checks - len(window)) :] + window
+    if len(window) < checks:
+        raise HistoryError(
+            f"robot id {robot_id!r}",
+            f"the filter's state counts {checks} checks in its learning window and the "
+            f"store holds {len(window)}",
+        )
+    return window
 
 
 def latest_estimate_id(session: Session, robot_id: int) -> int | None:

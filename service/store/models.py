@@ -202,6 +202,14 @@ class AccuracyEstimate(Base):
             "tcp_error_m",
             "tcp_error_std_m",
         ),
+        # The few rows that added checks to the learning window, newest first (0010).
+        Index(
+            "ix_accuracy_estimates_walk_terms",
+            "robot_id",
+            "t",
+            sqlite_where=text("walk_terms IS NOT NULL"),
+            postgresql_where=text("walk_terms IS NOT NULL"),
+        ),
     )
 
     id: Mapped[int] = mapped_column(_BIG_ID, primary_key=True)
@@ -211,6 +219,9 @@ class AccuracyEstimate(Base):
     tcp_error_std_m: Mapped[float] = mapped_column(Float)
     filter_state: Mapped[dict[str, Any]]
     state_version: Mapped[int]  # format of filter_state, checked on load
+    # The checks this update added to the filter's learning window (format 2
+    # states leave the window out: each check is kept once, here); NULL: none.
+    walk_terms: Mapped[list[Any] | None] = mapped_column(JSON(none_as_null=True))
 
 
 class OffsetVersion(Base):

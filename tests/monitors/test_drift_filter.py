@@ -149,17 +149,71 @@ def test_the_state_survives_a_round_trip_through_json(three_plates):
     filt = DriftFilter(ALL, T0, covariance=VERSION_COV, version_id=3)
     for k in range(1, 5):
         filt.update_contacts(at(1800.0 * k), checks.check(1800.0 * k, np.zeros(6)))
-    state = filt.state_dict()
-    again = DriftFilter.from_state_dict(json.loads(json.dumps(state, allow_nan=False)))
-    assert again.state_dict() == state
+    state, window = filt.state_dict(), filt.window_
+    assert state["checks"] == len(window) == 4 and "window" not in state
+    again = DriftFilter.from_state_dict(
+        json.loads(json.dumps(state, allow_nan=False)), json.loads(json.dumps(window))
+    )
+    assert again.state_dict() == state and again.window_ == window
     check = checks.check(1800.0 * 5, np.zeros(6))
     a, b = filt.update_contacts(at(9000.0), check), again.update_contacts(at(9000.0), check)
-    assert a == b and again.state_dict() == filt.state_dict()
+    assert a == b and again.state_dict() == filt.state_dict() and again.window_ == filt.window_
+
+
+def test_a_state_loaded_without_its_window_predicts_but_does_not_learn(three_plates):
+    checks = SyntheticChecks(
+        three_plates, DriftConfig(walk_std=2e-6, seed=7), np.random.default_rng(7)
+    )
+    filt = DriftFilter(ALL, T0, covariance=VERSION_COV, version_id=3)
+    for k in range(1, 4):
+        filt.update_contacts(at(1800.0 * k), checks.check(1800.0 * k, np.zeros(6)))
+    seen = DriftFilter.from_state_dict(filt.state_dict())
+    for a, b in zip(seen.predicted(at(9000.0)), filt.predicted(at(9000.0)), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert seen.state_dict() == filt.state_dict()  # its count of checks is kept
+    with pytest.raises(InputError, match="loaded without its learning window"):
+        seen.update_contacts(at(9000.0), checks.check(9000.0, np.zeros(6)))
+    with pytest.raises(InputError, match="holds 3 checks, got 2"):
+        DriftFilter.from_state_dict(filt.state_dict(), filt.window_[1:])
+
+
+def test_each_check_joins_the_stored_window_once_and_the_state_stays_small(three_plates):
+    """The terms a store keeps beside the states rebuild the window; a state is a few kB."""
+    checks = SyntheticChecks(
+        three_plates, DriftConfig(walk_std=2e-6, seed=8), np.random.default_rng(8)
+    )
+    filt = DriftFilter(ALL, T0, covariance=VERSION_COV, version_id=3)
+    kept: list = []
+    for k in range(1, 251):  # more than the window's 200 checks
+        filt.update_contacts(at(1800.0 * k), checks.check(1800.0 * k, np.zeros(6)))
+        kept.extend(filt.take_joined() or [])
+        if k % 7 == 0:
+            filt.advance(at(1800.0 * k + 60.0))  # a write without a check adds nothing
+            assert filt.take_joined() is None
+    assert filt.take_joined() is None  # taken
+    window = filt.window_
+    assert len(window) == DriftModel().window == filt.state_dict()["checks"]
+    assert kept[-len(window) :] == window
+    size = len(json.dumps(filt.state_dict()))
+    assert size < 5_000, size  # format 1 held the window too: 50 kB and more
+
+
+def test_a_state_of_format_1_loads_with_the_window_it_holds(three_plates):
+    checks = SyntheticChecks(
+        three_plates, DriftConfig(walk_std=2e-6, seed=9), np.random.default_rng(9)
+    )
+    filt = DriftFilter(ALL, T0, covariance=VERSION_COV, version_id=3)
+    for k in range(1, 4):
+        filt.update_contacts(at(1800.0 * k), checks.check(1800.0 * k, np.zeros(6)))
+    old = {**filt.state_dict(), "format": 1, "window": filt.window_}
+    del old["checks"]  # as format 1 wrote it
+    again = DriftFilter.from_state_dict(old)
+    assert again.window_ == filt.window_ and again.state_dict() == filt.state_dict()
 
 
 def test_a_state_of_another_format_is_refused():
     state = DriftFilter(ALL, T0).state_dict()
-    with pytest.raises(InputError, match="format 99 is not 1"):
+    with pytest.raises(InputError, match=r"format 99 is not one of \(1, 2\)"):
         DriftFilter.from_state_dict({**state, "format": 99})
     del state["x"]
     with pytest.raises(InputError, match="incomplete or malformed"):

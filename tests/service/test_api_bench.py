@@ -58,8 +58,10 @@ def test_the_seeded_store_holds_the_robots_year_of_real_filter_states_and_a_read
             filt = DriftFilter.from_state_dict(latest.filter_state or {})
             assert filt.time == END
             assert filt.version_id == registry.active_version(session, "bench-1").version
-            checks = len(latest.filter_state["window"]) if latest.filter_state else 0
+            checks = DriftFilter.window_size(latest.filter_state or {})
             assert checks == timedelta(days=1) // CHECK_EVERY  # one check every 4 h joined it
+            window = history.learning_window(session, robot_id, checks)  # each kept once
+            assert DriftFilter.from_state_dict(latest.filter_state or {}, window).window_ == window
             token = tokens.authenticate(session, seeded.token)
             assert token is not None and token.name == TOKEN_NAME
             assert token.allows(TokenRole.READ) and not token.allows(TokenRole.CONTROLLER)
