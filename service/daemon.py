@@ -62,7 +62,7 @@ from service.scheduler import Decision, RobotSchedulingState, SchedulerConfig, d
 from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, BookingState, Requester, Run, RunKind, RunState
 from service.store.ownership import claim, owner_name, release
-from service.store.wake import Listener
+from service.store.wake import Listener, Poller
 from service.triggers import Wakeup, install_triggers, wakeups
 
 Clock = Callable[[], datetime]
@@ -467,15 +467,14 @@ class Daemon:
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGINT, stop)
-        listener = None
-        if self.store.engine.dialect.name == "postgresql":  # other processes' writes wake it too
-            listener = Listener(self.store.engine, lambda _robot: self.wake()).start()
+        # Other processes' writes wake it too: NOTIFY on PostgreSQL, a polled counter on SQLite.
+        watch = Listener if self.store.engine.dialect.name == "postgresql" else Poller
+        listener = watch(self.store.engine, lambda _robot: self.wake()).start()
         log.info("serving", extra={"event": "serving", "tick_s": self.config.tick_s})
         try:
             scheduler.start()
         finally:
-            if listener is not None:
-                listener.stop()
+            listener.stop()
         self.release()
 
 

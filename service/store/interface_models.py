@@ -1,7 +1,7 @@
-"""The interfaces' tables: API tokens, what cell controllers report, the audit log.
+"""The interfaces' tables: API tokens, what cell controllers report, the audit log, wake-ups.
 
 Part of the store's models (:mod:`service.store.models` re-exports them);
-revision 0008 creates them.
+revision 0008 creates them, 0011 the wake-up counter.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from datetime import datetime
 from enum import StrEnum
 from typing import Any
 
-from sqlalchemy import ForeignKey, Index, String
+from sqlalchemy import BigInteger, ForeignKey, Index, String
 from sqlalchemy.orm import Mapped, mapped_column
 
 from service.store.model_base import HASH_LENGTH, NAME_LENGTH, Base, _one_of
@@ -78,3 +78,16 @@ class AuditEntry(Base):
     action: Mapped[str] = mapped_column(String(64))  # e.g. "PUT /robots/{name}/plan"
     robot: Mapped[str | None] = mapped_column(String(NAME_LENGTH))
     detail: Mapped[dict[str, Any]]
+
+
+class StoreWake(Base):
+    """One row: a counter every write that may change a decision bumps (on SQLite).
+
+    SQLite has no NOTIFY: ``zerocal serve`` polls this counter each second to
+    see another process's write (:class:`service.store.wake.Poller`).
+    """
+
+    __tablename__ = "store_wake"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    counter: Mapped[int] = mapped_column(BigInteger)

@@ -37,6 +37,7 @@ from service.store.interface_models import (  # noqa: F401 (the store's models a
     AuditEntry,
     ControllerEvent,
     ControllerEventKind,
+    StoreWake,
     TokenRole,
 )
 from service.store.model_base import HASH_LENGTH, NAME_LENGTH, Base, _one_of

@@ -8,7 +8,10 @@ is the daemon's side: a thread on a connection of its own that calls
 ``on_notice(robot)`` for each. So a plan stored by the CLI, or by the API of
 another process of the fleet, is decided at once by the process that
 serves the robot, not at its next interval tick. SQLite has no such thing:
-there the interval tick sees other processes' writes.
+there :func:`announce` bumps the one row of ``store_wake`` (revision 0011)
+in the write's transaction, and :class:`Poller`, the daemon's side, reads it
+every :data:`POLL_S`: another process's write is decided within a second
+or so, not at the interval tick.
 """
 
 from __future__ import annotations
@@ -20,9 +23,10 @@ from collections.abc import Callable
 import psycopg
 from sqlalchemy import text
 from sqlalchemy.engine import Engine
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
-__all__ = ["CHANNEL", "Listener", "announce"]
+__all__ = ["CHANNEL", "Listener", "Poller", "announce"]
 
 CHANNEL = "zerocal_wake"
 POLL_S = 1.0  # how often the listener looks at its stop flag [s]
@@ -33,12 +37,77 @@ log = logging.getLogger("zerocal.wake")
 def announce(session: Session, robot: str) -> None:
     """Notify the listeners, when ``session``'s transaction commits, that ``robot`` changed.
 
-    Nothing on SQLite.
+    On SQLite, the wake-up counter is bumped in the transaction instead (the
+    pollers see it once it commits; a rolled-back write bumps nothing).
     """
     if session.get_bind().dialect.name == "postgresql":
         session.execute(
             text("SELECT pg_notify(:channel, :robot)"), {"channel": CHANNEL, "robot": robot}
         )
+        return
+    bumped = session.execute(_BUMP)
+    if getattr(bumped, "rowcount", 1) == 0:  # a store made without its migrations' row
+        session.execute(text("INSERT INTO store_wake (id, counter) VALUES (1, 1)"))
+
+
+_BUMP = text("UPDATE store_wake SET counter = counter + 1 WHERE id = 1")
+_COUNTER = text("SELECT counter FROM store_wake WHERE id = 1")
+
+
+class Poller:
+    """A thread reading a SQLite store's wake-up counter every :data:`POLL_S`.
+
+    ``on_notice("")`` when it has changed (the robot is not known: the daemon
+    decides them all). The same interface as :class:`Listener`; a failed read
+    is logged and tried again after :data:`RETRY_S`.
+    """
+
+    def __init__(self, engine: Engine, on_notice: Callable[[str], None]) -> None:
+        self.engine = engine
+        self.on_notice = on_notice
+        self.listening = threading.Event()  # set once the counter has been read
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="zerocal-wake", daemon=True)
+
+    def start(self) -> Poller:
+        """Start polling (in the background); return self."""
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop polling; join the thread."""
+        self._stop.set()
+        self._thread.join(POLL_S + RETRY_S + 5.0)
+
+    def _read(self) -> int | None:
+        with self.engine.connect() as connection:
+            value = connection.execute(_COUNTER).scalar()
+        return None if value is None else int(value)
+
+    def _run(self) -> None:
+        seen: int | None = None
+        while not self._stop.is_set():
+            try:
+                value = self._read()
+            except SQLAlchemyError as exc:  # a locked or lost store: logged, tried again
+                self.listening.clear()
+                log.warning(
+                    "write counter unreadable; retrying",
+                    extra={
+                        "event": "wake_lost",
+                        "database": str(self.engine.url),
+                        "error": str(exc),
+                    },
+                )
+                self._stop.wait(RETRY_S)
+                continue
+            if not self.listening.is_set():
+                self.listening.set()
+                log.info("polling for writes", extra={"event": "listening_writes"})
+            elif value != seen:
+                self.on_notice("")
+            seen = value
+            self._stop.wait(POLL_S)
 
 
 class Listener:

@@ -4,8 +4,9 @@ One real process (SQLite file, MuJoCo arm, uvicorn on loopback) with
 ``tick_s = 3600``: after its first tick nothing but a trigger can make it
 decide within the test. A plan put over HTTP wakes it at once (the booking
 is in the store within seconds), and the booked calibration starts at the
-window's start (a one-off trigger), not an hour later. On PostgreSQL a plan
-stored by another process (the CLI) wakes it too (NOTIFY). The tick loop's own
+window's start (a one-off trigger), not an hour later. A plan stored by
+another process (the CLI) wakes it too: NOTIFY on PostgreSQL, the polled
+wake-up counter on SQLite. The tick loop's own
 rule (ticks never overlap, and a wake-up during a tick is never lost) is
 tested on a daemon in this process, its tick held on an event.
 """
@@ -23,6 +24,7 @@ from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import httpx
+import pytest
 
 from service.commands.robot import open_store, robot_add
 from service.config import ServiceConfig
@@ -166,11 +168,17 @@ def test_a_put_plan_is_decided_at_once_and_its_booking_starts_at_the_window(tmp_
         _stopped(process, logs)
 
 
-def test_on_postgresql_a_plan_stored_by_another_process_wakes_the_service(
-    tmp_path: Path,
-    fresh_postgres_url: str,  # noqa: F811 (the fixture)
+@pytest.mark.parametrize("backend", ["sqlite", "postgresql"])
+def test_a_plan_stored_by_another_process_wakes_the_service(
+    tmp_path: Path, backend: str, request: pytest.FixtureRequest
 ):
-    process, logs, api, secret = _serve(fresh_postgres_url, tmp_path)
+    """NOTIFY on PostgreSQL, the polled wake-up counter on SQLite (tick_s is an hour)."""
+    url = (
+        request.getfixturevalue("fresh_postgres_url")
+        if backend == "postgresql"
+        else f"sqlite:///{tmp_path / 'z.db'}"
+    )
+    process, logs, api, secret = _serve(url, tmp_path)
     try:
         logs.wait_for("listening_writes")
         plan, window = _plan(datetime.now(UTC))
@@ -179,7 +187,7 @@ def test_on_postgresql_a_plan_stored_by_another_process_wakes_the_service(
         stored = subprocess.run(
             [str(ZEROCAL), "robot", "plan", "cell1", str(path)],
             cwd=ROOT,
-            env={**os.environ, "ZEROCAL_DATABASE_URL": fresh_postgres_url},
+            env={**os.environ, "ZEROCAL_DATABASE_URL": url},
             capture_output=True,
             text=True,
             timeout=WAIT_S,

@@ -35,6 +35,7 @@ TABLES = {
     "api_tokens",
     "controller_events",
     "audit_log",
+    "store_wake",
 }
 
 

@@ -67,6 +67,7 @@ ORDER = {
     "api_tokens": "id",
     "controller_events": "id",
     "audit_log": "id",
+    "store_wake": "id",
 }
 
 
@@ -245,7 +246,8 @@ def test_an_upgrade_from_a_revision_keeps_every_row_and_its_values(engine: Engin
     columns_then = _columns(engine)
     assert set(columns_then) >= {table for table, _ in rows}
     raw_then = _raw(engine, columns_then)
-    assert {t: len(r) for t, r in raw_then.items() if r} == _counts(rows)
+    made = {"store_wake": 1} if _since(revision, "0011") else {}  # its migration's one row
+    assert {t: len(r) for t, r in raw_then.items() if r} == _counts(rows) | made
 
     assert migrate.upgrade(engine) == migrate.Upgrade(before=revision, after=migrate.head())
     assert (
