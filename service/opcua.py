@@ -56,7 +56,10 @@ from service.opcua_model import (
     RobotNodes,
     Types,
     add_robot,
+    arm_model,
+    axis_values,
     declare_types,
+    device_values,
     machinery_of,
     machinery_values,
     values_of,
@@ -127,6 +130,7 @@ class OpcuaServer:
         self._emitter: DueEmitter | None = None
         self._robots: dict[str, RobotNodes] = {}
         self._written: dict[ua.NodeId, ua.DataValue] = {}
+        self._models: dict[str, str] = {}  # robot: its arm model, from the stored setup
         self._watch = DueWatch()
         self._methods = RobotMethods(store, monitor, after_write=self._refresh_soon)
         self._lock = asyncio.Lock()
@@ -226,6 +230,7 @@ class OpcuaServer:
             with self.store.sessions() as session:
                 for record in registry.robots(session):
                     name = record.name
+                    self._models[name] = arm_model(record.setup_toml)
                     try:
                         policy = self.config.policy(name)
                         out[name] = robot_status(session, self.monitor, name, policy, now)
@@ -250,8 +255,10 @@ class OpcuaServer:
             await self._emitter.add_robot(name, nodes.object)
             self._robots[name] = nodes
         values = machinery_values(self._types, machinery_of(status))
+        values |= device_values(self._models.get(name, ""))
         if status is not None:
             values |= values_of(status, self.config.policy(name).threshold_m)
+            values |= axis_values(status)
             for due in self._watch.changes(status):
                 await self._emitter.emit(due)
         for key, value in values.items():
