@@ -15,6 +15,7 @@ version 0 those the setup can identify (from a pool of candidate poses).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
@@ -39,6 +40,7 @@ from service.store.records import VersionRecord
 from service.version_solve import planes_of
 
 Clock = Callable[[], datetime]
+log = logging.getLogger("zerocal.monitor")
 POOL = 400  # candidate poses that tell which offsets a setup identifies
 
 
@@ -149,6 +151,17 @@ class Monitor:
             state = latest.filter_state
             checks = DriftFilter.window_size(state)
             window = history.learning_window(session, robot_id, checks) if checks else []
+            if len(window) < checks:  # terms lost (a downgrade past 0010): learn on from the rest
+                log.warning(
+                    "learning window incomplete",
+                    extra={
+                        "event": "learning_window_short",
+                        "robot_id": robot_id,
+                        "counted": checks,
+                        "found": len(window),
+                    },
+                )
+                state = {**state, "checks": len(window)}  # the learned walk scale is kept
             filt = DriftFilter.from_state_dict(state, window)
             if filt.version_id == active.version:
                 return filt, False

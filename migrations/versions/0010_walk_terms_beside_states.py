@@ -15,7 +15,9 @@ load (the window of the newest one is the base of the rows after it).
 Plain ADD COLUMN and CREATE INDEX: no table is rebuilt, so the append-only
 triggers of 0002 stay in place. The downgrade drops both (SQLite 3.35 or
 later drops a column in place); format-2 states then have no window to load
-and the monitor would start them afresh.
+and the monitor of then starts them afresh. Upgraded again, the monitor
+finds fewer terms than the states count: it logs so and learns on from
+what is left, the learned walk kept.
 """
 
 from collections.abc import Sequence

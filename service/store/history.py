@@ -183,8 +183,8 @@ def learning_window(session: Session, robot_id: int, checks: int) -> list[Any]:
     From the ``walk_terms`` of its newest estimates (revision 0010), through
     their partial index; what they do not hold comes from the window inside
     the newest filter state of format 1 (written before 0010, when every state
-    held its window). Raises :class:`HistoryError` when the store holds fewer:
-    its history does not match the state that counts them.
+    held its window). Fewer when the store holds fewer (a store taken back
+    past 0010 and up again lost its terms): the caller says so.
     """
     e = AccuracyEstimate
     rows = session.scalars(
@@ -205,12 +205,6 @@ def learning_window(session: Session, robot_id: int, checks: int) -> list[Any]:
         inside = state.get("window") if isinstance(state, dict) else None
         if isinstance(inside, list) and inside:
             window = inside[-(checks - len(window)) :] + window
-    if len(window) < checks:
-        raise HistoryError(
-            f"robot id {robot_id!r}",
-            f"the filter's state counts {checks} checks in its learning window and the "
-            f"store holds {len(window)}",
-        )
     return window
 
 

@@ -2,21 +2,24 @@
 
 Real stores (SQLite and PostgreSQL, the fixtures of conftest.py): the checks each
 estimate added come back oldest first; a store written before 0010 (a format-1
-state holding its window) continues from that window. (A filter reloaded from
-the store at every check learns as one that never stopped:
-tests/monitors/test_persisted.py.)
+state holding its window) continues from that window; a monitor whose terms
+were lost says so and learns on. (A filter reloaded from the store at every
+check learns as one that never stopped: tests/monitors/test_persisted.py.)
 """
 
 from __future__ import annotations
 
+import logging
 from datetime import timedelta
 
+import numpy as np
 import pytest
 from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
-from monitors.drift import FORMAT
-from service.store.history import HistoryError, add_estimates, learning_window
+from monitors.drift import FORMAT, DriftFilter
+from service.monitoring import Monitor
+from service.store.history import HistoryError, add_estimates, latest_estimate, learning_window
 from service.store.models import AccuracyEstimate
 from tests.service.store.test_history import T0, _robot
 
@@ -47,10 +50,7 @@ def test_the_window_is_the_newest_checks_oldest_first(migrated):
     assert _window(migrated, robot, 3) == [term(40), term(4), term(5)]
     assert _window(migrated, robot, 7) == [term(k) for k in (0, 1, 2, 3, 40, 4, 5)]
     assert _window(migrated, robot, 0) == []
-    with pytest.raises(
-        HistoryError, match="counts 8 checks in its learning window and the store holds 7"
-    ):
-        _window(migrated, robot, 8)
+    assert _window(migrated, robot, 9) == _window(migrated, robot, 7)  # all it holds
 
 
 def test_a_store_written_before_0010_continues_from_the_window_its_last_state_holds(migrated):
@@ -73,3 +73,25 @@ def test_bad_terms_are_refused_and_nothing_is_written(migrated):
         _write(migrated, robot, [(T0, 1e-4, 1e-5, {}, [term(1)], "more")])
     with Session(migrated) as session:
         assert session.scalar(select(func.count()).select_from(AccuracyEstimate)) == 0
+
+
+def test_a_monitor_whose_window_terms_were_lost_says_so_and_learns_on(migrated, caplog):
+    """A store taken back past 0010 and up again: its format-2 states count terms it lost."""
+    robot = _robot(migrated)
+    sessions = sessionmaker(bind=migrated)
+    state = DriftFilter(np.ones(6, dtype=bool), T0, version_id=0).state_dict()
+    _write(migrated, robot, [(T0, 1e-4, 1e-5, {**state, "checks": 5})])  # 5 counted, none kept
+    monitor = Monitor(sessions)
+    with caplog.at_level(logging.WARNING, logger="zerocal.monitor"), sessions.begin() as session:
+        monitor.apply(session, "r1", T0 + timedelta(hours=1), power_cycle)
+    (warned,) = [r for r in caplog.records if r.getMessage() == "learning window incomplete"]
+    assert (warned.counted, warned.found) == (5, 0)
+    with Session(migrated) as session:
+        latest = latest_estimate(session, robot)
+    assert latest is not None and latest.filter_state is not None
+    assert latest.filter_state["checks"] == 0  # the window starts again; the walk scale is kept
+    assert latest.filter_state["walk_scale"] == state["walk_scale"]
+
+
+def power_cycle(filt, metric, t):
+    return filt.event(t, "power_cycle")
