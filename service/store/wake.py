@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import logging
 import threading
+from abc import ABC, abstractmethod
 from collections.abc import Callable
+from typing import Self
 
 import psycopg
 from sqlalchemy import text
@@ -54,7 +56,31 @@ _BUMP = text("UPDATE store_wake SET counter = counter + 1 WHERE id = 1")
 _COUNTER = text("SELECT counter FROM store_wake WHERE id = 1")
 
 
-class Poller:
+class _Watch(ABC):
+    """A background thread that calls ``on_notice(robot)`` for the store's writes; start, stop."""
+
+    def __init__(self, on_notice: Callable[[str], None]) -> None:
+        self.on_notice = on_notice
+        self.listening = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="zerocal-wake", daemon=True)
+
+    def start(self) -> Self:
+        """Start watching (in the background); return self."""
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop watching; join the thread."""
+        self._stop.set()
+        self._thread.join(POLL_S + RETRY_S + 5.0)
+
+    @abstractmethod
+    def _run(self) -> None:
+        """Watch until :meth:`stop`, calling ``on_notice`` for each write seen."""
+
+
+class Poller(_Watch):
     """A thread reading a SQLite store's wake-up counter every :data:`POLL_S`.
 
     ``on_notice("")`` when it has changed (the robot is not known: the daemon
@@ -63,21 +89,8 @@ class Poller:
     """
 
     def __init__(self, engine: Engine, on_notice: Callable[[str], None]) -> None:
+        super().__init__(on_notice)  # listening: set once the counter has been read
         self.engine = engine
-        self.on_notice = on_notice
-        self.listening = threading.Event()  # set once the counter has been read
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="zerocal-wake", daemon=True)
-
-    def start(self) -> Poller:
-        """Start polling (in the background); return self."""
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        """Stop polling; join the thread."""
-        self._stop.set()
-        self._thread.join(POLL_S + RETRY_S + 5.0)
 
     def _read(self) -> int | None:
         with self.engine.connect() as connection:
@@ -110,7 +123,7 @@ class Poller:
             self._stop.wait(POLL_S)
 
 
-class Listener:
+class Listener(_Watch):
     """A thread listening on :data:`CHANNEL` of a PostgreSQL store; ``on_notice(robot)`` each.
 
     It reconnects after a lost connection (every :data:`RETRY_S`, logged);
@@ -118,23 +131,10 @@ class Listener:
     """
 
     def __init__(self, engine: Engine, on_notice: Callable[[str], None]) -> None:
+        super().__init__(on_notice)  # listening: set while a LISTEN is in place
         url = engine.url.set(drivername="postgresql")
         self._conninfo = url.render_as_string(hide_password=False)
         self._shown = url.render_as_string(hide_password=True)
-        self.on_notice = on_notice
-        self.listening = threading.Event()  # set while a LISTEN is in place
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="zerocal-wake", daemon=True)
-
-    def start(self) -> Listener:
-        """Start listening (in the background); return self."""
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        """Stop listening; join the thread."""
-        self._stop.set()
-        self._thread.join(POLL_S + RETRY_S + 5.0)
 
     def _run(self) -> None:
         while not self._stop.is_set():

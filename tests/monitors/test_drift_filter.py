@@ -160,13 +160,19 @@ def test_the_state_survives_a_round_trip_through_json(three_plates):
     assert a == b and again.state_dict() == filt.state_dict() and again.window_ == filt.window_
 
 
-def test_a_state_loaded_without_its_window_predicts_but_does_not_learn(three_plates):
+def _checked(three_plates, *, seed: int, n: int) -> tuple[SyntheticChecks, DriftFilter]:
+    """Return synthetic checks and a filter that has taken ``n`` of them, 30 min apart."""
     checks = SyntheticChecks(
-        three_plates, DriftConfig(walk_std=2e-6, seed=7), np.random.default_rng(7)
+        three_plates, DriftConfig(walk_std=2e-6, seed=seed), np.random.default_rng(seed)
     )
     filt = DriftFilter(ALL, T0, covariance=VERSION_COV, version_id=3)
-    for k in range(1, 4):
+    for k in range(1, n + 1):
         filt.update_contacts(at(1800.0 * k), checks.check(1800.0 * k, np.zeros(6)))
+    return checks, filt
+
+
+def test_a_state_loaded_without_its_window_predicts_but_does_not_learn(three_plates):
+    checks, filt = _checked(three_plates, seed=7, n=3)
     seen = DriftFilter.from_state_dict(filt.state_dict())
     for a, b in zip(seen.predicted(at(9000.0)), filt.predicted(at(9000.0)), strict=True):
         np.testing.assert_array_equal(a, b)
@@ -199,12 +205,7 @@ def test_each_check_joins_the_stored_window_once_and_the_state_stays_small(three
 
 
 def test_a_state_of_format_1_loads_with_the_window_it_holds(three_plates):
-    checks = SyntheticChecks(
-        three_plates, DriftConfig(walk_std=2e-6, seed=9), np.random.default_rng(9)
-    )
-    filt = DriftFilter(ALL, T0, covariance=VERSION_COV, version_id=3)
-    for k in range(1, 4):
-        filt.update_contacts(at(1800.0 * k), checks.check(1800.0 * k, np.zeros(6)))
+    _, filt = _checked(three_plates, seed=9, n=3)
     old = {**filt.state_dict(), "format": 1, "window": filt.window_}
     del old["checks"]  # as format 1 wrote it
     again = DriftFilter.from_state_dict(old)

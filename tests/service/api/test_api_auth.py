@@ -26,6 +26,7 @@ from service.store.models import (
     TokenRole,
 )
 from tests.service.api.conftest import T0, Live
+from tests.service.versions import candidate
 
 
 def _plan(name: str) -> dict:
@@ -76,18 +77,8 @@ def robot(live: Live) -> str:
     """A robot with a candidate version 1 (to activate)."""
     name = live.add_robot("auth")
     with live.store.sessions.begin() as session:
-        registry.add_candidate(
-            session,
-            name,
-            offsets=[0.001, 0, 0, 0, 0, 0],
-            covariance=None,
-            observability=None,
-            verdict={"ok": True, "reasons": []},
-            residuals=None,
-            run_id=None,
-            software_version="test",
-            who="test",
-            clock=live.clock,
+        candidate(
+            session, name, [0.001, 0, 0, 0, 0, 0], live.clock, verdict={"ok": True, "reasons": []}
         )
     return name
 

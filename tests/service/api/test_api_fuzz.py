@@ -30,6 +30,7 @@ from schemathesis.checks import (
 from monitors.drift import FORMAT
 from service.store import history, registry
 from tests.service.api.conftest import T0, Live
+from tests.service.versions import candidate
 
 EXAMPLES = {GenerationMode.POSITIVE: 8, GenerationMode.NEGATIVE: 6}
 CHECKS = [
@@ -55,19 +56,7 @@ def robot(live: Live) -> str:
     rows = [(T0 + timedelta(minutes=k), 1e-4, 1e-5, {}) for k in range(300)]
     with live.store.sessions.begin() as session:
         history.add_estimates(session, registry.robot_row(session, name).id, rows, FORMAT)
-        registry.add_candidate(
-            session,
-            name,
-            offsets=[0.001, 0, 0, 0, 0, 0],
-            covariance=None,
-            observability=None,
-            verdict=None,
-            residuals=None,
-            run_id=None,
-            software_version="test",
-            who="test",
-            clock=live.clock,
-        )
+        candidate(session, name, [0.001, 0, 0, 0, 0, 0], live.clock)
     live.clock.now = T0 + timedelta(hours=5)
     event = {"kind": "power_cycle"}
     assert live.client("controller").post(f"/robots/{name}/events", json=event).status_code == 201

@@ -9,8 +9,8 @@ from datetime import timedelta
 import pytest
 
 from service.commands.schedule import robot_plan_document
-from service.store import registry
 from tests.service.api.conftest import MAX_BODY, T0, Live
+from tests.service.versions import candidate
 
 
 def _iso(minutes: float) -> str:
@@ -27,18 +27,8 @@ def _plan(name: str, jobs: list[tuple[str, float, float]], end: float = 480) -> 
 
 def _candidate(live: Live, name: str, offset: float) -> int:
     with live.store.sessions.begin() as session:
-        return registry.add_candidate(
-            session,
-            name,
-            offsets=[offset, 0, 0, 0, 0, 0],
-            covariance=None,
-            observability=None,
-            verdict={"ok": True, "reasons": []},
-            residuals=None,
-            run_id=None,
-            software_version="test",
-            who="test",
-            clock=live.clock,
+        return candidate(
+            session, name, [offset, 0, 0, 0, 0, 0], live.clock, verdict={"ok": True, "reasons": []}
         ).version
 
 

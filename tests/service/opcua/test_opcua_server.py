@@ -41,6 +41,7 @@ from service.store.schedule import AlertRecord, BookingRecord
 from service.store.tokens import audit
 from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import T0, Cell, call, robot_node, run, serving
+from tests.service.versions import candidate
 
 ROBOTS = (
     "values",
@@ -191,18 +192,15 @@ def test_each_robot_has_a_manipulator_with_six_axes_shaped_after_robotics(cell):
     # A calibrated version: each axis's std is the square root of its variance (NaN: no data).
     std = [1e-4, 2e-4, 3e-4, 4e-4, 5e-4, float("nan")]
     with cell.store.sessions.begin() as session:
-        made = registry.add_candidate(
+        offsets = [1e-3, -2e-3, 0.0, 5e-4, 0.0, 0.0]
+        covariance = np.diag(np.square(std))
+        made = candidate(
             session,
             "axes",
-            offsets=[1e-3, -2e-3, 0.0, 5e-4, 0.0, 0.0],
-            covariance=np.diag(np.square(std)),
-            observability=None,
+            offsets,
+            cell.clock,
+            covariance=covariance,
             verdict={"ok": True, "reasons": []},
-            residuals=None,
-            run_id=None,
-            software_version="test",
-            who="test",
-            clock=cell.clock,
         )
         registry.activate(
             session, "axes", made.version, who="test", reason="a test", clock=cell.clock
