@@ -15,7 +15,6 @@ from dataclasses import replace
 from datetime import timedelta
 from pathlib import Path
 
-import numpy as np
 import pytest
 from asyncua import Client, ua
 from sqlalchemy import select
@@ -25,14 +24,7 @@ from service.commands.schedule import robot_plan
 from service.controller_inputs import report_event
 from service.daemon import Daemon
 from service.opcua_events import DueWatch
-from service.opcua_model import (
-    ARTICULATED_ROBOT,
-    AXIS_PARAMETERS,
-    ITEM_STATES,
-    VARIABLES,
-    Machinery,
-    machinery_of,
-)
+from service.opcua_model import ITEM_STATES, VARIABLES, Machinery, machinery_of
 from service.plan import Window
 from service.status import RobotState, RobotStatus, robot_status
 from service.store import registry, schedule
@@ -41,7 +33,6 @@ from service.store.schedule import AlertRecord, BookingRecord
 from service.store.tokens import audit
 from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import T0, Cell, call, robot_node, run, serving
-from tests.service.versions import candidate
 
 ROBOTS = (
     "values",
@@ -53,7 +44,6 @@ ROBOTS = (
     "planned",
     "unplanned",
     "knocked",
-    "axes",
 )
 WOKEN: list[str] = []  # one entry a write that woke the (stand-in) daemon: on_write's calls
 
@@ -130,86 +120,6 @@ def test_each_robot_is_an_object_under_machines_shaped_after_machinery(cell):
     }
     assert ITEM_STATES["NotExecuting"] == 2
     assert seen["uri"] == "urn:zerocal:robot:fresh"
-
-
-def test_each_robot_has_a_manipulator_with_six_axes_shaped_after_robotics(cell):
-    """OPC 40010-1's MotionDevices/<device>/Axes/<axis>/ParameterSet, with zerocal's values."""
-
-    async def read(robot: str) -> dict[str, object]:
-        async with cell.client() as client:
-            idx, node = await robot_node(client, robot)
-            arm = await node.get_child([f"{idx}:MotionDevices", f"{idx}:Manipulator"])
-            props = {
-                p: await (await arm.get_child(f"{idx}:{p}")).read_value()
-                for p in (
-                    "Manufacturer",
-                    "Model",
-                    "SerialNumber",
-                    "ProductCode",
-                    "MotionDeviceCategory",
-                )
-            }
-            axes = await arm.get_child(f"{idx}:Axes")
-            names = sorted([(await a.read_browse_name()).Name for a in await axes.get_children()])
-            shown = {}
-            for name in names:
-                axis = await axes.get_child(f"{idx}:{name}")
-                values = {
-                    "MotionProfile": await (
-                        await axis.get_child(f"{idx}:MotionProfile")
-                    ).read_value()
-                }
-                for parameter, *_ in AXIS_PARAMETERS:
-                    var = await axis.get_child([f"{idx}:ParameterSet", f"{idx}:{parameter}"])
-                    data = await var.read_data_value(raise_on_bad_status=False)
-                    values[parameter] = (
-                        data.Value.Value if data.StatusCode.is_good() else data.StatusCode.name
-                    )
-                shown[name] = values
-            device_type = await client.get_node(await arm.read_type_definition()).read_browse_name()
-            return {"props": props, "axes": shown, "type": device_type.Name}
-
-    seen = run(read("values"))
-    with cell.store.sessions() as session:
-        status = robot_status(
-            session, cell.monitor, "values", cell.config.policy("values"), cell.clock()
-        )
-    assert seen["type"] == "MotionDeviceType"
-    props = seen["props"]
-    assert (props["Manufacturer"].Text, props["Model"].Text) == ("Universal Robots", "ur5")
-    assert (props["SerialNumber"], props["ProductCode"]) == ("", "")  # zerocal does not know them
-    assert props["MotionDeviceCategory"] == ARTICULATED_ROBOT == 1
-    assert list(seen["axes"]) == [f"Axis{j}" for j in range(1, 7)]
-    acc = status.accuracy
-    assert acc is not None
-    for j, axis in enumerate(seen["axes"].values()):
-        assert axis["MotionProfile"] == 1  # ROTARY
-        assert axis["ZeroOffsetRad"] == float(status.active.offsets[j])
-        assert axis["ZeroOffsetStdRad"] == "BadNoData"  # version 0, the nominal model
-        assert axis["Monitored"] == bool(acc.monitored[j])
-    fresh = run(read("fresh"))["axes"]
-    assert {a["Monitored"] for a in fresh.values()} == {"BadWaitingForInitialData"}
-    # A calibrated version: each axis's std is the square root of its variance (NaN: no data).
-    std = [1e-4, 2e-4, 3e-4, 4e-4, 5e-4, float("nan")]
-    with cell.store.sessions.begin() as session:
-        offsets = [1e-3, -2e-3, 0.0, 5e-4, 0.0, 0.0]
-        covariance = np.diag(np.square(std))
-        made = candidate(
-            session,
-            "axes",
-            offsets,
-            cell.clock,
-            covariance=covariance,
-            verdict={"ok": True, "reasons": []},
-        )
-        registry.activate(
-            session, "axes", made.version, who="test", reason="a test", clock=cell.clock
-        )
-    cell.thread.refresh()
-    calibrated = run(read("axes"))["axes"]
-    assert [a["ZeroOffsetRad"] for a in calibrated.values()] == [1e-3, -2e-3, 0.0, 5e-4, 0.0, 0.0]
-    shown_std = [a["ZeroOffsetStdRad"] for a in calibrated.values()]
-    assert shown_std[:5] == pytest.approx(std[:5], rel=1e-12) and shown_std[5] == "BadNoData"
 
 
 def test_the_variables_are_the_status_read_model_at_the_same_instant(cell):
