@@ -66,20 +66,20 @@ The rule, in order:
 7. last, the robot's cell-time budget, when it has one
    (:mod:`service.budget`). When it is *scarce* (what it will have saved
    by the horizon holds fewer than two calibrations), the state has the
-   curve after a calibration and the probability of exceeding the threshold
-   by the horizon is over ``risk`` (the risk says whether, the placement
-   where), the one calibration it holds goes where it keeps the most
-   production in tolerance: the window (from the moment
-   the budget holds it) with the least expected out-of-tolerance job time to
-   the horizon, when that is lower than without one by more than the
-   calibration's robot time (:mod:`service.placement`); it replaces
-   whatever rules 2-5 chose, and when no calibration the budget holds is
-   worth it, a calibration they chose gives way to idle (the robot saves
-   what it has). Otherwise a calibration the budget does not hold yet moves to
-   the first window from the moment it does (an alert when no window
-   does), and a check that would not leave a calibration's worth is
-   dropped (idle). A person's forced request is outside the budget; the
-   monitor's (after a knock) is not.
+   curve after a calibration and the probability of exceeding the
+   threshold by the horizon is over ``risk`` (the risk says whether, the
+   placement where), the one calibration it holds goes where it keeps the
+   most production in tolerance: the window (from the moment the budget
+   holds it) with the least expected out-of-tolerance job time to the
+   horizon, when that is lower than without one by more than the
+   calibration's robot time (:mod:`service.placement`). It replaces
+   whatever rules 2-5 chose; when no calibration the budget holds is worth
+   it, a calibration they chose gives way to idle (the robot saves what it
+   has). Otherwise a calibration the budget does not hold yet moves to the
+   first window from the moment it does (an alert when no window does),
+   and a check that would not leave a calibration's worth is dropped
+   (idle). A person's forced request is outside the budget; the monitor's
+   (after a knock) is not.
 
 An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
