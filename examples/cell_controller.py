@@ -32,8 +32,9 @@ step on a line:
 5. With ``--opcua``: an asyncua client subscribes to the robot's variables
    under ``Objects/Machines/<robot>`` (EstimatedErrorMm, ErrorUpperBoundMm,
    ProbabilityOverThreshold, SecondsToPredictedCrossing, CalibrationState,
-   ActiveVersion) and to its ``CalibrationDueEventType`` events, and prints
-   every change until the shift ends.
+   ActiveVersion) and to its ``CalibrationDueEventType`` events, prints the
+   six axes' zero offsets once (``MotionDevices/Manipulator/Axes``, shaped
+   after OPC 40010-1), and prints every change until the shift ends.
 
 HTTP goes through the standard library (``urllib``), so nothing beyond
 zerocal's own install is needed; asyncua comes with zerocal. Exit status: 0,
@@ -255,8 +256,21 @@ async def watch_opcua(args: argparse.Namespace, stop: asyncio.Event) -> None:
         due = await client.nodes.base_event_type.get_child(f"{ns}:CalibrationDueEventType")
         await subscription.subscribe_events(robot, due)
         say(f"opcua: subscribed to {', '.join(WATCHED)} and CalibrationDue of {args.robot}")
+        say(f"opcua {args.robot} axis zero offsets [mrad]: {await _zero_offsets(robot, ns)}")
         await stop.wait()
         await subscription.delete()
+
+
+async def _zero_offsets(robot: Node, ns: int) -> str:
+    """Return the six axes' zero offsets (MotionDevices/Manipulator/Axes, OPC 40010-1's shape)."""
+    axes = await robot.get_child([f"{ns}:MotionDevices", f"{ns}:Manipulator", f"{ns}:Axes"])
+    shown = []
+    for j in range(1, 7):
+        offset = await axes.get_child(
+            [f"{ns}:Axis{j}", f"{ns}:ParameterSet", f"{ns}:ZeroOffsetRad"]
+        )
+        shown.append(f"{1e3 * await offset.read_value():+.3f}")
+    return " ".join(shown)
 
 
 async def run(args: argparse.Namespace) -> None:

@@ -122,6 +122,7 @@ def test_the_example_posts_its_shift_and_collision_and_watches_the_robot_over_op
     assert re.search(r"collision reported \(event \d+\): requests calibration \(run \d+\)", out)
     assert re.search(r"accuracy: \d+\.\d{3} mm \+- \d+\.\d{3} mm", out)
     assert "opcua: subscribed to EstimatedErrorMm" in out
+    assert re.search(r"opcua cell1 axis zero offsets \[mrad\]:( [+-]\d+\.\d{3}){6}\n", out)
     assert re.search(r"opcua cell1\.EstimatedErrorMm = \d+\.\d{3} mm", out)  # after the collision
     assert "opcua cell1.CalibrationState = alert" in out  # the collision's standing alert
     assert "opcua event CalibrationDue on cell1: " in out
