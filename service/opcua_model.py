@@ -32,8 +32,10 @@ enumeration) and ``Axes`` with ``Axis1`` .. ``Axis6`` (``AxisType``:
 ``MotionProfile`` 1, ROTARY). An axis's ``ParameterSet`` holds what zerocal
 knows of that joint (:data:`AXIS_PARAMETERS`): the active version's zero
 offset, its standard deviation (``BadNoData`` for a version without a
-covariance, the nominal model) and whether the drift monitor tracks it
-(``BadWaitingForInitialData`` before the first estimate). The
+covariance, the nominal model), whether the drift monitor tracks it, and
+the monitor's estimate of its offset error now with its std (``BadNoData``
+for a joint not monitored; all three ``BadWaitingForInitialData`` before the
+first estimate). The
 specification's ``ActualPosition``, ``PowerTrains``, ``Controllers`` and
 ``SafetyStates`` are not there: zerocal does not read the arm continuously
 and knows nothing of its drives or safety.
@@ -95,6 +97,12 @@ AXIS_PARAMETERS: tuple[tuple[str, ua.VariantType, str], ...] = (
     ("ZeroOffsetRad", V.Double, "the active version's offset of this joint [rad]"),
     ("ZeroOffsetStdRad", V.Double, "its standard deviation [rad]; no data for the nominal model"),
     ("Monitored", V.Boolean, "whether the drift monitor tracks this joint's offset"),
+    (
+        "EstimatedOffsetErrorRad",
+        V.Double,
+        "the joint's estimated offset error now, true minus active [rad]",
+    ),
+    ("EstimatedOffsetErrorStdRad", V.Double, "its standard deviation [rad]"),
 )
 # name, inputs, outputs (name, type, description): the methods of every robot object.
 METHODS: tuple[
@@ -209,11 +217,19 @@ def axis_values(status: RobotStatus) -> dict[str, ua.DataValue]:
             if sigma is not None and math.isfinite(sigma)
             else _bad(ua.StatusCodes.BadNoData)
         )
-        out[f"{axis}.Monitored"] = (
-            _value(bool(acc.monitored[j]), V.Boolean, t)
-            if acc is not None
-            else _bad(ua.StatusCodes.BadWaitingForInitialData)
-        )
+        if acc is None:
+            waiting = ("Monitored", "EstimatedOffsetErrorRad", "EstimatedOffsetErrorStdRad")
+            out |= {f"{axis}.{n}": _bad(ua.StatusCodes.BadWaitingForInitialData) for n in waiting}
+            continue
+        out[f"{axis}.Monitored"] = _value(bool(acc.monitored[j]), V.Boolean, t)
+        for name, values in (
+            ("EstimatedOffsetErrorRad", acc.offset_error_rad),
+            ("EstimatedOffsetErrorStdRad", acc.offset_error_std_rad),
+        ):
+            value = values[j] if j < len(values) else None
+            out[f"{axis}.{name}"] = (
+                _bad(ua.StatusCodes.BadNoData) if value is None else _value(value, V.Double, t)
+            )
     return out
 
 

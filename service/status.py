@@ -67,6 +67,10 @@ class Accuracy:
     horizon_s: float
     version: int | None  # the version the filter's error is relative to
     monitored: tuple[bool, ...]
+    # Each joint's estimated offset error now, true - active [rad], and its std; None where
+    # not monitored (the setup does not identify that offset).
+    offset_error_rad: tuple[float | None, ...] = ()
+    offset_error_std_rad: tuple[float | None, ...] = ()
 
     @property
     def seconds_to_crossing(self) -> float | None:
@@ -92,6 +96,8 @@ class Accuracy:
             "horizon_s": self.horizon_s,
             "version": self.version,
             "monitored": list(self.monitored),
+            "offset_error_rad": list(self.offset_error_rad),
+            "offset_error_std_rad": list(self.offset_error_std_rad),
         }
 
 
@@ -265,7 +271,14 @@ def _accuracy(
         horizon_s=policy.horizon_s,
         version=filt.version_id,
         monitored=tuple(bool(m) for m in np.asarray(filt.monitored)),
+        offset_error_rad=_per_joint(mean, filt.monitored),
+        offset_error_std_rad=_per_joint(np.sqrt(np.clip(np.diag(cov), 0.0, None)), filt.monitored),
     )
+
+
+def _per_joint(values: np.ndarray, monitored: np.ndarray) -> tuple[float | None, ...]:
+    """Return ``values`` (6,) as floats, None where the joint is not monitored."""
+    return tuple(float(v) if m else None for v, m in zip(values, monitored, strict=True))
 
 
 def robot_status(

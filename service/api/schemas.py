@@ -175,6 +175,13 @@ class Accuracy(BaseModel):
     horizon_s: float
     version: int | None = Field(description="the version the error is relative to")
     monitored: list[bool] = Field(description="which offsets the filter tracks")
+    offset_error_rad: list[float | None] = Field(
+        description="each joint's estimated offset error now, true minus active [rad] "
+        "(the correction the next calibration would make); null: not monitored"
+    )
+    offset_error_std_rad: list[float | None] = Field(
+        description="its standard deviation [rad]; null: not monitored"
+    )
 
 
 class AccuracyMm(Accuracy):

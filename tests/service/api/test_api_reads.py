@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
-from datetime import timedelta
+from datetime import datetime, timedelta
 
 import httpx
 import pytest
@@ -11,7 +12,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from pydantic import TypeAdapter
 from sqlalchemy import text
 
-from monitors.drift import FORMAT
+from monitors.drift import FORMAT, DriftFilter
 from service.api.schemas import HistoryPage
 from service.commands.robot import robot_history
 from service.controller_inputs import report_event
@@ -226,3 +227,28 @@ def test_the_accuracy_read_sees_a_write_made_outside_the_api(live: Live):
         fresh.tcp_error_std_m,
         fresh.probability_over_threshold,
     )
+
+
+def test_the_accuracy_names_each_joints_offset_error_with_its_std(live: Live):
+    """The stored filter's offset error, propagated to the reply's ``t``, joint by joint."""
+    reader = live.client("read")
+    robot = live.add_robot("joints")
+    event = {"kind": "power_cycle"}
+    assert live.client("controller").post(f"/robots/{robot}/events", json=event).status_code == 201
+    estimate = reader.get(f"/robots/{robot}/accuracy").json()["estimate"]
+    with live.store.sessions() as session:
+        latest = history.latest_estimate(session, registry.robot_row(session, robot).id)
+    assert latest is not None and latest.filter_state is not None
+    filt = DriftFilter.from_state_dict(latest.filter_state)
+    filt.advance(datetime.fromisoformat(estimate["t"]))
+    mean, cov = filt.offset_error()
+    assert len(estimate["offset_error_rad"]) == len(estimate["offset_error_std_rad"]) == 6
+    assert any(estimate["monitored"])
+    for j, monitored in enumerate(estimate["monitored"]):
+        if monitored:
+            assert estimate["offset_error_rad"][j] == pytest.approx(mean[j], abs=1e-15)
+            std = estimate["offset_error_std_rad"][j]
+            assert std == pytest.approx(math.sqrt(cov[j, j]), rel=1e-12) and std > 0
+        else:
+            assert estimate["offset_error_rad"][j] is None
+            assert estimate["offset_error_std_rad"][j] is None

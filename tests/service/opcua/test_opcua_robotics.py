@@ -86,8 +86,14 @@ def test_each_robot_has_a_manipulator_with_six_axes_shaped_after_robotics(cell):
         assert axis["ZeroOffsetRad"] == float(status.active.offsets[j])
         assert axis["ZeroOffsetStdRad"] == "BadNoData"  # version 0, the nominal model
         assert axis["Monitored"] == bool(acc.monitored[j])
+        for name, values in (
+            ("EstimatedOffsetErrorRad", acc.offset_error_rad),
+            ("EstimatedOffsetErrorStdRad", acc.offset_error_std_rad),
+        ):
+            assert axis[name] == ("BadNoData" if values[j] is None else values[j]), name
     fresh = run(read("fresh"))["axes"]
     assert {a["Monitored"] for a in fresh.values()} == {"BadWaitingForInitialData"}
+    assert {a["EstimatedOffsetErrorRad"] for a in fresh.values()} == {"BadWaitingForInitialData"}
     # A calibrated version: each axis's std is the square root of its variance (NaN: no data).
     std = [1e-4, 2e-4, 3e-4, 4e-4, 5e-4, float("nan")]
     with cell.store.sessions.begin() as session:
