@@ -67,6 +67,7 @@ class StoreCollector(Collector):
             ]
             counts = queries.run_counts(session)
         yield from _accuracy(statuses)
+        yield from _joints(statuses)
         yield from _states(statuses)
         yield from _runs(names, counts)
         yield _alerts(statuses)
@@ -100,6 +101,27 @@ def _accuracy(statuses: list[RobotStatus]) -> Iterator[Metric]:
         seconds = a.seconds_to_crossing
         crossing.add_metric([s.name], math.inf if seconds is None else seconds)
     yield from (error, std, bound, threshold, probability, crossing)
+
+
+def _joints(statuses: list[RobotStatus]) -> Iterator[Metric]:
+    """Each monitored joint's estimated offset error now and its std (joint 1..6)."""
+    labels = ("robot", "joint")
+    error = _gauge(
+        "zerocal_offset_error_radians",
+        "A joint's estimated offset error now, true minus active [rad].",
+        labels,
+    )
+    std = _gauge("zerocal_offset_error_std_radians", "Its standard deviation [rad].", labels)
+    for s in statuses:
+        a = s.accuracy
+        if a is None:
+            continue
+        pairs = zip(a.offset_error_rad, a.offset_error_std_rad, strict=True)
+        for j, (mean, sigma) in enumerate(pairs, start=1):
+            if mean is not None and sigma is not None:  # not monitored: no sample
+                error.add_metric([s.name, str(j)], mean)
+                std.add_metric([s.name, str(j)], sigma)
+    yield from (error, std)
 
 
 def _states(statuses: list[RobotStatus]) -> Iterator[Metric]:

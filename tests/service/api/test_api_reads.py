@@ -182,6 +182,16 @@ def test_the_metrics_follow_the_store(live: Live):
     assert robot in errors and never not in errors  # never measured: no estimate
     accuracy = reader.get(f"/robots/{robot}/accuracy").json()["estimate"]
     assert errors[robot] == accuracy["tcp_error_m"]
+    joints = {
+        (s.labels["robot"], s.labels["joint"]): s.value
+        for s in families["zerocal_offset_error_radians"].samples
+    }
+    offsets = accuracy["offset_error_rad"]
+    assert {j for r, j in joints if r == robot} == {
+        str(k + 1) for k, v in enumerate(offsets) if v is not None
+    }
+    assert all(joints[(robot, str(k + 1))] == v for k, v in enumerate(offsets) if v is not None)
+    assert never not in {r for r, _ in joints}
     alerts = [s for s in families["zerocal_alerts"].samples if s.labels["robot"] == never]
     assert {s.labels["kind"] for s in alerts} == {
         "no_window",
