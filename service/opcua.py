@@ -56,13 +56,18 @@ from service.opcua_model import (
     RobotNodes,
     Types,
     add_robot,
-    arm_model,
-    axis_values,
     declare_types,
-    device_values,
     machinery_of,
     machinery_values,
     values_of,
+)
+from service.opcua_robotics import (
+    RoboticsTypes,
+    add_manipulator,
+    arm_model,
+    axis_values,
+    declare_robotics_types,
+    device_values,
 )
 from service.opcua_trust import (
     TrustFolderError,
@@ -127,6 +132,7 @@ class OpcuaServer:
         self.on_write = on_write
         self._server: Server | None = None
         self._types: Types | None = None
+        self._robotics: RoboticsTypes | None = None
         self._emitter: DueEmitter | None = None
         self._robots: dict[str, RobotNodes] = {}
         self._written: dict[ua.NodeId, ua.DataValue] = {}
@@ -181,6 +187,7 @@ class OpcuaServer:
             tokens.append(ua.X509IdentityToken)
         server.set_identity_tokens(tokens)
         self._types = await declare_types(server)
+        self._robotics = await declare_robotics_types(server, self._types.index)
         self._emitter = DueEmitter(server, await declare_event_type(server, self._types.index))
         self._server = server
         await self.refresh()  # the robots are there when start returns
@@ -250,6 +257,10 @@ class OpcuaServer:
         nodes = self._robots.get(name)
         if nodes is None:
             nodes = await add_robot(self._server, self._types, name)
+            assert self._robotics is not None
+            nodes.variables.update(
+                await add_manipulator(self._robotics, nodes.object, name, self._types.index)
+            )
             self._server.link_method(nodes.force_calibration, self._methods.force_calibration(name))
             self._server.link_method(nodes.report_event, self._methods.report_event(name))
             await self._emitter.add_robot(name, nodes.object)

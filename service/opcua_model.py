@@ -24,34 +24,18 @@ API's metres times 1000), the active version and the calibration state;
 before the robot's first estimate the accuracy variables are
 ``BadWaitingForInitialData``.
 
-Shaped after OPC 40010-1 (OPC UA for Robotics), each robot object also has
-``MotionDevices/Manipulator``, a ``MotionDeviceType`` (zerocal's, like the
-others): ``Manufacturer``, ``Model``, ``SerialNumber``, ``ProductCode``,
-``MotionDeviceCategory`` (1, ARTICULATED_ROBOT, of the specification's
-enumeration) and ``Axes`` with ``Axis1`` .. ``Axis6`` (``AxisType``:
-``MotionProfile`` 1, ROTARY). An axis's ``ParameterSet`` holds what zerocal
-knows of that joint (:data:`AXIS_PARAMETERS`): the active version's zero
-offset, its standard deviation (``BadNoData`` for a version without a
-covariance, the nominal model), whether the drift monitor tracks it, and
-the monitor's estimate of its offset error now with its std (``BadNoData``
-for a joint not monitored; all three ``BadWaitingForInitialData`` before the
-first estimate). The
-specification's ``ActualPosition``, ``PowerTrains``, ``Controllers`` and
-``SafetyStates`` are not there: zerocal does not read the arm continuously
-and knows nothing of its drives or safety.
+The robots' ``MotionDevices`` (OPC 40010-1's shape) are in
+:mod:`service.opcua_robotics`.
 """
 
 from __future__ import annotations
 
-import math
-import tomllib
 from dataclasses import dataclass
 from datetime import datetime
 from typing import cast
 
 from asyncua import Node, Server, ua
 
-from calibration.ur_dh import BUILTIN_MODELS
 from service.status import RobotState, RobotStatus
 
 NAMESPACE = "urn:zerocal"
@@ -60,12 +44,6 @@ NAMESPACE = "urn:zerocal"
 ITEM_STATES = {"NotAvailable": 0, "OutOfService": 1, "NotExecuting": 2, "Executing": 3}
 OPERATION_MODES = {"None": 0, "Maintenance": 1, "Setup": 2, "Processing": 3}
 NO_CROSSING = -1.0  # SecondsToPredictedCrossing when none is predicted within the horizon
-# OPC 40010-1's MotionDeviceCategoryEnumeration and AxisMotionProfileEnumeration values.
-ARTICULATED_ROBOT = 1
-ROTARY = 1
-AXES = 6
-UR_MANUFACTURER = "Universal Robots"
-DEVICE_PROPERTIES = ("Manufacturer", "Model", "SerialNumber", "ProductCode", "MotionDeviceCategory")
 V = ua.VariantType
 # name, type, array, description: the variables of every robot object.
 VARIABLES: tuple[tuple[str, ua.VariantType, bool, str], ...] = (
@@ -91,18 +69,6 @@ VARIABLES: tuple[tuple[str, ua.VariantType, bool, str], ...] = (
         "the active joint offsets, q_model = q_read + offsets [rad]",
     ),
     ("Alerts", V.String, True, "the standing alerts, 'kind: reason'"),
-)
-# name, type, description: each axis's ParameterSet (AxisType's, shaped after 40010-1).
-AXIS_PARAMETERS: tuple[tuple[str, ua.VariantType, str], ...] = (
-    ("ZeroOffsetRad", V.Double, "the active version's offset of this joint [rad]"),
-    ("ZeroOffsetStdRad", V.Double, "its standard deviation [rad]; no data for the nominal model"),
-    ("Monitored", V.Boolean, "whether the drift monitor tracks this joint's offset"),
-    (
-        "EstimatedOffsetErrorRad",
-        V.Double,
-        "the joint's estimated offset error now, true minus active [rad]",
-    ),
-    ("EstimatedOffsetErrorStdRad", V.Double, "its standard deviation [rad]"),
 )
 # name, inputs, outputs (name, type, description): the methods of every robot object.
 METHODS: tuple[
@@ -181,85 +147,30 @@ def values_of(status: RobotStatus, threshold_m: float) -> dict[str, ua.DataValue
     acc = status.accuracy
     t = acc.t if acc is not None else None
     out = {
-        "CalibrationState": _value(status.state.value, V.String, t),
-        "ThresholdMm": _value(threshold_m * 1e3, V.Double, t),
-        "ActiveVersion": _value(status.active.version, V.Int32, t),
-        "ActiveVersionHash": _value(status.active.hash, V.String, t),
-        "ActiveOffsetsRad": _value([float(v) for v in status.active.offsets], V.Double, t),
-        "Alerts": _value([f"{a.kind}: {a.reason}" for a in status.alerts], V.String, t),
+        "CalibrationState": data_value(status.state.value, V.String, t),
+        "ThresholdMm": data_value(threshold_m * 1e3, V.Double, t),
+        "ActiveVersion": data_value(status.active.version, V.Int32, t),
+        "ActiveVersionHash": data_value(status.active.hash, V.String, t),
+        "ActiveOffsetsRad": data_value([float(v) for v in status.active.offsets], V.Double, t),
+        "Alerts": data_value([f"{a.kind}: {a.reason}" for a in status.alerts], V.String, t),
     }
     if acc is None:
         waiting = status_code(ua.StatusCodes.BadWaitingForInitialData)
         return out | {n: ua.DataValue(ua.Variant(None), StatusCode=waiting) for n in ACCURACY}
     seconds = acc.seconds_to_crossing
     return out | {
-        "EstimatedErrorMm": _value(acc.tcp_error_m * 1e3, V.Double, t),
-        "ErrorStdMm": _value(acc.tcp_error_std_m * 1e3, V.Double, t),
-        "ErrorUpperBoundMm": _value(acc.upper_bound_m * 1e3, V.Double, t),
-        "ProbabilityOverThreshold": _value(acc.probability_over_threshold, V.Double, t),
-        "SecondsToPredictedCrossing": _value(
+        "EstimatedErrorMm": data_value(acc.tcp_error_m * 1e3, V.Double, t),
+        "ErrorStdMm": data_value(acc.tcp_error_std_m * 1e3, V.Double, t),
+        "ErrorUpperBoundMm": data_value(acc.upper_bound_m * 1e3, V.Double, t),
+        "ProbabilityOverThreshold": data_value(acc.probability_over_threshold, V.Double, t),
+        "SecondsToPredictedCrossing": data_value(
             NO_CROSSING if seconds is None else seconds, V.Double, t
         ),
     }
 
 
-def axis_values(status: RobotStatus) -> dict[str, ua.DataValue]:
-    """Return the axes' ParameterSet values for ``status`` (see :data:`AXIS_PARAMETERS`)."""
-    acc, std = status.accuracy, status.active.std
-    t = acc.t if acc is not None else None
-    out = {}
-    for j in range(AXES):
-        axis = f"Axis{j + 1}"
-        out[f"{axis}.ZeroOffsetRad"] = _value(float(status.active.offsets[j]), V.Double, t)
-        sigma = None if std is None else float(std[j])
-        out[f"{axis}.ZeroOffsetStdRad"] = (
-            _value(sigma, V.Double, t)
-            if sigma is not None and math.isfinite(sigma)
-            else _bad(ua.StatusCodes.BadNoData)
-        )
-        if acc is None:
-            waiting = ("Monitored", "EstimatedOffsetErrorRad", "EstimatedOffsetErrorStdRad")
-            out |= {f"{axis}.{n}": _bad(ua.StatusCodes.BadWaitingForInitialData) for n in waiting}
-            continue
-        out[f"{axis}.Monitored"] = _value(bool(acc.monitored[j]), V.Boolean, t)
-        for name, values in (
-            ("EstimatedOffsetErrorRad", acc.offset_error_rad),
-            ("EstimatedOffsetErrorStdRad", acc.offset_error_std_rad),
-        ):
-            value = values[j] if j < len(values) else None
-            out[f"{axis}.{name}"] = (
-                _bad(ua.StatusCodes.BadNoData) if value is None else _value(value, V.Double, t)
-            )
-    return out
-
-
-def device_values(model: str) -> dict[str, ua.DataValue]:
-    """Return the Manipulator's properties for an arm of ``model`` ("" when not known)."""
-    maker = UR_MANUFACTURER if model in BUILTIN_MODELS else ""
-    return {
-        "Manipulator.Manufacturer": ua.DataValue(ua.Variant(ua.LocalizedText(maker, "en"))),
-        "Manipulator.Model": ua.DataValue(ua.Variant(ua.LocalizedText(model, "en"))),
-        "Manipulator.SerialNumber": ua.DataValue(ua.Variant("", V.String)),
-        "Manipulator.ProductCode": ua.DataValue(ua.Variant("", V.String)),
-        "Manipulator.MotionDeviceCategory": ua.DataValue(ua.Variant(ARTICULATED_ROBOT, V.Int32)),
-    }
-
-
-def arm_model(setup_toml: str) -> str:
-    """Return the ``[robot] model`` of a stored setup ("" for a URDF arm or an unreadable one)."""
-    try:
-        robot = tomllib.loads(setup_toml).get("robot", {})
-    except tomllib.TOMLDecodeError:
-        return ""
-    model = robot.get("model") if isinstance(robot, dict) else None
-    return model if isinstance(model, str) else ""
-
-
-def _bad(code: int) -> ua.DataValue:
-    return ua.DataValue(ua.Variant(None), StatusCode=status_code(code))
-
-
-def _value(value: object, kind: ua.VariantType, t: datetime | None) -> ua.DataValue:
+def data_value(value: object, kind: ua.VariantType, t: datetime | None) -> ua.DataValue:
+    """Return ``value`` as a ``kind`` DataValue with ``t`` as its source timestamp."""
     return ua.DataValue(ua.Variant(value, kind), SourceTimestamp=cast(ua.DateTime | None, t))
 
 
@@ -281,8 +192,6 @@ class Types:
     item_state: StateMachineType
     operation_mode: StateMachineType
     machines: Node  # the Objects/Machines folder
-    motion_device: Node
-    axis: Node
 
 
 async def declare_types(server: Server) -> Types:
@@ -353,46 +262,7 @@ async def declare_types(server: Server) -> Types:
     for node in (identification, uri, blocks):
         await node.set_modelling_rule(True)
     folder = await server.nodes.objects.add_folder(string_id("Machines", idx), f"{idx}:Machines")
-    motion_device, axis = await _robotics_types(base, idx)
-    return Types(idx, robot, item_state, operation_mode, folder, motion_device, axis)
-
-
-async def _robotics_types(base: Node, idx: int) -> tuple[Node, Node]:
-    """Declare MotionDeviceType and AxisType, shaped after OPC 40010-1 (see the docstring)."""
-    device = await base.add_object_type(
-        string_id("MotionDeviceType", idx), f"{idx}:MotionDeviceType"
-    )
-    for name in DEVICE_PROPERTIES:
-        kind = {"Manufacturer": V.LocalizedText, "Model": V.LocalizedText}.get(name, V.String)
-        kind = V.Int32 if name == "MotionDeviceCategory" else kind
-        default = ua.LocalizedText("") if kind == V.LocalizedText else ua.get_default_value(kind)
-        prop = await device.add_property(
-            string_id(f"MotionDeviceType.{name}", idx), f"{idx}:{name}", default, varianttype=kind
-        )
-        await prop.set_modelling_rule(True)
-    axes = await device.add_folder(string_id("MotionDeviceType.Axes", idx), f"{idx}:Axes")
-    await axes.set_modelling_rule(True)
-    axis = await base.add_object_type(string_id("AxisType", idx), f"{idx}:AxisType")
-    profile = await axis.add_property(
-        string_id("AxisType.MotionProfile", idx), f"{idx}:MotionProfile", 0, varianttype=V.Int32
-    )
-    await profile.set_modelling_rule(True)
-    parameters = await axis.add_object(
-        string_id("AxisType.ParameterSet", idx), f"{idx}:ParameterSet"
-    )
-    for name, kind, description in AXIS_PARAMETERS:
-        var = await parameters.add_variable(
-            string_id(f"AxisType.ParameterSet.{name}", idx),
-            f"{idx}:{name}",
-            ua.get_default_value(kind),
-            varianttype=kind,
-        )
-        await var.write_attribute(
-            ua.AttributeIds.Description, ua.DataValue(ua.Variant(ua.LocalizedText(description)))
-        )
-        await var.set_modelling_rule(True)
-    await parameters.set_modelling_rule(True)
-    return device, axis
+    return Types(idx, robot, item_state, operation_mode, folder)
 
 
 def _argument(name: str, kind: ua.VariantType, description: str) -> ua.Argument:
@@ -457,7 +327,6 @@ async def add_robot(server: Server, types: Types, name: str) -> RobotNodes:
         variables[f"{machine}.CurrentState"] = current.nodeid
         variables[f"{machine}.CurrentState.Id"] = (await current.get_child("0:Id")).nodeid
         variables[f"{machine}.CurrentState.Number"] = (await current.get_child("0:Number")).nodeid
-    variables |= await _add_manipulator(types, robot, name)
     return RobotNodes(
         name=name,
         object=robot,
@@ -465,34 +334,6 @@ async def add_robot(server: Server, types: Types, name: str) -> RobotNodes:
         report_event=await robot.get_child(f"{idx}:ReportEvent"),
         variables=variables,
     )
-
-
-async def _add_manipulator(types: Types, robot: Node, name: str) -> dict[str, ua.NodeId]:
-    """Add ``MotionDevices/Manipulator`` with its six axes to ``robot``; return their variables."""
-    idx = types.index
-    devices = await robot.add_folder(
-        string_id(f"robot:{name}.MotionDevices", idx), f"{idx}:MotionDevices"
-    )
-    arm = await devices.add_object(
-        string_id(f"robot:{name}.Manipulator", idx),
-        f"{idx}:Manipulator",
-        objecttype=types.motion_device.nodeid,
-    )
-    variables = {
-        f"Manipulator.{p}": (await arm.get_child(f"{idx}:{p}")).nodeid for p in DEVICE_PROPERTIES
-    }
-    axes = await arm.get_child(f"{idx}:Axes")
-    for j in range(1, AXES + 1):
-        axis = await axes.add_object(
-            string_id(f"robot:{name}.Axis{j}", idx), f"{idx}:Axis{j}", objecttype=types.axis.nodeid
-        )
-        await (await axis.get_child(f"{idx}:MotionProfile")).write_value(
-            ua.Variant(ROTARY, V.Int32)
-        )
-        for parameter, *_ in AXIS_PARAMETERS:
-            node = await axis.get_child([f"{idx}:ParameterSet", f"{idx}:{parameter}"])
-            variables[f"Axis{j}.{parameter}"] = node.nodeid
-    return variables
 
 
 def machinery_values(types: Types, machinery: Machinery) -> dict[str, ua.DataValue]:

@@ -13,7 +13,7 @@ import pytest
 
 from service.commands.robot import robot_add
 from service.controller_inputs import report_event
-from service.opcua_model import ARTICULATED_ROBOT, AXIS_PARAMETERS
+from service.opcua_robotics import ARTICULATED_ROBOT, AXIS_PARAMETERS
 from service.status import robot_status
 from service.store import registry
 from tests.cells import EXAMPLE
