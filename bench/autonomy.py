@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.autonomy [--shifts 100] [--per-robot 10] [--physics 3]
         [--risk 0.05] [--check-every-h 4] [--check-band 0.25] [--policies NAME,...]
-        [--first-seed 0]
+        [--first-seed 0] [--streams 1]
 
 (``--risk``, ``--check-every-h``, ``--check-band``: the policy's ``risk``,
 ``check_every`` and ``check_band``, for a sensitivity run; the defaults are
@@ -11,7 +11,8 @@ policy,oracle"`` for a risk sweep; the targets are printed when every row
 they compare ran. ``--first-seed K``: shifts K..K+99 instead of 0..99, to
 see how much of a difference between two runs is the seeds'. The physics
 subset runs with ``--risk``; its ``check_band`` and ``check_every`` are the
-service's.)
+service's. ``--streams N``: the comparison at each baseline's robot time
+again on N - 1 more noise streams of the same shifts (below).)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
@@ -91,7 +92,15 @@ from bench.autonomy_emulation import (
     build_cell,
     random_shift,
 )
-from bench.autonomy_report import ZERO, Outcome, at_equal_time, matched_budgets, table, targets
+from bench.autonomy_report import (
+    ZERO,
+    Outcome,
+    at_equal_time,
+    matched_budgets,
+    over_streams,
+    table,
+    targets,
+)
 from monitors.accuracy import current_error
 from monitors.knock_hazard import DEFAULT_PRIOR
 from service.config import DEFAULT_RISK, DEFAULT_THRESHOLD_MM
@@ -273,14 +282,22 @@ def run(policy: str, cell: Cell, shift: Shift) -> Outcome:
 
 
 def run_robot(
-    policy: str, cell: Cell, shifts: list[Shift], *, budget_share: float | None = None
+    policy: str,
+    cell: Cell,
+    shifts: list[Shift],
+    *,
+    budget_share: float | None = None,
+    stream: int = 0,
 ) -> Outcome:
     """Return ``policy``'s outcome on one robot's consecutive ``shifts`` (its own noise stream).
 
     ``budget_share``: the robot's cell-time budget, a share of its job time
-    (:mod:`service.budget`).
+    (:mod:`service.budget`). ``stream``: which noise stream (the contacts'
+    noise, the calibrations' residual errors) of the same shifts; 0 is the
+    table's.
     """
-    rng = np.random.default_rng([shifts[0].seed, POLICIES.index(policy)])
+    key = [shifts[0].seed, POLICIES.index(policy)] + ([stream] if stream else [])
+    rng = np.random.default_rng(key)
     robot = EmulatedRobot(cell, shifts[0], rng, budget_share=budget_share)
     total = ZERO
     for k, shift in enumerate(shifts):
@@ -323,6 +340,30 @@ def _shift(policy: str, robot: EmulatedRobot) -> Outcome:
         overlaps=robot.overlaps(),
         wall_s=time.perf_counter() - started,
     )
+
+
+def equal_time_streams(
+    cell: Cell, robots: list[list[Shift]], baselines: list[str], streams: range
+) -> dict[str, list[tuple[Outcome, Outcome]]]:
+    """Return, per baseline, (baseline, this policy at its robot time) on each noise stream.
+
+    The budget is matched on each stream to that stream's baseline
+    (:func:`bench.autonomy_report.matched_budgets`).
+    """
+    pairs: dict[str, list[tuple[Outcome, Outcome]]] = {name: [] for name in baselines}
+    for stream in streams:
+        for name in baselines:
+            base = sum((run_robot(name, cell, r, stream=stream) for r in robots), ZERO)
+            (share,) = matched_budgets({name: base}, [name], len(robots)).values()
+            ours = sum(
+                (
+                    run_robot("this policy", cell, r, budget_share=share, stream=stream)
+                    for r in robots
+                ),
+                ZERO,
+            )
+            pairs[name].append((base, ours))
+    return pairs
 
 
 def physics(shifts: list[Shift], cell: Cell) -> str:
@@ -400,6 +441,12 @@ def main(argv: list[str] | None = None) -> None:
         help="the policy's check_band (default: the service's)",
     )
     parser.add_argument(
+        "--streams",
+        type=int,
+        default=1,
+        help="run the comparison at each baseline's robot time on this many noise streams",
+    )
+    parser.add_argument(
         "--budget-percent",
         type=float,
         help="give this policy a cell-time budget [%% of job time] (service.budget); "
@@ -417,6 +464,8 @@ def main(argv: list[str] | None = None) -> None:
     shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in seeds]
     if args.per_robot < 1:
         parser.error("--per-robot must be at least 1")
+    if args.streams < 1:
+        parser.error("--streams must be at least 1")
     robots = [shifts[k : k + args.per_robot] for k in range(0, len(shifts), args.per_robot)]
     chosen = [name for name in POLICIES if name in args.policies]
     rows = {name: ZERO for name in chosen}
@@ -442,6 +491,11 @@ def main(argv: list[str] | None = None) -> None:
                 )
         if budgeted:
             print(at_equal_time(rows, budgeted, matched, len(shifts)))
+        if args.streams > 1 and baselines:
+            more = equal_time_streams(cell, robots, baselines, range(1, args.streams))
+            for name, pairs in more.items():
+                first = (rows[name], budgeted[f"this @ {name[:3]} time"])
+                print(over_streams(name, [first, *pairs]))
     if args.physics > 0 and "this policy" in chosen:
         print(physics(shifts[: args.physics], cell))
     print(f"bench wall time {time.perf_counter() - started:.0f} s")

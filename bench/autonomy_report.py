@@ -6,11 +6,21 @@
 
 from __future__ import annotations
 
+import math
+import statistics
 from dataclasses import dataclass
 
 from service.budget import SHIFT
 
-__all__ = ["ZERO", "Outcome", "at_equal_time", "matched_budgets", "table", "targets"]
+__all__ = [
+    "ZERO",
+    "Outcome",
+    "at_equal_time",
+    "matched_budgets",
+    "over_streams",
+    "table",
+    "targets",
+]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -155,3 +165,31 @@ def at_equal_time(
             f"{ours.robot_s / 3600:.2f} h vs {base.robot_s / 3600:.2f} h)"
         )
     return "\n".join(lines)
+
+
+def over_streams(name: str, pairs: list[tuple[Outcome, Outcome]]) -> str:
+    """Return ``name`` against this policy at its robot time over noise streams, with their spread.
+
+    ``pairs``: (the baseline, this policy with the matched budget) on each
+    stream of the same shifts. The difference is paired (the same stream on
+    both sides); its standard error is the spread of the differences over
+    the root of the streams. Better or worse when the mean difference is
+    more than two standard errors from zero, else not resolved.
+    """
+    n = len(pairs)
+    if n < 2:
+        raise ValueError(f"a spread needs at least two streams, got {n}")
+    base = [100 * b.share for b, _ in pairs]
+    ours = [100 * o.share for _, o in pairs]
+    diff = [o - b for b, o in zip(base, ours, strict=True)]
+    se = statistics.stdev(diff) / math.sqrt(n)
+    mean = statistics.fmean(diff)
+    word = "better" if mean + 2 * se < 0 else "worse" if mean - 2 * se > 0 else "not resolved"
+    hours = lambda k: statistics.fmean(p[k].robot_s for p in pairs) / 3600  # noqa: E731
+    each = ", ".join(f"{b:.2f} / {o:.2f}" for b, o in zip(base, ours, strict=True))
+    return (
+        f"{name} vs this policy at its time, {n} noise streams (baseline / ours, %): {each}\n"
+        f"  mean {statistics.fmean(base):.2f} % vs {statistics.fmean(ours):.2f} % "
+        f"(robot time {hours(0):.2f} h vs {hours(1):.2f} h); "
+        f"ours - baseline {mean:+.2f} +- {se:.2f} pp (standard error): {word}"
+    )

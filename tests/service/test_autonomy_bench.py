@@ -10,6 +10,7 @@ within 4 standard errors (sqrt(2/1800)).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
@@ -18,6 +19,7 @@ import pytest
 from bench import autonomy
 from bench.autonomy import run_robot
 from bench.autonomy_emulation import EmulatedRobot, build_cell, random_shift
+from bench.autonomy_report import ZERO, over_streams
 from service import scheduler
 from service.budget import SHIFT
 from service.scheduler import SchedulerConfig
@@ -157,3 +159,40 @@ def test_a_scarce_budget_places_its_calibration_from_the_real_filters_curves(cel
     assert placed, {d.reason for d in decisions}
     assert any(d.action == "calibrate" for d in placed)
     assert outcome.calibrations >= 1 and outcome.overlaps == 0
+
+
+def test_stream_zero_is_the_tables_and_another_stream_draws_other_noise_on_the_same_shift(cell):
+    shift = [random_shift(0, T0, cell)]
+    table = run_robot("this policy", cell, shift)
+    again = run_robot("this policy", cell, shift, stream=0)
+    other = run_robot("this policy", cell, shift, stream=1)
+    assert replace(again, wall_s=0.0) == replace(table, wall_s=0.0)
+    assert other.production_s == table.production_s  # the same plan
+    assert (other.calibrations, other.robot_s) != (table.calibrations, table.robot_s)
+
+
+def _shares(*percent: float):
+    return [
+        replace(ZERO, production_s=100.0, out_of_tolerance_s=p, robot_s=3600.0) for p in percent
+    ]
+
+
+def test_over_streams_gives_the_paired_difference_with_its_standard_error():
+    """Differences -1, -2, -3 pp: mean -2, spread 1, standard error 1 / sqrt(3) = 0.58."""
+    base, ours = _shares(18.0, 19.0, 20.0), _shares(17.0, 17.0, 17.0)
+    text = over_streams("(c)", list(zip(base, ours, strict=True)))
+    assert "ours - baseline -2.00 +- 0.58 pp" in text
+    assert text.endswith("better")
+    assert "mean 19.00 % vs 17.00 %" in text
+
+
+def test_over_streams_says_not_resolved_within_two_standard_errors_and_worse_beyond():
+    """+1, -1, +3 pp: mean 1, spread 2, standard error 1.15: not resolved; +1, +1.2, +1.4: worse."""
+    base = _shares(18.0, 18.0, 18.0)
+    unclear = list(zip(base, _shares(19.0, 17.0, 21.0), strict=True))
+    assert over_streams("(c)", unclear).endswith("not resolved")
+    assert over_streams("(c)", list(zip(base, _shares(19.0, 19.2, 19.4), strict=True))).endswith(
+        "worse"
+    )
+    with pytest.raises(ValueError, match="at least two streams"):
+        over_streams("(c)", unclear[:1])
