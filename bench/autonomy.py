@@ -12,7 +12,9 @@ they compare ran. ``--first-seed K``: shifts K..K+99 instead of 0..99, to
 see how much of a difference between two runs is the seeds'. The physics
 subset runs with ``--risk``; its ``check_band`` and ``check_every`` are the
 service's. ``--streams N``: the comparison at each baseline's robot time
-again on N - 1 more noise streams of the same shifts (below).)
+again on N - 1 more noise streams of the same shifts (each row draws
+its own contact noise and calibration residuals; the budget matched on
+each stream), printed with the paired difference and its standard error.)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
