@@ -290,19 +290,39 @@ def report(
     rec, wall, server_cpu, bench_cpu = outcome
     loadavg = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     print("\n" + store_line(backend, seeded))
-    requests = sum(len(rec.latencies[endpoint]) for endpoint in ENDPOINTS)
+    requests = max(sum(len(rec.latencies[endpoint]) for endpoint in ENDPOINTS), 1)
     print(
         f"  {load.clients} clients for {wall:.1f} s (think {load.think_s:g} s): server CPU "
-        f"{server_cpu / wall:.2f} cores ({1e3 * server_cpu / max(requests, 1):.1f} ms a "
-        f"request), bench CPU {bench_cpu / wall:.2f} cores (load average {loadavg}, "
-        f"{os.cpu_count()} CPUs)"
+        f"{server_cpu / wall:.2f} cores ({1e3 * server_cpu / requests:.1f} ms a "
+        f"request), bench CPU {bench_cpu / wall:.2f} cores ({1e3 * bench_cpu / requests:.1f} ms "
+        f"a request; load average {loadavg}, {os.cpu_count()} CPUs)"
     )
+    if load.think_s == 0:
+        print(closed_loop_floor(load.clients, server_cpu / requests, bench_cpu / requests))
     print("\n".join(figures(rec, wall)))
     print(answers(rec))
     for endpoint in ENDPOINTS:
         if rec.errors[endpoint]:
             print(f"  first error of {endpoint}: {rec.errors[endpoint][0]}")
     print(verdict(rec))
+
+
+def closed_loop_floor(clients: int, server_s: float, bench_s: float) -> str:
+    """Return the least mean latency that back-to-back clients can see at these CPU costs.
+
+    Little's law: ``clients`` always in flight at a throughput X wait
+    ``clients / X`` on average. The server is one Python process (its
+    request work holds the GIL, one core at most: X <= 1 / server CPU a
+    request) and shares the machine's cores with the bench (X <= cores /
+    (server + bench CPU a request)). The p99 is above the mean.
+    """
+    cores = os.cpu_count() or 1
+    per_request = max(server_s, (server_s + bench_s) / cores)
+    return (
+        f"  closed-loop floor: {clients} clients x max(server, (server + bench) / {cores} CPUs) "
+        f"= {clients} x {1e3 * per_request:.2f} ms = {1e3 * clients * per_request:.0f} ms mean "
+        "latency at least (Little's law; the p99 is above it)"
+    )
 
 
 def run(backend: str, url: str, args: argparse.Namespace) -> None:

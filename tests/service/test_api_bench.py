@@ -166,6 +166,17 @@ def test_the_whole_bench_runs_against_a_real_zerocal_serve(capsys: pytest.Captur
     assert "history 7 d: 25 items in 1 pages; history 30 d 1h: 25 items in 1 pages" in out
     assert "target p99 < 50 ms and no errors: " in out
     assert "the server logged" not in out
+    assert "closed-loop floor: 3 clients x max(server, (server + bench) /" in out
+
+
+def test_the_closed_loop_floor_is_littles_law_on_the_busier_of_the_server_and_the_machine(
+    monkeypatch: pytest.MonkeyPatch,
+):
+    monkeypatch.setattr(bench_api.os, "cpu_count", lambda: 2)
+    # The server's 10 ms on its one core dominates: 50 x 10 ms.
+    assert "= 50 x 10.00 ms = 500 ms mean" in bench_api.closed_loop_floor(50, 0.010, 0.004)
+    # A cheap server beside a costly bench: the two cores are the limit, 50 x (2 + 8) / 2 ms.
+    assert "= 50 x 5.00 ms = 250 ms mean" in bench_api.closed_loop_floor(50, 0.002, 0.008)
 
 
 class _Dashboards(http.server.BaseHTTPRequestHandler):
