@@ -173,7 +173,13 @@ class Daemon:
                     if r.kind == "check" or by.get(r.run_id or -1) == Requester.OPERATOR
                 ]
         decision = decide(now, state, windows, requests, scheduler, horizon_end=end)
-        booked = None
+        if held is not None and decision.kind == "calibration" and decision.run_id is None:
+            decision = Decision(
+                action="idle",
+                reason=f"automatic calibrations held since {held.at.isoformat()} "
+                f"({held.reason}); an operator must act: force one, or activate a version",
+            )
+        booked = None  # the triggers follow what is booked, after the hold
         if decision.kind is not None and decision.start is not None:
             if decision.deadline is not None and decision.duration is not None:
                 booked = (decision.start, decision.deadline, decision.duration)
@@ -182,12 +188,6 @@ class Daemon:
             for w in wakeups(now, windows, booked, scheduler)
             if w.at > now
         ]
-        if held is not None and decision.kind == "calibration" and decision.run_id is None:
-            decision = Decision(
-                action="idle",
-                reason=f"automatic calibrations held since {held.at.isoformat()} "
-                f"({held.reason}); an operator must act: force one, or activate a version",
-            )
         with self.store.sessions.begin() as session:
             booking = schedule.book(session, name, decision, clock=self.clock)
             if decision.action == "alert":

@@ -148,3 +148,23 @@ def test_a_rejected_calibration_holds_automatic_ones_until_a_version_is_activate
             kinds = {a.kind for a in schedule.alerts(session, "cell1")}
             assert AlertKind.CALIBRATION_REJECTED not in kinds
             assert schedule.calibration_hold(session, "cell1", at=clock.now) is None
+
+
+def test_a_held_robot_gets_no_trigger_for_the_calibration_it_did_not_book(tmp_path, clock):
+    """In a job, never measured: the policy would book a calibration after it; held, it is idle."""
+    with open_store(f"sqlite:///{tmp_path / 'z.db'}", environ={}, config={}, clock=clock) as store:
+        robot_add(store, "cell1", setup=EXAMPLE, driver="sim", who="ana")
+        robot_plan(store, "cell1", _plan(tmp_path, [("J1", 0, 60), ("J2", 200, 260)]))
+        clock.now = T0 + timedelta(minutes=10)  # in J1
+        with store.sessions.begin() as session:
+            schedule.raise_alert(
+                session, "cell1", AlertKind.CALIBRATION_REJECTED, "held by the test", at=clock.now
+            )
+        daemon = Daemon(store, ServiceConfig(), clock=clock)
+        (held,) = daemon.tick()
+        assert held.action == "idle" and "an operator must act" in held.reason
+        with store.sessions() as session:
+            assert schedule.live_booking(session, "cell1") is None
+        # Triggers: the windows' starts only, none for the calibration it did not book.
+        assert daemon.wakeups["cell1"], daemon.wakeups
+        assert all("booking" not in w.id for w in daemon.wakeups["cell1"]), daemon.wakeups
