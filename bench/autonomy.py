@@ -76,17 +76,14 @@ MET or MISSED with the figure (their cell time: the robot time).
 from __future__ import annotations
 
 import argparse
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
-from pathlib import Path
 
 import numpy as np
 
 from bench.autonomy_emulation import (
-    EXAMPLE,
     GRID_S,
     Cell,
     EmulatedRobot,
@@ -94,6 +91,7 @@ from bench.autonomy_emulation import (
     build_cell,
     random_shift,
 )
+from bench.autonomy_physics import physics_outcome
 from bench.autonomy_report import (
     ZERO,
     Outcome,
@@ -344,6 +342,32 @@ def _shift(policy: str, robot: EmulatedRobot) -> Outcome:
     )
 
 
+def equal_time(
+    rows: dict[str, Outcome],
+    cell: Cell,
+    robots: list[list[Shift]],
+    baselines: list[str],
+    streams: int,
+) -> str:
+    """Return this policy at each baseline's robot time: the table's stream, then ``streams``."""
+    matched = matched_budgets(rows, baselines, len(robots))
+    if not matched:
+        return ""
+    budgeted = {name: ZERO for name in matched}
+    for robot in robots:
+        for name, matched_share in matched.items():
+            budgeted[name] = budgeted[name] + run_robot(
+                "this policy", cell, robot, budget_share=matched_share
+            )
+    lines = [at_equal_time(rows, budgeted, matched, sum(len(r) for r in robots))]
+    if streams > 1:
+        more = equal_time_streams(cell, robots, baselines, range(1, streams))
+        for name, pairs in more.items():
+            first = (rows[name], budgeted[f"this @ {name[:3]} time"])
+            lines.append(over_streams(name, [first, *pairs]))
+    return "\n".join(lines)
+
+
 def equal_time_streams(
     cell: Cell, robots: list[list[Shift]], baselines: list[str], streams: range
 ) -> dict[str, list[tuple[Outcome, Outcome]]]:
@@ -370,52 +394,13 @@ def equal_time_streams(
 
 def physics(shifts: list[Shift], cell: Cell) -> str:
     """Return the physics subset's row beside the emulation's (service.shift.run_shift)."""
-    from service.shift import ShiftSpec, run_shift  # MuJoCo and the store: imported when run
-
-    fast, full = ZERO, ZERO
-    for shift in shifts:
-        fast = fast + run("this policy", cell, shift)
-        spec = ShiftSpec(
-            seed=shift.seed,
-            start=shift.start,
-            hours=(shift.end - shift.start).total_seconds() / 3600.0,
-            jobs=shift.plan.jobs,
-            drift=shift.drift,
-            setup=EXAMPLE,  # the fast emulation's cell and robot settings
-            robot_config=None,
-            threshold_m=THRESHOLD_M,
-            risk=cell.scheduler.risk,  # --risk's, as the fast emulation's row
-        )
-        started = time.perf_counter()
-        with tempfile.TemporaryDirectory() as directory:
-            result = run_shift(spec, Path(directory))
-        calm = not shift.drift.knocks
-        held = [r for kind in ("check", "calibration") for r in result.runs_of(kind)]
-        full = full + Outcome(
-            production_s=result.production_s,
-            out_of_tolerance_s=result.out_of_tolerance_s,
-            calm_production_s=result.production_s if calm else 0.0,
-            calm_out_of_tolerance_s=result.out_of_tolerance_s if calm else 0.0,
-            calibrations=result.calibrations,
-            checks=result.checks,
-            cell_time_s=result.cell_time_s,
-            robot_s=sum(_held_s(r) for r in held),
-            overlaps=result.overlaps,
-            wall_s=time.perf_counter() - started,
-        )
+    fast = sum((run("this policy", cell, shift) for shift in shifts), ZERO)
+    full = sum((physics_outcome(shift, cell, THRESHOLD_M) for shift in shifts), ZERO)
     return table({"this policy": fast, "physics": full}, len(shifts))
 
 
-def _held_s(run: dict[str, object]) -> float:
-    """Return how long a stored run (its JSON) held the robot [s]."""
-    start, end = run.get("started_at"), run.get("ended_at")
-    if not isinstance(start, str) or not isinstance(end, str):
-        return 0.0
-    return (datetime.fromisoformat(end) - datetime.fromisoformat(start)).total_seconds()
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Run the bench and print the table, the targets and the physics subset."""
+def parser() -> argparse.ArgumentParser:
+    """Return the bench's argument parser."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--shifts", type=int, default=100)
     parser.add_argument("--first-seed", type=int, default=0, help="the first shift's seed")
@@ -454,10 +439,16 @@ def main(argv: list[str] | None = None) -> None:
         help="give this policy a cell-time budget [%% of job time] (service.budget); "
         "without it, the policy also runs with each baseline's robot time as its budget",
     )
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the bench and print the table, the targets and the physics subset."""
+    parse = parser()
+    args = parse.parse_args(argv)
     unknown = [name for name in args.policies if name not in POLICIES]
     if unknown:
-        parser.error(f"--policies: unknown {unknown}; the rows are {', '.join(POLICIES)}")
+        parse.error(f"--policies: unknown {unknown}; the rows are {', '.join(POLICIES)}")
     started = time.perf_counter()
     every = timedelta(hours=args.check_every_h)
     config = SchedulerConfig(risk=args.risk, check_every=every, check_band=args.check_band)
@@ -465,9 +456,9 @@ def main(argv: list[str] | None = None) -> None:
     seeds = range(args.first_seed, args.first_seed + args.shifts)
     shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in seeds]
     if args.per_robot < 1:
-        parser.error("--per-robot must be at least 1")
+        parse.error("--per-robot must be at least 1")
     if args.streams < 1:
-        parser.error("--streams must be at least 1")
+        parse.error("--streams must be at least 1")
     robots = [shifts[k : k + args.per_robot] for k in range(0, len(shifts), args.per_robot)]
     chosen = [name for name in POLICIES if name in args.policies]
     rows = {name: ZERO for name in chosen}
@@ -484,20 +475,9 @@ def main(argv: list[str] | None = None) -> None:
         print("\n".join(targets(rows, POLICIES[3:6])))
     if "this policy" in chosen and share is None:
         baselines = [n for n in POLICIES[3:6] if n in chosen]
-        matched = matched_budgets(rows, baselines, len(robots))
-        budgeted = {name: ZERO for name in matched}
-        for robot in robots:
-            for name, matched_share in matched.items():
-                budgeted[name] = budgeted[name] + run_robot(
-                    "this policy", cell, robot, budget_share=matched_share
-                )
-        if budgeted:
-            print(at_equal_time(rows, budgeted, matched, len(shifts)))
-        if args.streams > 1 and baselines:
-            more = equal_time_streams(cell, robots, baselines, range(1, args.streams))
-            for name, pairs in more.items():
-                first = (rows[name], budgeted[f"this @ {name[:3]} time"])
-                print(over_streams(name, [first, *pairs]))
+        compared = equal_time(rows, cell, robots, baselines, args.streams)
+        if compared:
+            print(compared)
     if args.physics > 0 and "this policy" in chosen:
         print(physics(shifts[: args.physics], cell))
     print(f"bench wall time {time.perf_counter() - started:.0f} s")
