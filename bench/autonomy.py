@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.autonomy [--shifts 100] [--per-robot 10] [--physics 3]
         [--risk 0.05] [--check-every-h 4] [--check-band 0.25] [--policies NAME,...]
-        [--first-seed 0] [--streams 1]
+        [--first-seed 0] [--streams 1] [--exact-time]
 
 (``--risk``, ``--check-every-h``, ``--check-band``: the policy's ``risk``,
 ``check_every`` and ``check_band``, for a sensitivity run; the defaults are
@@ -14,7 +14,10 @@ subset runs with ``--risk``; its ``check_band`` and ``check_every`` are the
 service's. ``--streams N``: the comparison at each baseline's robot time
 again on N - 1 more noise streams of the same shifts (each row draws
 its own contact noise and calibration residuals; the budget matched on
-each stream), printed with the paired difference and its standard error.)
+each stream), printed with the paired difference and its standard error.
+``--exact-time``: each budget found by up to three runs so that it spends
+the baseline's robot time, not only at most that (the bucket's cap leaves
+some unspent).)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
@@ -75,7 +78,6 @@ MET or MISSED with the figure (their cell time: the robot time).
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -83,6 +85,7 @@ from datetime import UTC, datetime, timedelta
 
 import numpy as np
 
+from bench.autonomy_args import parser
 from bench.autonomy_emulation import (
     GRID_S,
     Cell,
@@ -103,7 +106,7 @@ from bench.autonomy_report import (
 )
 from monitors.accuracy import current_error
 from monitors.knock_hazard import DEFAULT_PRIOR
-from service.config import DEFAULT_RISK, DEFAULT_THRESHOLD_MM
+from service.config import DEFAULT_THRESHOLD_MM
 from service.durations import durations, seconds_per_contact
 from service.plan import Window
 from service.policy_state import scheduling_state
@@ -122,6 +125,9 @@ POLICIES = (
 )
 # What a policy does at ``now``: run a kind now, or wait until a time (None: nothing more).
 Action = tuple[str | None, datetime | None]
+# --exact-time: runs to find the budget that spends a baseline's robot time, how
+# close under it is close enough, and how far under the target to aim after a run over it.
+EXACT_TRIES, EXACT_WITHIN, EXACT_UNDER = 3, 0.003, 0.998
 
 
 def _open(robot: EmulatedRobot, now: datetime) -> Window | None:
@@ -342,26 +348,60 @@ def _shift(policy: str, robot: EmulatedRobot) -> Outcome:
     )
 
 
+def at_robot_time(
+    cell: Cell,
+    robots: list[list[Shift]],
+    target_s: float,
+    share: float,
+    *,
+    stream: int = 0,
+    exact: bool = False,
+) -> tuple[float, Outcome]:
+    """Return (share, this policy's outcome) with a budget of ``share``, at most ``target_s``.
+
+    ``share`` spends at most ``target_s`` of robot time
+    (:func:`bench.autonomy_report.matched_budgets`); the bucket's cap leaves
+    some of it unspent. ``exact``: up to :data:`EXACT_TRIES` runs, each share
+    scaled by the target over what the last one spent (a little under it
+    when the last one spent more), and the run that spent the most without
+    passing ``target_s`` is kept: equal robot time, not only at most.
+    """
+    runs = []
+    for _ in range(EXACT_TRIES if exact else 1):
+        ours = sum(
+            (run_robot("this policy", cell, r, budget_share=share, stream=stream) for r in robots),
+            ZERO,
+        )
+        runs.append((share, ours))
+        if ours.robot_s <= target_s and ours.robot_s >= (1 - EXACT_WITHIN) * target_s:
+            break
+        share *= target_s / ours.robot_s * (EXACT_UNDER if ours.robot_s > target_s else 1.0)
+    within = [run for run in runs if run[1].robot_s <= target_s]
+    return max(within, key=lambda run: run[1].robot_s) if within else runs[0]
+
+
 def equal_time(
     rows: dict[str, Outcome],
     cell: Cell,
     robots: list[list[Shift]],
     baselines: list[str],
     streams: int,
+    *,
+    exact: bool = False,
 ) -> str:
     """Return this policy at each baseline's robot time: the table's stream, then ``streams``."""
     matched = matched_budgets(rows, baselines, len(robots))
     if not matched:
         return ""
-    budgeted = {name: ZERO for name in matched}
-    for robot in robots:
-        for name, matched_share in matched.items():
-            budgeted[name] = budgeted[name] + run_robot(
-                "this policy", cell, robot, budget_share=matched_share
-            )
-    lines = [at_equal_time(rows, budgeted, matched, sum(len(r) for r in robots))]
+    budgeted, shares = {}, {}
+    for name, share in matched.items():
+        base = next(b for b in baselines if name == f"this @ {b[:3]} time")
+        shares[name], budgeted[name] = at_robot_time(
+            cell, robots, rows[base].robot_s, share, exact=exact
+        )
+    lines = [at_equal_time(rows, budgeted, shares, sum(len(r) for r in robots))]
     if streams > 1:
-        more = equal_time_streams(cell, robots, baselines, range(1, streams))
+        more = equal_time_streams(cell, robots, baselines, range(1, streams), exact=exact)
         for name, pairs in more.items():
             first = (rows[name], budgeted[f"this @ {name[:3]} time"])
             lines.append(over_streams(name, [first, *pairs]))
@@ -369,25 +409,24 @@ def equal_time(
 
 
 def equal_time_streams(
-    cell: Cell, robots: list[list[Shift]], baselines: list[str], streams: range
+    cell: Cell,
+    robots: list[list[Shift]],
+    baselines: list[str],
+    streams: range,
+    *,
+    exact: bool = False,
 ) -> dict[str, list[tuple[Outcome, Outcome]]]:
     """Return, per baseline, (baseline, this policy at its robot time) on each noise stream.
 
     The budget is matched on each stream to that stream's baseline
-    (:func:`bench.autonomy_report.matched_budgets`).
+    (:func:`at_robot_time`).
     """
     pairs: dict[str, list[tuple[Outcome, Outcome]]] = {name: [] for name in baselines}
     for stream in streams:
         for name in baselines:
             base = sum((run_robot(name, cell, r, stream=stream) for r in robots), ZERO)
             (share,) = matched_budgets({name: base}, [name], len(robots)).values()
-            ours = sum(
-                (
-                    run_robot("this policy", cell, r, budget_share=share, stream=stream)
-                    for r in robots
-                ),
-                ZERO,
-            )
+            _, ours = at_robot_time(cell, robots, base.robot_s, share, stream=stream, exact=exact)
             pairs[name].append((base, ours))
     return pairs
 
@@ -399,52 +438,9 @@ def physics(shifts: list[Shift], cell: Cell) -> str:
     return table({"this policy": fast, "physics": full}, len(shifts))
 
 
-def parser() -> argparse.ArgumentParser:
-    """Return the bench's argument parser."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--shifts", type=int, default=100)
-    parser.add_argument("--first-seed", type=int, default=0, help="the first shift's seed")
-    parser.add_argument("--per-robot", type=int, default=10, help="consecutive shifts a robot")
-    parser.add_argument("--physics", type=int, default=3, help="shifts run with full physics")
-    parser.add_argument(
-        "--risk", type=float, default=DEFAULT_RISK, help="the policy's risk (default: service's)"
-    )
-    parser.add_argument(
-        "--policies",
-        type=lambda text: [name.strip() for name in text.split(",")],
-        default=list(POLICIES),
-        help="comma-separated rows to run (default: all of them)",
-    )
-    parser.add_argument(
-        "--check-every-h",
-        type=float,
-        default=SchedulerConfig().check_every.total_seconds() / 3600.0,
-        help="the policy's check_every [h] (default: the service's)",
-    )
-    parser.add_argument(
-        "--check-band",
-        type=float,
-        default=SchedulerConfig().check_band,
-        help="the policy's check_band (default: the service's)",
-    )
-    parser.add_argument(
-        "--streams",
-        type=int,
-        default=1,
-        help="run the comparison at each baseline's robot time on this many noise streams",
-    )
-    parser.add_argument(
-        "--budget-percent",
-        type=float,
-        help="give this policy a cell-time budget [%% of job time] (service.budget); "
-        "without it, the policy also runs with each baseline's robot time as its budget",
-    )
-    return parser
-
-
 def main(argv: list[str] | None = None) -> None:
     """Run the bench and print the table, the targets and the physics subset."""
-    parse = parser()
+    parse = parser(__doc__.splitlines()[0], POLICIES)
     args = parse.parse_args(argv)
     unknown = [name for name in args.policies if name not in POLICIES]
     if unknown:
@@ -475,7 +471,7 @@ def main(argv: list[str] | None = None) -> None:
         print("\n".join(targets(rows, POLICIES[3:6])))
     if "this policy" in chosen and share is None:
         baselines = [n for n in POLICIES[3:6] if n in chosen]
-        compared = equal_time(rows, cell, robots, baselines, args.streams)
+        compared = equal_time(rows, cell, robots, baselines, args.streams, exact=args.exact_time)
         if compared:
             print(compared)
     if args.physics > 0 and "this policy" in chosen:

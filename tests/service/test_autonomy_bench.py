@@ -19,7 +19,7 @@ import pytest
 from bench import autonomy
 from bench.autonomy import run_robot
 from bench.autonomy_emulation import EmulatedRobot, build_cell, random_shift
-from bench.autonomy_report import ZERO, over_streams
+from bench.autonomy_report import ZERO, matched_budgets, over_streams
 from service import scheduler
 from service.budget import SHIFT
 from service.scheduler import SchedulerConfig
@@ -196,3 +196,15 @@ def test_over_streams_says_not_resolved_within_two_standard_errors_and_worse_bey
     )
     with pytest.raises(ValueError, match="at least two streams"):
         over_streams("(c)", unclear[:1])
+
+
+def test_the_exact_time_budget_spends_more_of_the_baselines_time_and_never_more_than_it(cell):
+    """Two robots of three shifts against (c): the formula's share leaves about 9 % unspent."""
+    robots = [[random_shift(k + j, T0 + timedelta(days=j), cell) for j in range(3)] for k in (0, 3)]
+    base = sum((run_robot("(c) check > thr", cell, r) for r in robots), ZERO)
+    (share,) = matched_budgets({"(c)": base}, ["(c)"], len(robots)).values()
+    _, at_most = autonomy.at_robot_time(cell, robots, base.robot_s, share)
+    found, exact = autonomy.at_robot_time(cell, robots, base.robot_s, share, exact=True)
+    assert at_most.robot_s < 0.95 * base.robot_s
+    assert 0.97 * base.robot_s <= exact.robot_s <= base.robot_s
+    assert found > share
