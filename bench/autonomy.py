@@ -2,7 +2,7 @@
 
     .venv/bin/python -m bench.autonomy [--shifts 100] [--per-robot 10] [--physics 3]
         [--risk 0.05] [--check-every-h 4] [--check-band 0.25] [--policies NAME,...]
-        [--first-seed 0] [--streams 1] [--exact-time]
+        [--first-seed 0] [--streams 1] [--exact-time] [--budget-percent B] [--budget-risk 0.5]
 
 (``--risk``, ``--check-every-h``, ``--check-band``: the policy's ``risk``,
 ``check_every`` and ``check_band``, for a sensitivity run; the defaults are
@@ -17,7 +17,9 @@ its own contact noise and calibration residuals; the budget matched on
 each stream), printed with the paired difference and its standard error.
 ``--exact-time``: each budget found by up to three runs so that it spends
 the baseline's robot time, not only at most that (the bucket's cap leaves
-some unspent).)
+some unspent). ``--budget-risk``: with a budget, the level a calibration
+is due at with an empty bucket (:func:`service.scheduler.due_risk`);
+``--budget-risk`` equal to ``--risk`` judges it at the risk alone.)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
 1-40 min, a gap at the shift's start and end) and a random drift (a thermal
@@ -447,7 +449,12 @@ def main(argv: list[str] | None = None) -> None:
         parse.error(f"--policies: unknown {unknown}; the rows are {', '.join(POLICIES)}")
     started = time.perf_counter()
     every = timedelta(hours=args.check_every_h)
-    config = SchedulerConfig(risk=args.risk, check_every=every, check_band=args.check_band)
+    config = SchedulerConfig(
+        risk=args.risk,
+        check_every=every,
+        check_band=args.check_band,
+        budget_risk=args.budget_risk,
+    )
     cell = build_cell(config)
     seeds = range(args.first_seed, args.first_seed + args.shifts)
     shifts = [random_shift(k, T0 + timedelta(days=k), cell) for k in seeds]
@@ -463,7 +470,10 @@ def main(argv: list[str] | None = None) -> None:
         for name in chosen:
             given = share if name == "this policy" else None
             rows[name] = rows[name] + run_robot(name, cell, robot, budget_share=given)
-    print(f"risk {config.risk:g}, check_band {config.check_band:g}, check_every {every}")
+    print(
+        f"risk {config.risk:g}, check_band {config.check_band:g}, check_every {every}, "
+        f"budget_risk {config.budget_risk:g}"
+    )
     if share is not None:
         print(f"this policy with a budget of {args.budget_percent:g} % of job time")
     print(table(rows, len(shifts)))

@@ -39,6 +39,13 @@ def parser(description: str, policies: tuple[str, ...]) -> argparse.ArgumentPars
         help="the policy's check_band (default: the service's)",
     )
     parser.add_argument(
+        "--budget-risk",
+        type=float,
+        default=SchedulerConfig().budget_risk,
+        help="with a budget: the risk a calibration is due at with an empty bucket "
+        "(default: the service's; the risk itself: as before the budget raised it)",
+    )
+    parser.add_argument(
         "--streams",
         type=int,
         default=1,

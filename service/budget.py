@@ -105,6 +105,10 @@ class Budget:
         earned = self.share * _earned(self.jobs, self.at, t)
         return min(self.cap, self.level + timedelta(seconds=earned))
 
+    def fill(self, t: datetime) -> float:
+        """Return the level at ``t`` as a share of the cap, in [0, 1]."""
+        return min(1.0, max(0.0, self.level_at(t) / self.cap))
+
     def need(self, kind: str) -> timedelta:
         """Return what a ``kind`` run must find: a check needs a calibration's worth more."""
         if kind == "check":

@@ -35,6 +35,7 @@ horizon_h = 24      # how far ahead the crossing is predicted [h]
 knock_every_h = 40  # the knock rate's prior mean interval (monitors/knock_hazard.py) [h]
 budget_percent = 2  # optional: share of job time its own runs may take (service/budget.py) [%]
 budget_cap_min = 10  # optional, with it: the most budget saved [min] (default: 8 h's worth)
+budget_risk = 0.5   # optional, with it: a calibration is due over this when the bucket is empty
 [robots.cell1.gates]  # optional: overrides the robot's stored gate settings
 max_jump_rad = 0.02
 ```
@@ -64,6 +65,7 @@ from monitors.knock_hazard import KnockPrior
 from service.config_defaults import (
     ANONYMOUS,
     DEFAULT_API_PORT,
+    DEFAULT_BUDGET_RISK,
     DEFAULT_HORIZON_H,
     DEFAULT_KNOCK_EVERY_H,
     DEFAULT_OPCUA_PORT,
@@ -90,6 +92,7 @@ class RobotPolicy:
     knock_every_s: float = DEFAULT_KNOCK_EVERY_H * 3600.0  # the knock prior's mean interval
     budget_share: float | None = None  # share of job time its own runs may take (service.budget)
     budget_cap_s: float | None = None  # the most budget saved [s] (None: 8 h of jobs' worth)
+    budget_risk: float = DEFAULT_BUDGET_RISK  # due level with an empty bucket (scheduler.due_risk)
 
     @property
     def knock_prior(self) -> KnockPrior:
@@ -341,6 +344,7 @@ def _policy(table: Any, source: str, where: str) -> RobotPolicy:
         "knock_every_h",
         "budget_percent",
         "budget_cap_min",
+        "budget_risk",
     }
     _known(table, keys, source, f"{where}.")
     gates = None
@@ -357,12 +361,23 @@ def _policy(table: Any, source: str, where: str) -> RobotPolicy:
         if share is None:
             raise ServiceConfigError(source, f"{prefix}budget_cap_min needs budget_percent")
         cap_s = 60.0 * _number(table, "budget_cap_min", 0.0, (0.5, 7 * 24.0 * 60), source, prefix)
+    risk = _number(table, "risk", DEFAULT_RISK, (1e-6, 0.5), source, prefix)
+    budget_risk = DEFAULT_BUDGET_RISK
+    if "budget_risk" in table:
+        if share is None:
+            raise ServiceConfigError(source, f"{prefix}budget_risk needs budget_percent")
+        budget_risk = _number(table, "budget_risk", 0.0, (1e-6, 0.99), source, prefix)
+        if budget_risk < risk:
+            raise ServiceConfigError(
+                source,
+                f"{prefix}budget_risk ({budget_risk:g}) must not be below the risk ({risk:g})",
+            )
     return RobotPolicy(
         threshold_m=_number(
             table, "threshold_mm", DEFAULT_THRESHOLD_MM, (1e-3, 100.0), source, prefix
         )
         * 1e-3,
-        risk=_number(table, "risk", DEFAULT_RISK, (1e-6, 0.5), source, prefix),
+        risk=risk,
         horizon_s=_number(table, "horizon_h", DEFAULT_HORIZON_H, (0.1, 24.0 * 30), source, prefix)
         * 3600.0,
         gates=gates,
@@ -372,6 +387,7 @@ def _policy(table: Any, source: str, where: str) -> RobotPolicy:
         * 3600.0,
         budget_share=share,
         budget_cap_s=cap_s,
+        budget_risk=budget_risk,
     )
 
 

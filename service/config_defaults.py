@@ -10,6 +10,9 @@ from __future__ import annotations
 # 0.025 mm repeatability (the best a calibration can reach).
 DEFAULT_THRESHOLD_MM = 0.5
 DEFAULT_RISK = 0.05
+# With a budget: the risk at which a calibration is due when its bucket is
+# empty (service.scheduler.due_risk): only when the robot is likely over.
+DEFAULT_BUDGET_RISK = 0.5
 DEFAULT_HORIZON_H = 24.0
 DEFAULT_KNOCK_EVERY_H = 40.0  # monitors.knock_hazard.DEFAULT_PRIOR's mean interval
 LOG_LEVELS = ("debug", "info", "warning", "error")

@@ -156,7 +156,7 @@ class Daemon:
                 "bookings of a dead process closed",
                 extra={"robot": name, "event": "recovered", "bookings": stale},
             )
-        scheduler = SchedulerConfig(risk=policy.risk)
+        scheduler = SchedulerConfig(risk=policy.risk, budget_risk=policy.budget_risk)
         with self.store.sessions.begin() as session:
             state = self._state(session, name, now, policy, scheduler)
             if policy.budget_share is not None:

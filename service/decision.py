@@ -39,6 +39,9 @@ class SchedulerConfig:
     """The policy's parameters (SI; the durations' margin: :mod:`service.durations`)."""
 
     risk: float = 0.05  # acceptable probability of exceeding the threshold
+    # With a cell-time budget: the risk at which a calibration is due when the
+    # bucket is empty (service.scheduler.due_risk); ``risk`` when it is full.
+    budget_risk: float = 0.5
     check_band: float = 0.25  # a check is worth it from check_band x risk on
     check_every: timedelta = timedelta(hours=4)  # no two unforced checks closer
     recheck_after: timedelta = timedelta(minutes=10)  # a settling check after the last check
@@ -54,6 +57,8 @@ class SchedulerConfig:
     def __post_init__(self) -> None:
         if not 0 < self.risk < 1:
             raise InputError(SOURCE, f"risk must be in (0, 1), got {self.risk!r}")
+        if not 0 < self.budget_risk < 1:
+            raise InputError(SOURCE, f"budget_risk must be in (0, 1), got {self.budget_risk!r}")
         if not 0 < self.check_band <= 1:
             raise InputError(SOURCE, f"check_band must be in (0, 1], got {self.check_band!r}")
         for name in ("margin_fraction", "margin_s", "stop_s"):

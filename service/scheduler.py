@@ -14,8 +14,9 @@ The rule, in order:
    first window whose remaining time holds it (the filter's calibration, in
    a cold window, as late as it fits: see 3);
 2. when the probability of exceeding the threshold by the end of the horizon
-   exceeds ``risk``, a calibration is *needed* unless a check could settle
-   it. *A check first*: when the state has a curve after a check (the
+   exceeds ``risk`` (with a budget, the higher level :func:`due_risk` gives
+   as its bucket empties: see 7), a calibration is *needed* unless a check
+   could settle it. *A check first*: when the state has a curve after a check (the
    preposterior: the covariance after the check's information, the mean
    unchanged; :mod:`service.policy_state`) and, for a check at some moment
    before the calibration's window (or in it, when it holds both), that
@@ -79,7 +80,13 @@ The rule, in order:
    first window from the moment it does (an alert when no window does),
    and a check that would not leave a calibration's worth is dropped
    (idle). A person's forced request is outside the budget; the monitor's
-   (after a knock) is not.
+   (after a knock) is not. The budget also says *whether* a calibration is
+   due (rule 2, and the gain a calibration must bring): at ``risk`` with a
+   full bucket (what it does not spend, the cap loses), rising
+   geometrically to ``budget_risk`` with an empty one (:func:`due_risk`),
+   so a budget running low keeps its calibrations for a robot likely over
+   its threshold, not one that might be; where a calibration goes, and
+   the checks, stay judged at ``risk``.
 
 An operation starts only when its estimate fits before the window's
 *deadline* (window end minus ``stop_s``, the time a safe stop needs);
@@ -246,28 +253,31 @@ def _by_risk(
     """Return the decision of rules 2-4 (and 6) of the module docstring."""
     horizon_end = _horizon(windows, horizon_end)
     at_horizon = state.exceedance(horizon_end)
+    due = due_risk(now, state, config)
+    level = _level(now, state, config, due)
     booked: _Slot | None = None
-    if at_horizon > config.risk:
+    if at_horizon > due:
         calibration = _calibration(now, state, slots, config, at_horizon)
         settling = settling_moment(state, slots, config, horizon_end, calibration.window)
         if settling is not None:
             slot, start = settling
             return Decision(
                 action="check",
-                reason=f"P(exceed by the horizon) = {at_horizon:.3g} > {config.risk:.3g}: a check "
+                reason=f"P(exceed by the horizon) = {at_horizon:.3g} > {level}: a check "
                 "first, it settles the risk",
                 window=slot.window,
                 start=start,
                 deadline=slot.deadline,
                 duration=state.durations.check,
             )
+        gains = replace(config, risk=due)
         if not calibration_gains(
-            state, slots, calibration.start, calibration.duration, config, horizon_end
+            state, slots, calibration.start, calibration.duration, gains, horizon_end
         ):
             check = _check(now, state, slots, config, at_horizon, before=None, watching=horizon_end)
             return check or Decision(
                 action="idle",
-                reason=f"P(exceed by {iso(horizon_end)}) = {at_horizon:.3g} > {config.risk:.3g},"
+                reason=f"P(exceed by {iso(horizon_end)}) = {at_horizon:.3g} > {level},"
                 " but a calibration would not lower it by more than the risk",
             )
         if calibration.action != "calibrate" or calibration.start == slots[0].start:
@@ -278,14 +288,38 @@ def _by_risk(
     check = _check(now, state, slots, config, at_horizon, before=None)
     if check is not None:
         return check
+    if at_horizon < config.check_band * config.risk:
+        why = f"below {config.check_band * config.risk:.3g}"
+    elif at_horizon > config.risk:
+        why = f"not over {level}; checked recently or no window holds a check"
+    else:
+        why = "checked recently or no window holds a check"
     return Decision(
-        action="idle",
-        reason=f"P(exceed by {iso(horizon_end)}) = {at_horizon:.3g}, below "
-        f"{config.check_band * config.risk:.3g}"
-        if at_horizon < config.check_band * config.risk
-        else f"P(exceed by {iso(horizon_end)}) = {at_horizon:.3g}; checked recently or no "
-        "window holds a check",
+        action="idle", reason=f"P(exceed by {iso(horizon_end)}) = {at_horizon:.3g}, {why}"
     )
+
+
+def due_risk(now: datetime, state: RobotSchedulingState, config: SchedulerConfig) -> float:
+    """Return the probability over which a calibration is due at ``now`` (rule 2).
+
+    ``risk`` without a budget. With one, it rises as the bucket empties:
+    ``risk^f x budget_risk^(1 - f)``, ``f`` the bucket's fill (its level over
+    its cap), from ``risk`` when full (what is not spent is lost to the cap)
+    to ``budget_risk`` when empty (a calibration only when the robot is
+    likely over). Never below ``risk``.
+    """
+    if state.budget is None or config.budget_risk <= config.risk:
+        return config.risk
+    f = state.budget.fill(now)
+    return config.risk**f * config.budget_risk ** (1.0 - f)
+
+
+def _level(now: datetime, state: RobotSchedulingState, config: SchedulerConfig, due: float) -> str:
+    """Return the level a calibration is due at, in words (and why it is not ``risk``)."""
+    if due <= config.risk or state.budget is None:
+        return f"{config.risk:.3g}"
+    fill = 100.0 * state.budget.fill(now)
+    return f"{due:.3g} (risk {config.risk:.3g}, raised with the budget's bucket {fill:.0f} % full)"
 
 
 def _after_job(

@@ -10,6 +10,7 @@ the store (a real SQLite file, the emulated arm).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from datetime import timedelta
 
 import pytest
@@ -23,7 +24,7 @@ from service.config import ServiceConfig
 from service.daemon import Daemon
 from service.durations import Durations
 from service.plan import Window
-from service.scheduler import ForcedRequest, RobotSchedulingState, decide
+from service.scheduler import ForcedRequest, RobotSchedulingState, decide, due_risk
 from service.store import schedule
 from service.store.models import Run
 from tests.cells import EXAMPLE
@@ -158,10 +159,44 @@ def test_a_check_that_would_leave_no_calibrations_worth_is_dropped():
     free = decide(at(0), state, WINDOWS, [], CONFIG)
     assert free.action == "check"
     roomy = RobotSchedulingState(**{**state.__dict__, "budget": budget(190)})
-    assert decide(at(0), roomy, WINDOWS, [], CONFIG) == free  # 40 + 150 <= 190
+    got = decide(at(0), roomy, WINDOWS, [], CONFIG)  # 40 + 150 <= 190
+    assert (got.action, got.window, got.start) == (free.action, free.window, free.start)
     tight = RobotSchedulingState(**{**state.__dict__, "budget": budget(189)})
     got = decide(at(0), tight, WINDOWS, [], CONFIG)
     assert got.action == "idle" and "would not leave a calibration's worth" in got.reason
+
+
+def test_the_due_risk_rises_from_the_risk_with_a_full_bucket_to_budget_risk_with_an_empty_one():
+    quiet = lambda t: 0.0  # noqa: E731
+    risk, empty = CONFIG.risk, CONFIG.budget_risk
+    assert due_risk(at(0), with_budget(quiet, None), CONFIG) == risk  # no budget
+    assert due_risk(at(0), with_budget(quiet, budget(600)), CONFIG) == risk  # full: cap 600 s
+    assert due_risk(at(0), with_budget(quiet, budget(0)), CONFIG) == pytest.approx(empty)
+    half = due_risk(at(0), with_budget(quiet, budget(300)), CONFIG)
+    assert half == pytest.approx((risk * empty) ** 0.5)  # geometric: 0.158 at 0.05 and 0.5
+    refilled = budget(0, share=0.05, jobs=[(0, 200)])  # 3 s a job minute: 300 s by minute 100
+    assert due_risk(at(100), with_budget(quiet, refilled), CONFIG) == pytest.approx(half)
+    flat = replace(CONFIG, budget_risk=risk)  # as before the budget raised it
+    assert due_risk(at(0), with_budget(quiet, budget(0)), flat) == risk
+    low = replace(CONFIG, budget_risk=0.01)  # below the risk: never lowers it
+    assert due_risk(at(0), with_budget(quiet, budget(0)), low) == risk
+
+
+def test_a_budget_running_low_calibrates_a_likely_crossing_and_not_a_possible_one():
+    def flat(p: float):  # the probability reaches p from minute 100 on
+        return lambda t: 0.0 if t < at(100) else p
+
+    possible, likely = flat(0.2), flat(0.6)
+    full, low = budget(600), budget(160)  # 160 of 600 s: due at 0.05^0.27 x 0.5^0.73 = 0.271
+    got = decide(at(60), with_budget(possible, full), WINDOWS, [], CONFIG)
+    assert got.action == "calibrate" and got.window == WINDOWS[1]  # 0.2 > 0.05
+    got = decide(at(60), with_budget(possible, low), WINDOWS, [], CONFIG)  # checked 2 h ago
+    assert got.action == "idle", got.reason
+    assert "not over 0.271 (risk 0.05, raised with the budget's bucket 27 % full)" in got.reason
+    got = decide(at(60), with_budget(likely, low), WINDOWS, [], CONFIG)
+    assert got.action == "calibrate" and got.window == WINDOWS[1]  # 0.6 > 0.27
+    free = decide(at(60), with_budget(possible, None), WINDOWS, [], CONFIG)
+    assert free.action == "calibrate"  # without a budget: at the risk
 
 
 def test_a_persons_request_is_outside_the_budget_and_the_monitors_is_not():

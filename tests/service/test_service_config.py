@@ -8,6 +8,7 @@ import pytest
 
 from monitors.knock_hazard import DEFAULT_PRIOR
 from service.config import DEFAULT_RISK, ServiceConfig, ServiceConfigError
+from service.config_defaults import DEFAULT_BUDGET_RISK
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "zerocal.toml"
 
@@ -29,6 +30,9 @@ def test_the_example_config_parses_to_its_documented_values():
     capped = ServiceConfig.from_dict(doc, "x.toml")
     assert (capped.policy("a").budget_share, capped.policy("a").budget_cap_s) == (0.025, None)
     assert (capped.policy("b").budget_share, capped.policy("b").budget_cap_s) == (0.01, 300.0)
+    assert capped.policy("a").budget_risk == DEFAULT_BUDGET_RISK == 0.5
+    raised = {"robots": {"a": {"budget_percent": 2, "risk": 0.1, "budget_risk": 0.3}}}
+    assert ServiceConfig.from_dict(raised, "x.toml").policy("a").budget_risk == 0.3
     assert ServiceConfig.load(None) == ServiceConfig()
     assert (config.api.host, config.api.port, config.api.tls_cert) == ("127.0.0.1", 8470, None)
     assert config.api.max_body_bytes == 1024 * 1024
@@ -76,6 +80,12 @@ def test_tls_takes_both_files(tmp_path: Path):
         ("[robots.a]\nbudget_percent = 0\n", "robots.a.budget_percent must be in"),
         ('[robots.a]\nbudget_percent = "lots"\n', "robots.a.budget_percent must be a"),
         ("[robots.a]\nbudget_cap_min = 10\n", "robots.a.budget_cap_min needs budget_percent"),
+        ("[robots.a]\nbudget_risk = 0.3\n", "robots.a.budget_risk needs budget_percent"),
+        (
+            "[robots.a]\nbudget_percent = 2\nrisk = 0.2\nbudget_risk = 0.1\n",
+            "robots.a.budget_risk (0.1) must not be below the risk (0.2)",
+        ),
+        ("[robots.a]\nbudget_percent = 2\nbudget_risk = 1\n", "robots.a.budget_risk must be in"),
     ],
 )
 def test_a_bad_config_is_refused_naming_the_file_and_the_key(tmp_path: Path, text: str, words: str):
