@@ -119,6 +119,7 @@ def robot(ctx: Context, _caller: Reader, name: RobotName) -> Any:
             "horizon_s": policy.horizon_s,
             "budget_share": policy.budget_share,
             "budget_cap_s": policy.budget_cap_s,
+            "budget_risk": policy.budget_risk if policy.budget_share is not None else None,
         },
         "config": config.to_json(),
     }

@@ -237,6 +237,11 @@ class Policy(BaseModel):
     budget_cap_s: float | None = Field(
         default=None, description="the most budget saved [s]; null with a budget: 8 h's worth"
     )
+    budget_risk: float | None = Field(
+        default=None,
+        description="with a budget: the risk a calibration is due at with an empty bucket "
+        "(the risk with a full one); null: no budget",
+    )
 
 
 class RobotDetail(BaseModel):

@@ -136,6 +136,7 @@ def test_a_robot_shows_its_settings_state_and_estimate(live: Live, robot: str):
     assert detail["config"]["calibration"]["contacts"] == 24
     assert detail["policy"]["threshold_m"] == live.config.policy(robot).threshold_m
     assert detail["policy"]["budget_share"] == live.config.policy(robot).budget_share
+    assert detail["policy"]["budget_risk"] is None  # no budget in this config: nothing raised
     assert detail["active_version"]["version"] == 0
     assert reader.get("/robots/nobody").status_code == 404
     bad = reader.get("/robots/no%20such")
