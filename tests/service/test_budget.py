@@ -16,6 +16,7 @@ from datetime import timedelta
 import pytest
 from sqlalchemy import select
 
+import service.daemon as daemon_module
 from calibration.errors import InputError
 from service.budget import Budget, replay, typical
 from service.commands.robot import open_store, robot_add, robot_force
@@ -269,3 +270,24 @@ def test_the_daemon_keeps_its_own_calibration_within_the_budget_but_serves_an_op
             session.flush()
             spent = schedule.spent_runs(session, "cell1", since=at(0), now=at(6))
         assert sorted(spent) == [(at(2), MIN), (at(4), 2 * MIN), (at(5), MIN / 2)]
+
+
+def test_the_daemon_judges_with_the_configs_budget_risk(tmp_path, monkeypatch):
+    seen: list[tuple[float, float, float]] = []
+    real = daemon_module.decide
+
+    def spy(now, state, windows, requests, config, **kw):  # observes, decides as the real one
+        seen.append((config.risk, config.budget_risk, due_risk(now, state, config)))
+        return real(now, state, windows, requests, config, **kw)
+
+    monkeypatch.setattr(daemon_module, "decide", spy)
+    clock = Clock()
+    own = {"budget_percent": 1, "budget_cap_min": 1, "risk": 0.1, "budget_risk": 0.3}
+    service = ServiceConfig.from_dict({"robots": {"cell1": own}}, "z.toml")
+    with open_store(f"sqlite:///{tmp_path / 'z.db'}", environ={}, config={}, clock=clock) as store:
+        robot_add(store, "cell1", setup=EXAMPLE, driver="sim", who="ana")
+        robot_plan(store, "cell1", _plan(tmp_path, [("J1", 120, 180)]))
+        Daemon(store, service, clock=clock).tick()
+    ((risk, budget_risk, due),) = seen
+    assert (risk, budget_risk) == (0.1, 0.3)
+    assert due == pytest.approx(0.1)  # a full bucket (the week replayed from full): the risk
