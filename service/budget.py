@@ -109,6 +109,23 @@ class Budget:
         """Return the level at ``t`` as a share of the cap, in [0, 1]."""
         return min(1.0, max(0.0, self.level_at(t) / self.cap))
 
+    def describe_fill(self, t: datetime) -> str:
+        """Return the bucket's fill at ``t`` in words."""
+        return f"budget's bucket {100.0 * self.fill(t):.0f} % full"
+
+    def due_risk(self, t: datetime, risk: float, empty_risk: float) -> float:
+        """Return the probability over which a calibration is due at ``t``.
+
+        It rises as the bucket empties: ``risk^f x empty_risk^(1 - f)``, ``f``
+        the fill (:meth:`fill`), from ``risk`` when full (what is not spent
+        is lost to the cap) to ``empty_risk`` when empty (a calibration only
+        when the robot is likely over). Never below ``risk``.
+        """
+        if empty_risk <= risk:
+            return risk
+        f = self.fill(t)
+        return risk**f * empty_risk ** (1.0 - f)
+
     def need(self, kind: str) -> timedelta:
         """Return what a ``kind`` run must find: a check needs a calibration's worth more."""
         if kind == "check":

@@ -300,26 +300,20 @@ def _by_risk(
 
 
 def due_risk(now: datetime, state: RobotSchedulingState, config: SchedulerConfig) -> float:
-    """Return the probability over which a calibration is due at ``now`` (rule 2).
+    """Return the level over which a calibration is due at ``now`` (rule 2).
 
-    ``risk`` without a budget. With one, it rises as the bucket empties:
-    ``risk^f x budget_risk^(1 - f)``, ``f`` the bucket's fill (its level over
-    its cap), from ``risk`` when full (what is not spent is lost to the cap)
-    to ``budget_risk`` when empty (a calibration only when the robot is
-    likely over). Never below ``risk``.
+    ``risk`` without a budget; with one, :meth:`service.budget.Budget.due_risk`.
     """
-    if state.budget is None or config.budget_risk <= config.risk:
+    if state.budget is None:
         return config.risk
-    f = state.budget.fill(now)
-    return config.risk**f * config.budget_risk ** (1.0 - f)
+    return state.budget.due_risk(now, config.risk, config.budget_risk)
 
 
 def _level(now: datetime, state: RobotSchedulingState, config: SchedulerConfig, due: float) -> str:
     """Return the level a calibration is due at, in words (and why it is not ``risk``)."""
     if due <= config.risk or state.budget is None:
         return f"{config.risk:.3g}"
-    fill = 100.0 * state.budget.fill(now)
-    return f"{due:.3g} (risk {config.risk:.3g}, raised with the budget's bucket {fill:.0f} % full)"
+    return f"{due:.3g} (risk {config.risk:.3g}, raised with the {state.budget.describe_fill(now)})"
 
 
 def _after_job(
