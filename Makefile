@@ -38,6 +38,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 # Two workers (the CI machine's two cores), a test module a unit (--dist loadscope):
 # module fixtures (a served store, an OPC UA server, the demo's shift) are made once.

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.noise import NoiseModel
-from calibration.observability import predicted_covariance
-from calibration.sampler import contacts_from_poses, lift_off_planes, sample_contact_poses
-from calibration.samples import ContactSamples
-from calibration.setup import load_setup
-from calibration.solver import SolveOptions, solve
+from calibration.design.sampler import contacts_from_poses, lift_off_planes, sample_contact_poses
+from calibration.identify.noise import NoiseModel
+from calibration.identify.observability import predicted_covariance
+from calibration.identify.solver import SolveOptions, solve
+from calibration.io.samples import ContactSamples
+from calibration.io.setup import load_setup
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 SETUP = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"

@@ -1,7 +1,7 @@
 """The store of bench/api.py: robots with a year of accuracy estimates, and a read token.
 
 Density. The service writes an estimate after every check, calibration and
-controller report (service.monitoring), not on a timer. A busy cell: a
+controller report (service.runs.monitor), not on a timer. A busy cell: a
 check every 4 h (the policy's ``check_every``) and a controller that reports
 an observed TCP error (its vision or a fixture) every 10 minutes in between;
 that is one estimate every ``every`` (10 min) for ``days`` (365) for each
@@ -11,12 +11,12 @@ a day: this is the dense end.
 The rows are the real rows. Each robot is added with
 :func:`service.commands.robot.robot_add` (a sim robot of the example cell,
 examples/cell.toml); its first estimate is written by the monitor itself
-(:meth:`service.monitoring.Monitor.apply`, a power cycle a year ago), so the
+(:meth:`service.runs.monitor.Monitor.apply`, a power cycle a year ago), so the
 filter has the robot's own monitored joints, version and covariance. From
 there a real :class:`monitors.drift.DriftFilter` is run through the year:
 the true offset error walks at the filter's default intensity; a check
 applies the robot's 5 check contacts
-(:func:`service.policy_state.robot_check_information`, the rows the daemon
+(:func:`service.runs.policy_view.robot_check_information`, the rows the daemon
 uses) with residuals ``-row . e_true`` plus the noise model's noise; an
 observation is ``sqrt(e_true^T M e_true)`` plus 50 um of noise
 (:func:`monitors.accuracy.observe_position_error`, as the API's observation
@@ -51,10 +51,11 @@ from sqlalchemy.orm import Session
 from monitors.accuracy import current_error, observe_position_error
 from monitors.drift import FORMAT, DriftFilter
 from monitors.measurement import Measurement
-from service.commands.robot import Store, open_store, robot_add
+from service.commands.robot import robot_add
 from service.drivers.connect import load_stored_setup
-from service.monitoring import Monitor
-from service.policy_state import CheckInformation, robot_check_information
+from service.runs.context import Store, open_store
+from service.runs.monitor import Monitor
+from service.runs.policy_view import CheckInformation, robot_check_information
 from service.store import history, registry
 from service.store.models import AccuracyEstimate, Robot, TokenRole
 from service.store.tokens import add_token

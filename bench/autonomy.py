@@ -18,7 +18,7 @@ each stream), printed with the paired difference and its standard error.
 ``--exact-time``: each budget found by up to three runs so that it spends
 the baseline's robot time, not only at most that (the bucket's cap leaves
 some unspent). ``--budget-risk``: with a budget, the level a calibration
-is due at with an empty bucket (:func:`service.scheduler.due_risk`);
+is due at with an empty bucket (:func:`service.scheduling.policy.due_risk`);
 ``--budget-risk`` equal to ``--risk`` judges it at the risk alone.)
 
 Every shift (seed k, 8 h) has a random plan (jobs of 20-90 min with gaps of
@@ -33,8 +33,8 @@ to the next over a night with a power cycle
 (:meth:`bench.autonomy_emulation.EmulatedRobot.next_shift`), so what a robot
 learns shows. On the same shifts, in the same run:
 
-- **this policy**: :func:`service.scheduler.decide`, fed as the daemon feeds
-  it (:func:`service.policy_state.scheduling_state` from the drift filter,
+- **this policy**: :func:`service.scheduling.policy.decide`, fed as the daemon feeds
+  it (:func:`service.runs.policy_view.scheduling_state` from the drift filter,
   the idle windows from now on, the forced requests, the measured seconds per
   contact), decided at every window's start, at a booked start and after
   every run (the daemon's ticks see nothing new in between); its curves
@@ -63,7 +63,7 @@ Every run starts only when the scheduler's estimate (margin included) fits
 before its window's deadline (end minus the safe-stop time), for every
 policy. Contacts are emulated (bench/autonomy_emulation.py's docstring says
 how). ``--physics N`` runs the first N shifts of this policy through
-``service.shift.run_shift`` (the real daemon, store and MuJoCo arm) and
+``service.demo.shift.run_shift`` (the real daemon, store and MuJoCo arm) and
 prints its row beside the emulation's for those shifts, each run as a
 robot's first shift on both sides (the physics shift carries nothing over
 a night).
@@ -108,11 +108,12 @@ from bench.autonomy_report import (
 )
 from monitors.accuracy import current_error
 from monitors.knock_hazard import DEFAULT_PRIOR
-from service.config import DEFAULT_THRESHOLD_MM
-from service.durations import durations, seconds_per_contact
-from service.plan import Window
-from service.policy_state import scheduling_state
-from service.scheduler import SchedulerConfig, decide
+from service.config.settings import DEFAULT_THRESHOLD_MM
+from service.runs.policy_view import scheduling_state
+from service.scheduling.config import SchedulerConfig
+from service.scheduling.durations import durations, seconds_per_contact
+from service.scheduling.plan import Window
+from service.scheduling.policy import decide
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 THRESHOLD_M = DEFAULT_THRESHOLD_MM * 1e-3
@@ -156,7 +157,7 @@ def _next_start(robot: EmulatedRobot, now: datetime) -> datetime | None:
 def this_policy(
     robot: EmulatedRobot, now: datetime, *, settle: bool = True, hazard: bool = True
 ) -> Action:
-    """Return what :func:`service.scheduler.decide` does at ``now``, fed as the daemon feeds it."""
+    """Return what the policy (:func:`~service.scheduling.policy.decide`) does at ``now``."""
     cell, shift = robot.cell, robot.shift
     exposure = robot.exposure()
     state = scheduling_state(
@@ -300,7 +301,7 @@ def run_robot(
     """Return ``policy``'s outcome on one robot's consecutive ``shifts`` (its own noise stream).
 
     ``budget_share``: the robot's cell-time budget, a share of its job time
-    (:mod:`service.budget`). ``stream``: which noise stream (the contacts'
+    (:mod:`service.scheduling.budget`). ``stream``: which noise stream (the contacts'
     noise, the calibrations' residual errors) of the same shifts; 0 is the
     table's.
     """
@@ -434,7 +435,7 @@ def equal_time_streams(
 
 
 def physics(shifts: list[Shift], cell: Cell) -> str:
-    """Return the physics subset's row beside the emulation's (service.shift.run_shift)."""
+    """Return the physics subset's row beside the emulation's (service.demo.shift.run_shift)."""
     fast = sum((run("this policy", cell, shift) for shift in shifts), ZERO)
     full = sum((physics_outcome(shift, cell, THRESHOLD_M) for shift in shifts), ZERO)
     return table({"this policy": fast, "physics": full}, len(shifts))

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from service.config import DEFAULT_RISK
-from service.scheduler import SchedulerConfig
+from service.config.settings import DEFAULT_RISK
+from service.scheduling.config import SchedulerConfig
 
 __all__ = ["parser"]
 
@@ -59,7 +59,7 @@ def parser(description: str, policies: tuple[str, ...]) -> argparse.ArgumentPars
     parser.add_argument(
         "--budget-percent",
         type=float,
-        help="give this policy a cell-time budget [%% of job time] (service.budget); "
+        help="give this policy a cell-time budget [%% of job time] (service.scheduling.budget); "
         "without it, the policy also runs with each baseline's robot time as its budget",
     )
     return parser

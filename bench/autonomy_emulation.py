@@ -1,7 +1,7 @@
 """The fast contact emulation of bench/autonomy.py: the cell, random shifts, an emulated robot.
 
 The cell is the example cell (examples/cell.toml) with the robot's default
-settings (:class:`service.robot_config.RobotConfig`: 5-contact checks, 40-contact
+settings (:class:`service.config.robot.RobotConfig`: 5-contact checks, 40-contact
 calibrations, noise ``q_std`` 1.2e-5 rad, ``p_std`` 5e-6 m).
 
 A contact at pose ``q`` reads the residual ``-row(q) . e_true + N(0, var)``:
@@ -9,10 +9,10 @@ A contact at pose ``q`` reads the residual ``-row(q) . e_true + N(0, var)``:
 ``var`` the noise model's variance of that row (``NoiseModel.variances``),
 ``e_true = true offsets - active offsets`` with the true offsets from
 :func:`sim.drift.offsets_at`. A check makes the robot's 5 check poses
-(:func:`service.policy_state.design_check_poses`, those the operations store)
+(:func:`service.runs.policy_view.design_check_poses`, those the operations store)
 and updates the drift filter with them (``DriftFilter.update_contacts``), as
-service.monitoring does; a flagged knock asks for a calibration (a
-:class:`~service.scheduler.ForcedRequest`, as the daemon does). A
+service.runs.monitor does; a flagged knock asks for a calibration (a
+:class:`~service.scheduling.decision.ForcedRequest`, as the daemon does). A
 calibration makes the 40 poses of one design (``design.select`` on a pool of
 2,000 candidates, drawn once: the designs of a run differ little) and its
 result is the design's predicted covariance drawn: new active = true + N(0,
@@ -20,7 +20,7 @@ design covariance); the filter restarts from that covariance (as the monitor
 does after an activation). The gates are not emulated: every calibration is
 activated.
 
-A run's cell time is the :class:`calibration.design.CellTime` estimate of its
+A run's cell time is the :class:`calibration.design.design.CellTime` estimate of its
 route (the probing, as the store's ``cell_time_s``); it holds the robot that
 plus the scheduler's overhead (connect, tare, solve: ``check_overhead_s``,
 ``calibration_overhead_s``). The measured seconds per contact the daemon
@@ -48,18 +48,19 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.design import CellTime, Design, candidate_pool, select
-from calibration.setup import load_setup
+from calibration.design.design import CellTime, Design, candidate_pool, select
+from calibration.io.setup import load_setup
 from monitors.accuracy import cell_metric
 from monitors.drift import DriftFilter, UpdateResult
 from monitors.knock_hazard import Exposure, job_exposure
 from monitors.measurement import Measurement
-from service.budget import SHIFT, Budget, replay, typical
-from service.durations import expected_durations, seconds_per_contact
-from service.plan import Job, Plan, Window, idle_windows
-from service.policy_state import CheckInformation, check_information, design_check_poses
-from service.robot_config import RobotConfig
-from service.scheduler import ForcedRequest, SchedulerConfig
+from service.config.robot import RobotConfig
+from service.runs.policy_view import CheckInformation, check_information, design_check_poses
+from service.scheduling.budget import SHIFT, Budget, replay, typical
+from service.scheduling.config import SchedulerConfig
+from service.scheduling.decision import ForcedRequest
+from service.scheduling.durations import expected_durations, seconds_per_contact
+from service.scheduling.plan import Job, Plan, Window, idle_windows
 from sim.drift import DriftConfig, Knock, offsets_at
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"
@@ -309,7 +310,7 @@ class EmulatedRobot:
         self._ran("calibration", start, end, route)
 
     def budget(self, now: datetime) -> Budget | None:
-        """Return the robot's budget at ``now`` (None: no budget; see :mod:`service.budget`).
+        """Return the robot's budget at ``now`` (None: no budget; :mod:`service.scheduling.budget`).
 
         Replayed over the robot's whole life from a full bucket when it was put
         in service (the daemon replays a week from a full one): what it spends

@@ -1,7 +1,7 @@
 """The autonomy bench's physics subset: a shift through the real daemon, store and MuJoCo arm.
 
 :func:`physics_outcome` runs one of :mod:`bench.autonomy`'s shifts through
-:func:`service.shift.run_shift` (the fast emulation's cell and robot
+:func:`service.demo.shift.run_shift` (the fast emulation's cell and robot
 settings, the bench's risk) and adds up what it did as the fast emulation's
 :class:`bench.autonomy_report.Outcome`, so the two rows compare.
 """
@@ -21,7 +21,7 @@ __all__ = ["physics_outcome"]
 
 def physics_outcome(shift: Shift, cell: Cell, threshold_m: float) -> Outcome:
     """Return this policy's outcome on ``shift`` in full physics (a robot's first shift)."""
-    from service.shift import ShiftSpec, run_shift  # MuJoCo and the store: imported when run
+    from service.demo.shift import ShiftSpec, run_shift  # MuJoCo and the store: imported when run
 
     spec = ShiftSpec(
         seed=shift.seed,

@@ -10,7 +10,7 @@ import math
 import statistics
 from dataclasses import dataclass
 
-from service.budget import SHIFT
+from service.scheduling.budget import SHIFT
 
 __all__ = [
     "ZERO",

@@ -11,7 +11,7 @@ over all repetitions and joints, with the spread of the per-repetition RMS.
 Targets: 30 chosen <= 100 random; 100 chosen <= 0.6 x 100 random; 30 poses
 chosen from 5,000 candidates in under 2 s. With ``--bounds``, also the time
 to sample a pool of MAX_POOL candidates and choose MAX_CONTACTS from it (the
-documented bounds of ``zerocal plan``, calibration/design.py).
+documented bounds of ``zerocal plan``, calibration/design/design.py).
 
     .venv/bin/python bench/design.py [--reps 20] [--bounds]
 """
@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.design import MAX_CONTACTS, MAX_POOL, candidate_pool, select
-from calibration.observability import predicted_covariance
-from calibration.sampler import contacts_from_poses, sample_contact_poses
-from calibration.setup import load_setup
-from calibration.solver import NoiseModel, solve
+from calibration.design.design import MAX_CONTACTS, MAX_POOL, candidate_pool, select
+from calibration.design.sampler import contacts_from_poses, sample_contact_poses
+from calibration.identify.observability import predicted_covariance
+from calibration.identify.solver import NoiseModel, solve
+from calibration.io.setup import load_setup
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 SETUP = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"

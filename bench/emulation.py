@@ -1,7 +1,7 @@
 """CPU cost of emulated contacts, real-time factor, and a 40-contact calibration's wall time.
 
 For each emulator configuration: probe 40 planned contacts on the example
-cell with :func:`calibration.probing.probe_contacts` (transit, fast and slow
+cell with :func:`calibration.probing.procedure.probe_contacts` (transit, fast and slow
 approach, confirming touch, retract) and report CPU seconds per contact,
 emulated cell seconds per contact, and the real-time factor (emulated time
 over CPU time). Then one full calibration (probe + solve) at the issue's
@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.probing import probe_contacts
-from calibration.sampler import sample_contact_poses
-from calibration.setup import load_setup
-from calibration.solver import solve
+from calibration.design.sampler import sample_contact_poses
+from calibration.identify.solver import solve
+from calibration.io.setup import load_setup
+from calibration.probing.procedure import probe_contacts
 from sim.emulator import Emulator, EmulatorConfig
 from sim.mjcf import SceneOptions
 

@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.advise import workspace_configurations
-from calibration.setup import load_setup
+from calibration.design.advise import workspace_configurations
+from calibration.io.setup import load_setup
 from service.commands.cell import DEFAULT_TRUE_OFFSETS, calibrate_sim
 from sim.config import DEFAULT, emulator_config
 from sim.emulator import EmulatorConfig

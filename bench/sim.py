@@ -2,19 +2,19 @@
 
 For the ideal example cell (examples/cell.toml) and the realistic one
 (examples/cell_realistic.toml: 125 Hz, noisy encoders and forces, compliant
-joints, link errors): design 40 contacts from HOME (``calibration.design.select``,
+joints, link errors): design 40 contacts from HOME (``calibration.design.design.select``,
 in visiting order), probe them with the procedure's previous settings
 (:data:`OLD`, the baseline, measured in the same run) and with the defaults
-of :class:`calibration.probing.ProbingConfig`, and print the mean cell time
+of :class:`calibration.probing.procedure.ProbingConfig`, and print the mean cell time
 per contact of each phase (transit, fast approach, slow approach, confirm,
 retract) and the totals. Contact accuracy: the RMS and std of the contacts'
 true heights (the emulator's true TCP at the recorded readings against the
 true plate, as tests/calibration/test_probing.py measures it). Per-contact
 figures are over the contacts made (a failed pose's time counts in the
 total). Then the
-design's cell-time estimate (:class:`calibration.design.CellTime`) against
+design's cell-time estimate (:class:`calibration.design.design.CellTime`) against
 the time measured, a 30-contact calibration, and a check of 5 check poses
-(``calibration.check_design.choose_check_poses``, the service's check) from
+(``calibration.design.check.choose_check_poses``, the service's check) from
 HOME. Targets: at most 2.5 s per contact, a 30-contact calibration in about
 75 s, a 5-contact check under 20 s, the contact accuracy unchanged.
 
@@ -33,15 +33,15 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.check_design import choose_check_poses
-from calibration.design import CellTime, candidate_pool, select
-from calibration.ik import standoff_solutions
-from calibration.probing import BEFORE_CELL_TIME, PHASES, ProbingConfig, probe_contacts
-from calibration.probing_result import ProbingResult
-from calibration.sampler import ContactPoses
-from calibration.setup import CellSetup, load_setup
-from calibration.tour import in_visiting_order
-from calibration.transit import path_is_clear
+from calibration.design.check import choose_check_poses
+from calibration.design.design import CellTime, candidate_pool, select
+from calibration.design.ik import standoff_solutions
+from calibration.design.sampler import ContactPoses
+from calibration.design.tour import in_visiting_order
+from calibration.design.transit import path_is_clear
+from calibration.io.setup import CellSetup, load_setup
+from calibration.probing.procedure import BEFORE_CELL_TIME, PHASES, ProbingConfig, probe_contacts
+from calibration.probing.result import ProbingResult
 from sim.config import emulator_config
 from sim.emulator import HOME, Emulator
 

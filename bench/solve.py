@@ -1,6 +1,6 @@
 """Time one full solve against a plain baseline measured in the same run.
 
-zerocal: ``calibration.solver.solve`` (robust phase, inlier re-fit, covariance,
+zerocal: ``calibration.identify.solver.solve`` (robust phase, inlier re-fit, covariance,
 observability) on the batched kernel. Baseline: scipy ``least_squares`` over a
 per-sample Pinocchio loop for the residuals and the Jacobian (offsets only, no
 robust loss, no diagnostics), which is what a straightforward implementation
@@ -20,10 +20,10 @@ import numpy as np
 import pinocchio as pin
 from scipy.optimize import least_squares
 
-from calibration.noise import NoiseModel
-from calibration.setup import load_setup
-from calibration.solver import solve
-from calibration.synthetic import synthesize
+from calibration.design.synthetic import synthesize
+from calibration.identify.noise import NoiseModel
+from calibration.identify.solver import solve
+from calibration.io.setup import load_setup
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 SETUP = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"

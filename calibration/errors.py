@@ -2,7 +2,7 @@
 
 These are domain errors: they say what went wrong, never how a caller should
 exit. The command line maps their types to exit codes in one table
-(:data:`service.cli.EXIT_CODES`); an HTTP API maps them to statuses. Errors of
+(:data:`service.cli.main.EXIT_CODES`); an HTTP API maps them to statuses. Errors of
 the emulator and the drivers live beside them (``sim/``, ``service/drivers/``)
 and subclass the categories here.
 """

@@ -26,11 +26,11 @@ from datetime import UTC, datetime, timedelta
 
 import numpy as np
 
-from calibration.advise import workspace_configurations
+from calibration.design.advise import workspace_configurations
 from calibration.errors import InputError
-from calibration.kinematics import tcp_position_jacobian
-from calibration.problem import N_OFFSETS
-from calibration.setup import CellSetup
+from calibration.identify.problem import N_OFFSETS
+from calibration.io.setup import CellSetup
+from calibration.models.kinematics import tcp_position_jacobian
 from monitors.drift import DriftFilter, UpdateResult
 
 SOURCE = "accuracy"

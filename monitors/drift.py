@@ -47,7 +47,7 @@ from filterpy.kalman import update as kalman_update
 from scipy.stats import chi2
 
 from calibration.errors import InputError
-from calibration.problem import N_OFFSETS
+from calibration.identify.problem import N_OFFSETS
 from monitors import noise_learning
 from monitors.drift_model import DEFAULT_OFFSET_STD as DEFAULT_OFFSET_STD  # re-exported
 from monitors.drift_model import DEFAULT_RATE_STD as DEFAULT_RATE_STD

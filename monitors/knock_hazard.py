@@ -39,7 +39,7 @@ matter do (a few mrad on a joint is millimetres at the TCP, far over a
 0.5 mm threshold); the small ones that do not are counted as well, which
 makes the hazard err on the side of checking. The policy combines it with
 the filter's drift probability as independent causes
-(:mod:`service.policy_state`): ``1 - (1 - p_drift) (1 - p_knock)``.
+(:mod:`service.runs.policy_view`): ``1 - (1 - p_drift) (1 - p_knock)``.
 """
 
 from __future__ import annotations

@@ -3,8 +3,8 @@
 A contact's residual ``y = n . tcp(q_read + active) - h`` [m] under the
 active version is ``-row . e + noise`` to first order, ``e`` the offset
 error of :mod:`monitors.drift` (``row`` the contact's offset row of
-:meth:`calibration.problem.Problem.evaluate`, the noise variance
-:meth:`calibration.noise.NoiseModel.variances`).
+:meth:`calibration.identify.problem.Problem.evaluate`, the noise variance
+:meth:`calibration.identify.noise.NoiseModel.variances`).
 """
 
 from __future__ import annotations
@@ -14,10 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.errors import InputError
-from calibration.noise import NoiseModel
-from calibration.problem import N_OFFSETS, Planes, Problem
-from calibration.samples import ContactSamples
-from calibration.setup import CellSetup
+from calibration.identify.noise import NoiseModel
+from calibration.identify.problem import N_OFFSETS, Planes, Problem
+from calibration.io.samples import ContactSamples
+from calibration.io.setup import CellSetup
 
 __all__ = ["Measurement", "check_measurement", "checked"]
 

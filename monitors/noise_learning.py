@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from calibration.problem import N_OFFSETS
+from calibration.identify.problem import N_OFFSETS
 
 N_STATE = 2 * N_OFFSETS  # offset errors, then their rates
 SCALE_BOUNDS = (0.01, 100.0)  # the learned intensity stays within default/100 .. default*100

@@ -1,6 +1,6 @@
 """MuJoCo emulation of the cell: the arm with hidden true offsets, its probe and plates.
 
-:class:`sim.emulator.Emulator` implements :class:`calibration.robot_protocol.Robot`;
+:class:`sim.emulator.Emulator` implements :class:`calibration.probing.robot.Robot`;
 :mod:`sim.mjcf` builds the MuJoCo model from the same ``RobotModel`` the solver
 uses; :mod:`sim.config` reads the realism options from the setup's ``[sim]``
 table; :mod:`sim.drift` moves the hidden offsets with time; :mod:`sim.faults`

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from calibration.kinematics import tcp_positions
-from calibration.setup import CellSetup
+from calibration.io.setup import CellSetup
+from calibration.models.kinematics import tcp_positions
 from sim import mjcf
 from sim.drift import DriftConfig, offsets_at
 from sim.errors import SimulationUnstable

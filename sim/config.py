@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from calibration.errors import SetupError
-from calibration.setup import CellSetup
+from calibration.io.setup import CellSetup
 from sim.arm import EmulatorConfig
 from sim.drift import N_JOINTS, DriftConfig, Knock, constant
 from sim.mjcf import SceneOptions

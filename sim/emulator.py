@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.errors import ProtectiveStop, RobotConnectionLost
-from calibration.robot_protocol import ContactReading, RobotState
-from calibration.setup import CellSetup
+from calibration.io.setup import CellSetup
+from calibration.probing.robot import ContactReading, RobotState
 from sim import mjcf
 from sim.arm import Arm, EmulatorConfig, read_only
 from sim.drift import DriftConfig, constant
@@ -75,7 +75,7 @@ class TickSample:
 
 
 class Emulator:
-    """The emulated cell, implementing :class:`calibration.robot_protocol.Robot`.
+    """The emulated cell, implementing :class:`calibration.probing.robot.Robot`.
 
     Parameters
     ----------

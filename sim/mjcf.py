@@ -1,9 +1,9 @@
 """The MuJoCo model of the emulated cell, built from the same ``RobotModel`` the solver uses.
 
 One source of truth: the arm's bodies are the chain frames of
-:class:`calibration.robots.RobotModel`, a body per joint placed by
+:class:`calibration.models.robots.RobotModel`, a body per joint placed by
 ``joint_in_parent`` with a hinge about ``joint_axes``, so that at zero link
-errors the site ``tcp`` sits exactly where :func:`calibration.kinematics.tcp_positions`
+errors the site ``tcp`` sits exactly where :func:`calibration.models.kinematics.tcp_positions`
 puts the probe centre for the same angles.
 
 Where the hidden joint offsets live: *not* in the placements. A motor hinge's
@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from calibration.robots import N_JOINTS, RobotModel
-from calibration.setup import CellSetup, Plate, Probe
+from calibration.io.setup import CellSetup, Plate, Probe
+from calibration.models.robots import N_JOINTS, RobotModel
 
 FT_SITE = "ft_sensor"
 FT_FORCE = "ft_force"

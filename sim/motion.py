@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibration.ik import solve_ik
-from calibration.kinematics import tcp_pose_jacobian
-from calibration.setup import CellSetup
+from calibration.design.ik import solve_ik
+from calibration.io.setup import CellSetup
+from calibration.models.kinematics import tcp_pose_jacobian
 
 PATH_STEP = 0.001  # [m]
 

@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 
 from calibration.errors import ProtectiveStop, RobotConnectionLost, ZerocalError
-from calibration.kinematics import tcp_pose_jacobian
-from calibration.robot_protocol import RobotState
-from calibration.setup import load_setup
+from calibration.io.setup import load_setup
+from calibration.models.kinematics import tcp_pose_jacobian
+from calibration.probing.robot import RobotState
 from sim import faults
 from sim.config import drift_config, emulator_config
 from sim.emulator import Emulator, EmulatorConfig, TickSample

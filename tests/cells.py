@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.kinematics import tcp_positions
-from calibration.setup import CellSetup, parse_setup
+from calibration.io.setup import CellSetup, parse_setup
+from calibration.models.kinematics import tcp_positions
 
 # The example cell of the repository: a UR5, one tilted plate, a probe 30 mm off axis.
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -94,8 +94,8 @@ def go_above(robot, setup: CellSetup, q_contact: np.ndarray, approach: np.ndarra
     Transit as the probing procedure does it: to 50 mm above, then down. The
     commands are nominal (no offset estimate). Returns the stand-off readings.
     """
-    from calibration.ik import standoff_joints
-    from calibration.transit import transit
+    from calibration.design.ik import standoff_joints
+    from calibration.design.transit import transit
 
     q_clear = standoff_joints(setup, q_contact[None], approach[None], 0.05)[0]
     q_stand = standoff_joints(setup, q_contact[None], approach[None], distance)[0]

@@ -6,7 +6,7 @@ Create Date: 2026-12-20 07:30:00
 
 ``runs.serves_run_id``: the planned run (an operator's or a controller's
 request, or the monitor's) that the run served. A robot's cell-time budget
-(service/budget.py) counts the service's own runs, not the ones a person
+(service/scheduling/budget.py) counts the service's own runs, not the ones a person
 asked for. One nullable column; SQLite rebuilds ``runs`` in batch mode (it
 has no triggers); runs made before it have none.
 """

@@ -4,7 +4,7 @@
 ``zerocal serve`` runs it with uvicorn beside the daemon. Everything is under
 ``/api/v1`` (OpenAPI at ``/api/v1/openapi.json``). The routes call the same
 typed functions as the CLI (:mod:`service.commands`,
-:mod:`service.controller_inputs`, :mod:`service.status`); the statuses are
+:mod:`service.runs.controller_inputs`, :mod:`service.runs.status`); the statuses are
 decided from the errors' types in one table (:mod:`service.api.errors`);
 tokens and roles are :mod:`service.api.auth`'s.
 """

@@ -9,7 +9,7 @@ pool, each in its own short session; "now" is the store's clock.
 Served by uvicorn with one worker (several would each start a scheduler),
 bound to 127.0.0.1 unless configured otherwise. For every write it
 answers with a 2xx, ``on_write`` is called (``zerocal serve``: the daemon's
-:meth:`~service.daemon.Daemon.wake`, so a new plan or a forced calibration is
+:meth:`~service.daemon.loop.Daemon.wake`, so a new plan or a forced calibration is
 decided at once, not at the next interval tick).
 """
 
@@ -26,9 +26,9 @@ from service.api import routes_read, routes_write
 from service.api.auth import ApiContext, Context, Reader
 from service.api.errors import BodyLimit, install_handlers
 from service.api.metrics import metrics_registry
-from service.commands.robot import Store
-from service.config import ServiceConfig
-from service.monitoring import Monitor
+from service.config.settings import ServiceConfig
+from service.runs.context import Store
+from service.runs.monitor import Monitor
 
 PREFIX = "/api/v1"
 DESCRIPTION = """\

@@ -33,11 +33,11 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 
-from service.commands.robot import Store
-from service.config import ServiceConfig
-from service.monitoring import Monitor
-from service.operations import Operations
-from service.status import AccuracyCache
+from service.config.settings import ServiceConfig
+from service.runs.context import Store
+from service.runs.monitor import Monitor
+from service.runs.operations import Operations
+from service.runs.status import AccuracyCache
 from service.store import tokens
 from service.store.downsample import BucketCache
 from service.store.engine import SQLITE_BEGIN
@@ -106,7 +106,7 @@ class ApiContext:
     taking its write lock (the store's default, right for writers) and
     queueing behind one another and behind every write. ``accuracy`` is the
     reads' memory of each robot's newest estimate
-    (:class:`service.status.AccuracyCache`: a write is seen by the next read);
+    (:class:`service.runs.status.AccuracyCache`: a write is seen by the next read);
     ``buckets`` the whole intervals of recent downsampled history reads
     (:class:`service.store.downsample.BucketCache`, checked by a count at
     every read); ``tokens`` the live tokens looked up in the last second

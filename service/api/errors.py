@@ -1,6 +1,6 @@
 """HTTP statuses from the errors' types, in one table; the handlers that answer with a ``detail``.
 
-As the CLI's exit codes (:data:`service.cli.EXIT_CODES`), a status is that
+As the CLI's exit codes (:data:`service.cli.main.EXIT_CODES`), a status is that
 of the first class of the error's MRO found in :data:`STATUSES`, so an error
 defined anywhere gets its category's status:
 

@@ -1,7 +1,7 @@
 """Where a forced calibration goes: its booking, or the window the scheduler's rule gives it now.
 
 A forced request is a ``planned`` run; the daemon books it at its next tick
-(:func:`service.scheduler.decide`: a forced request takes the first idle
+(:func:`service.scheduling.policy.decide`: a forced request takes the first idle
 window whose remaining time holds it, the oldest request first). Until then
 the API answers with what that rule gives now: the same function over the
 same stored windows, requests and measured durations the daemon reads, so
@@ -14,11 +14,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
-from service.commands.robot import Store
-from service.config import RobotPolicy
-from service.durations import durations, seconds_per_contact
-from service.plan import Window
-from service.scheduler import RobotSchedulingState, SchedulerConfig, decide
+from service.config.settings import RobotPolicy
+from service.runs.context import Store
+from service.scheduling.config import SchedulerConfig
+from service.scheduling.decision import RobotSchedulingState
+from service.scheduling.durations import durations, seconds_per_contact
+from service.scheduling.plan import Window
+from service.scheduling.policy import decide
 from service.store import schedule
 
 

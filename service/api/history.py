@@ -27,6 +27,7 @@ from datetime import UTC, datetime, timedelta
 
 from sqlalchemy.orm import Session
 
+from service.core.clock import iso_json
 from service.store import downsample, history
 from service.store.downsample import BucketCache, EstimateBucket
 from service.store.history import HistoryError
@@ -49,7 +50,7 @@ class HistoryQuery:
 
     def fingerprint(self) -> str:
         """Return a short hash of the range and interval (a cursor belongs to one query)."""
-        text = f"{_iso(self.since)}|{_iso(self.until)}|{self.every}"
+        text = f"{(iso_json(self.since) or '')}|{(iso_json(self.until) or '')}|{self.every}"
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -162,7 +163,3 @@ def _decoded(cursor: str, query: HistoryQuery) -> tuple[datetime, int]:
     if not isinstance(skip, int) or not 0 <= skip <= MAX_SKIP or t.tzinfo is None:
         raise HistoryError("cursor", NOT_OURS)
     return (t if query.since is None else max(t, query.since)), skip
-
-
-def _iso(t: datetime | None) -> str:
-    return "" if t is None else t.astimezone(UTC).isoformat()

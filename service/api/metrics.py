@@ -2,7 +2,7 @@
 
 A custom collector reads the store at each scrape (the store is the truth;
 nothing is counted in this process, so a restart or a second process loses
-nothing): the status read model (:func:`service.status.robot_status`, the
+nothing): the status read model (:func:`service.runs.status.robot_status`, the
 same the robot's GET shows) and the runs counted by kind and state. Every
 robot and every label value is emitted, zeros included, so a dashboard sees
 a series appear at 0 rather than from nothing. Base units as Prometheus
@@ -38,7 +38,7 @@ from prometheus_client.registry import Collector
 
 from service.api import queries
 from service.api.auth import ApiContext
-from service.status import RobotState, RobotStatus, robot_status
+from service.runs.status import RobotState, RobotStatus, robot_status
 from service.store import registry
 from service.store.models import AlertKind, RunKind, RunState
 

@@ -36,12 +36,11 @@ from service.api.schemas import (
     Version,
     VersionWithEvents,
 )
-from service.cli_robot_format import robot_json
 from service.commands import robot as commands
 from service.commands import robot_versions as versions
 from service.commands.schedule import robot_jobs
-from service.robot_config import RobotConfig
-from service.status import accuracy_now, robot_status
+from service.config.robot import RobotConfig
+from service.runs.status import accuracy_now, robot_status
 from service.store import registry, tokens
 from service.store.models import NAME_LENGTH
 from service.store.registry import ROBOT_NAME
@@ -91,7 +90,7 @@ def health(ctx: Context) -> Any:
 @router.get("/robots", response_model=RobotList, summary="every robot and its active version")
 def robots(ctx: Context, _caller: Reader) -> Any:
     """Return every robot in the store with its active version."""
-    return {"robots": [robot_json(r) for r in commands.robot_list(ctx.reads)]}
+    return {"robots": [versions.robot_json(r) for r in commands.robot_list(ctx.reads)]}
 
 
 @router.get(

@@ -29,7 +29,7 @@ from service.api.schemas import (
 from service.commands import robot as commands
 from service.commands import robot_versions as versions
 from service.commands.schedule import robot_plan_document
-from service.controller_inputs import report_event, report_observation
+from service.runs.controller_inputs import report_event, report_observation
 from service.store import registry
 
 WRITE_ERRORS: dict[int | str, dict[str, Any]] = {

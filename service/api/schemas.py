@@ -1,14 +1,14 @@
 """The API's request and response bodies as pydantic models: the OpenAPI document's schemas.
 
-One model per use (``...Request`` in, the rest out), after the full-stack
-FastAPI template. The replies are the JSON forms the commands already give
-(``to_json`` of the records, :func:`service.commands.robot_versions.version_json`),
-validated against these models on the way out, so the document and the
-bytes cannot drift apart; the history pages, too large to validate on every
-read, are encoded directly (:mod:`service.api.json_bytes`) and checked
-against :class:`HistoryPage` by the tests. Units are SI (m, rad, s) unless a field's name says
-``_mm``; times are ISO 8601 with their zone (UTC out; in, any zone, a naive
-time refused).
+One model per use (``...Request`` in, the rest out), after the full-stack FastAPI
+template. The replies are the JSON forms the commands already give (``to_json`` of
+the records, ``version_json`` and ``robot_json`` of
+:mod:`service.commands.robot_versions`), validated against these models on the way
+out, so the document and the bytes cannot drift apart; the history pages, too large
+to validate on every read, are encoded directly (:mod:`service.api.json_bytes`) and
+checked against :class:`HistoryPage` by the tests. Units are SI (m, rad, s) unless a
+field's name says ``_mm``; times are ISO 8601 with their zone (UTC out; in, any
+zone, a naive time refused).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, AwareDatetime, BaseModel, ConfigDict, Field
 
-from service.status import RobotState
+from service.runs.status import RobotState
 from service.store.models import NAME_LENGTH, RunKind, RunState, TokenRole, VersionState
 
 

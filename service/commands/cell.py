@@ -21,16 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.advise import workspace_configurations
-from calibration.atomic import check_outputs
-from calibration.design import Criterion, candidate_pool, select
+from calibration.design.advise import workspace_configurations
+from calibration.design.design import Criterion, candidate_pool, select
+from calibration.design.sampler import ContactPoses, poses_from_joints, sample_contact_poses
 from calibration.errors import InputError
-from calibration.probing import probe_contacts
-from calibration.probing_result import ProbingProgress, ProbingResult
-from calibration.sampler import ContactPoses, poses_from_joints, sample_contact_poses
-from calibration.samples import load_poses, write_samples
-from calibration.setup import CellSetup, load_setup
-from calibration.solver import CalibrationResult, NoiseModel, solve
+from calibration.identify.solver import CalibrationResult, NoiseModel, solve
+from calibration.io.atomic import check_outputs
+from calibration.io.samples import load_poses, write_samples
+from calibration.io.setup import CellSetup, load_setup
+from calibration.probing.procedure import probe_contacts
+from calibration.probing.result import ProbingProgress, ProbingResult
 from service.commands.cell_defaults import TRUE_OFFSETS_RAD
 from sim.config import drift_config, emulator_config
 from sim.emulator import HOME, Emulator, EmulatorConfig

@@ -15,16 +15,16 @@ from typing import Literal
 
 import numpy as np
 
-from calibration.advise import Advice, advise, tcp_error_rms, workspace_configurations
-from calibration.atomic import write_all, write_text
-from calibration.design import Criterion, Design, candidate_pool, select
+from calibration.design.advise import Advice, advise, tcp_error_rms, workspace_configurations
+from calibration.design.design import Criterion, Design, candidate_pool, select
+from calibration.design.synthetic import synthesize_chunks
 from calibration.errors import InputError
-from calibration.export import calibrated_urdf, offsets_json
-from calibration.robots import RobotModel
-from calibration.samples import ContactSamples, load_samples, write_poses, write_samples
-from calibration.setup import CellSetup, load_setup
-from calibration.solver import CalibrationResult, NoiseModel, SolveOptions, solve
-from calibration.synthetic import synthesize_chunks
+from calibration.identify.solver import CalibrationResult, NoiseModel, SolveOptions, solve
+from calibration.io.atomic import write_all, write_text
+from calibration.io.export import calibrated_urdf, offsets_json
+from calibration.io.samples import ContactSamples, load_samples, write_poses, write_samples
+from calibration.io.setup import CellSetup, load_setup
+from calibration.models.robots import RobotModel
 from service.drivers.ur_primary import (
     DEFAULT_TIMEOUT_S,
     PRIMARY_PORT,

@@ -1,6 +1,7 @@
 """The robot commands on the store, as typed functions: the CLI and the API call these.
 
-Each takes an open :class:`Store` (:func:`open_store`: the database resolved
+Each takes an open :class:`~service.runs.context.Store`
+(:func:`~service.runs.context.open_store`: the database resolved
 as ``zerocal db`` resolves it, its schema upgraded, runs a dead process left
 ``running`` marked aborted) and returns records, never text. Errors are the
 project's categories: UnknownRobot / RegistryError / ConfigError (bad input),
@@ -9,80 +10,34 @@ RobotBusy and StoreError (the store), the calibration's and the robot's own.
 
 from __future__ import annotations
 
-import tomllib
-from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from sqlalchemy import func, select
-from sqlalchemy.engine import Engine
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
-from calibration.setup import load_setup
+from calibration.io.setup import load_setup
 from service.commands.cell import DEFAULT_TRUE_OFFSETS
+from service.config.robot import RobotConfig
+from service.core.clock import iso_json
+from service.core.files import read_toml
 from service.drivers.connect import load_stored_setup
-from service.emulated_arm import ArmState, arm_state, create_arm, knock
-from service.monitoring import Monitor
-from service.operations import CalibrationOutcome, CheckOutcome, Operations
-from service.robot_config import RobotConfig
-from service.run_records import Request
-from service.store import downsample, history, migrate, registry
+from service.drivers.emulated import ArmState, arm_state, create_arm, knock
+from service.runs.context import Store
+from service.runs.journal import Request
+from service.runs.operations import CalibrationOutcome, CheckOutcome
+from service.store import downsample, history, registry
 from service.store.downsample import EstimateBucket
-from service.store.engine import make_engine, resolve_database_url, unavailable_as_store_error
 from service.store.history import EstimateRecord
 from service.store.locks import LockInfo, lock_status
 from service.store.models import Contact, Driver, Requester, Run, RunKind, RunState
 from service.store.records import RobotRecord, UnknownRun
 from service.store.wake import announce
-
-Clock = Callable[[], datetime]
-
-
-def utc_now() -> datetime:
-    """Return the wall clock, aware UTC (the one place the commands read it)."""
-    return datetime.now(UTC)
-
-
-@dataclass(frozen=True)
-class Store:
-    """An open store: its engine, clock and operations."""
-
-    engine: Engine
-    clock: Clock
-    operations: Operations
-
-    @property
-    def sessions(self) -> sessionmaker[Session]:
-        """Sessions on the store (expire_on_commit off: records outlive them)."""
-        return self.operations.sessions
-
-
-@contextmanager
-def open_store(
-    database_url: str | None,
-    *,
-    environ: Mapping[str, str],
-    config: Mapping[str, Any],
-    cwd: Path | None = None,
-    clock: Clock = utc_now,
-    lease_s: float = 30.0,
-) -> Iterator[Store]:
-    """Yield the store, upgraded to head, with interrupted runs marked aborted; dispose after."""
-    engine = make_engine(resolve_database_url(database_url, environ, config, cwd=cwd))
-    try:
-        migrate.upgrade(engine)
-        operations = Operations(engine, clock=clock, lease_s=lease_s)
-        operations.monitor = Monitor(operations.sessions)
-        with unavailable_as_store_error(engine):
-            operations.recover()
-            yield Store(engine, clock, operations)
-    finally:
-        engine.dispose()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -127,16 +82,12 @@ class RunRecord:
             "state": self.state,
             "state_reason": self.state_reason,
             "phase": self.phase,
-            "created_at": _iso(self.created_at),
-            "started_at": _iso(self.started_at),
-            "ended_at": _iso(self.ended_at),
+            "created_at": iso_json(self.created_at),
+            "started_at": iso_json(self.started_at),
+            "ended_at": iso_json(self.ended_at),
             "cell_time_s": self.cell_time_s,
             "contacts": self.contacts,
         }
-
-
-def _iso(t: datetime | None) -> str | None:
-    return None if t is None else t.isoformat()
 
 
 def robot_add(
@@ -153,7 +104,7 @@ def robot_add(
 ) -> RobotRecord:
     """Store a robot (version 0 active); a sim robot gets its emulated arm.
 
-    ``config_path``: a TOML file of the robot's settings (:mod:`service.robot_config`);
+    ``config_path``: a TOML file of the robot's settings (:mod:`service.config.robot`);
     ``true_offsets`` (sim only): the emulated arm's hidden offsets at time 0 [rad].
     """
     thresholds = _read_config(config_path)
@@ -186,12 +137,7 @@ def robot_add(
 def _read_config(path: Path | None) -> dict[str, Any]:
     if path is None:
         return {}
-    try:
-        thresholds = tomllib.loads(path.read_text(encoding="utf-8-sig"))
-    except OSError as exc:
-        raise InputError(path, f"cannot read: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(path, f"not valid TOML: {exc}") from exc
+    thresholds = read_toml(path)
     RobotConfig.from_thresholds(thresholds, str(path))  # refuse it now, naming the key
     return thresholds
 
@@ -388,8 +334,8 @@ class HistoryListing:
         """Return the range, the interval [s] and the rows."""
         return {
             "robot": self.robot,
-            "since": _iso(self.since),
-            "until": _iso(self.until),
+            "since": iso_json(self.since),
+            "until": iso_json(self.until),
             "every_s": None if self.every is None else self.every.total_seconds(),
             "rows": self.rows(),
         }
@@ -446,9 +392,7 @@ __all__ = [
     "HistoryListing",
     "RobotDetail",
     "RunRecord",
-    "Store",
     "load_stored_setup",
-    "open_store",
     "robot_add",
     "robot_calibrate",
     "robot_check",

@@ -1,6 +1,6 @@
 """The robot commands on offset versions: list them, move the pointer, export one.
 
-Typed functions over an open :class:`service.commands.robot.Store`, as in
+Typed functions over an open :class:`service.runs.context.Store`, as in
 :mod:`service.commands.robot`. Moves are the operator's (``who``) with a reason;
 the registry refuses what the states forbid, naming the version. ``audit``
 (the interfaces' audit log) is called in the move's transaction with the
@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 from sqlalchemy.orm import Session
 
-from calibration.atomic import write_all
 from calibration.errors import InputError
-from calibration.export import calibrated_urdf, offsets_json
-from service.commands.robot import Store
+from calibration.io.atomic import write_all
+from calibration.io.export import calibrated_urdf, offsets_json
 from service.drivers.connect import load_stored_setup
+from service.runs.context import Store
 from service.store import registry
-from service.store.records import EventRecord, UnknownVersion, VersionRecord
+from service.store.records import EventRecord, RobotRecord, UnknownVersion, VersionRecord
 from service.store.wake import announce
 
 Audit = Callable[[Session, VersionRecord], None]
@@ -48,6 +48,18 @@ def version_json(version: VersionRecord) -> dict[str, object]:
         "software_version": version.software_version,
         "setup_sha256": version.setup_sha256,
         "verdict": version.verdict,
+    }
+
+
+def robot_json(record: RobotRecord) -> dict[str, object]:
+    """Return a robot and its active version as a JSON object."""
+    return {
+        "name": record.name,
+        "driver": record.driver,
+        "address": record.address,
+        "setup_sha256": record.setup_sha256,
+        "created_at": record.created_at.isoformat(),
+        "active": version_json(record.active),
     }
 
 

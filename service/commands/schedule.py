@@ -2,7 +2,7 @@
 
 ``zerocal robot plan NAME plan.json`` calls :func:`robot_plan`; ``zerocal robot
 jobs NAME [--suspect]`` calls :func:`robot_jobs`. Both take an open
-:class:`service.commands.robot.Store` and return records, never text. A plan
+:class:`service.runs.context.Store` and return records, never text. A plan
 that changes the windows re-plans the live booking (a booking whose window
 shrank below its estimate moves, or becomes an alert) when the caller gives
 the policy to decide again with.
@@ -18,9 +18,10 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
-from service.commands.robot import Store
-from service.plan import Plan, Window, parse_plan
-from service.scheduler import Decision, SchedulerConfig
+from service.runs.context import Store
+from service.scheduling.config import SchedulerConfig
+from service.scheduling.decision import Decision
+from service.scheduling.plan import Plan, Window, parse_plan
 from service.store import schedule, traceability
 from service.store.schedule import BookingRecord
 from service.store.traceability import JobRecord

@@ -2,7 +2,7 @@
 
 A pool of random contacts is probed once on the MuJoCo cell (as the paper
 sampled its emulated setup), then the noise grid and sub-sample sizes of
-:mod:`calibration.study` run on it. Writes the raw runs (CSV), Figure 2a
+:mod:`calibration.identify.study` run on it. Writes the raw runs (CSV), Figure 2a
 (observability against sample size) and Figure 2b (RMS error against
 observability, with the error the linearised covariance predicts) as PNG.
 """
@@ -20,14 +20,21 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from calibration.atomic import write_all
+from calibration.design.sampler import sample_contact_poses
 from calibration.errors import InputError
-from calibration.probing import probe_contacts
-from calibration.probing_result import ProbingProgress
-from calibration.sampler import sample_contact_poses
-from calibration.setup import CellSetup, load_setup, parse_setup
-from calibration.solver import solve
-from calibration.study import PAPER_P_NOISE, PAPER_Q_NOISE, PAPER_TABLE1, Run, run_study, table1
+from calibration.identify.solver import solve
+from calibration.identify.study import (
+    PAPER_P_NOISE,
+    PAPER_Q_NOISE,
+    PAPER_TABLE1,
+    Run,
+    run_study,
+    table1,
+)
+from calibration.io.atomic import write_all
+from calibration.io.setup import CellSetup, load_setup, parse_setup
+from calibration.probing.procedure import probe_contacts
+from calibration.probing.result import ProbingProgress
 from service.commands.cell import DEFAULT_TRUE_OFFSETS
 from sim.config import emulator_config
 from sim.emulator import Emulator

@@ -1,4 +1,4 @@
-"""Robot drivers: the :class:`calibration.robot_protocol.Robot` protocol on real controllers.
+"""Robot drivers: the :class:`calibration.probing.robot.Robot` protocol on real controllers.
 
 :mod:`service.drivers.ur` drives a Universal Robots arm through ur-rtde (the
 optional ``[ur]`` extra). The emulated UR controller it is tested against lives

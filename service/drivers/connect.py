@@ -1,7 +1,7 @@
 """A stored robot's arm for the duration of a run: its emulated arm, or its UR controller.
 
 ``driver = "sim"``: the robot's emulated arm in the store
-(:func:`service.emulated_arm.open_arm`), resumed where the last command left
+(:func:`service.drivers.emulated.open_arm`), resumed where the last command left
 it. ``driver = "ur"``: a :class:`service.drivers.ur.UrRobot` on the robot's
 address, disconnected at the end.
 """
@@ -11,17 +11,15 @@ from __future__ import annotations
 import tomllib
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from datetime import datetime
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from calibration.robot_protocol import Robot as RobotArm
-from calibration.setup import CellSetup, parse_setup
+from calibration.io.setup import CellSetup, parse_setup
+from calibration.probing.robot import Robot as RobotArm
+from service.core.clock import Clock
+from service.drivers.emulated import open_arm
 from service.drivers.ur import UrRobot
-from service.emulated_arm import open_arm
 from service.store.models import Driver, Robot
-
-Clock = Callable[[], datetime]
 
 
 def load_stored_setup(robot: Robot) -> CellSetup:

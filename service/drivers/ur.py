@@ -37,9 +37,9 @@ from typing import Any
 import numpy as np
 
 from calibration.errors import ProtectiveStop, RobotConnectionLost, RobotError
-from calibration.kinematics import check_joints, tcp_positions
-from calibration.robot_protocol import ContactReading, RobotState
-from calibration.setup import CellSetup
+from calibration.io.setup import CellSetup
+from calibration.models.kinematics import check_joints, tcp_positions
+from calibration.probing.robot import ContactReading, RobotState
 from service.drivers.errors import DriverUnavailable
 
 log = logging.getLogger(__name__)
@@ -99,7 +99,7 @@ def _ur_rtde() -> tuple[ModuleType, ModuleType, ModuleType]:
 
 
 class UrRobot:
-    """A UR arm as a :class:`calibration.robot_protocol.Robot`.
+    """A UR arm as a :class:`calibration.probing.robot.Robot`.
 
     Parameters
     ----------

@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calibration.advise import workspace_configurations
+from calibration.design.advise import workspace_configurations
 from calibration.errors import InputError, RobotConnectionLost, RobotError
-from calibration.kinematics import tcp_positions
-from calibration.robots import BUILTIN_MODELS, DHTable, RobotModel, dh_model, from_dh
+from calibration.models.kinematics import tcp_positions
+from calibration.models.robots import BUILTIN_MODELS, DHTable, RobotModel, dh_model, from_dh
 from service.drivers.errors import ImplausibleKinematics
 from service.drivers.ur_primary_defaults import DEFAULT_TIMEOUT_S, PRIMARY_PORT
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from calibration.errors import SetupError
-from calibration.setup import load_setup, parse_setup
+from calibration.io.setup import load_setup, parse_setup
 
 # Offsets enter the identity hash rounded to this [rad]: far below any physical
 # meaning, far above the last bits a re-solve on another machine may change.

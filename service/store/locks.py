@@ -49,7 +49,7 @@ from service.store.registry import Clock
 
 __all__ = ["LOCK_NAMESPACE", "LockInfo", "RobotHold", "hold_robot", "holder_alive", "lock_status"]
 
-logger = logging.getLogger("zerocal.locks")  # the service's JSON log (service.logs)
+logger = logging.getLogger("zerocal.locks")  # the service's JSON log (service.core.logs)
 
 # First key of zerocal's two-key advisory locks (ASCII "zero"); the second is the robot id.
 # The migration lock's one-key form lives in another key space (pg_locks objsubid 1, not 2).

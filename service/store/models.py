@@ -32,6 +32,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
+from service.scheduling.plan import JOB_ID_LENGTH
 from service.store.interface_models import (  # noqa: F401 (the store's models are found here)
     ApiToken,
     AuditEntry,
@@ -369,7 +370,7 @@ class PlannedJob(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="RESTRICT"))
     plan_id: Mapped[int] = mapped_column(ForeignKey("production_plans.id", ondelete="RESTRICT"))
-    job: Mapped[str] = mapped_column(String(NAME_LENGTH))  # the cell controller's job id
+    job: Mapped[str] = mapped_column(String(JOB_ID_LENGTH))  # the cell controller's job id
     start_at: Mapped[datetime]
     end_at: Mapped[datetime]
     version_id: Mapped[int | None] = mapped_column(

@@ -14,18 +14,16 @@ from __future__ import annotations
 import os
 import secrets
 import socket
-from collections.abc import Callable
 from datetime import datetime, timedelta
 
 from sqlalchemy import delete, insert, select, update
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
 
+from service.core.clock import Clock
 from service.store.engine import SQLITE_BEGIN, unavailable_as_store_error
 from service.store.models import RobotOwner
 from service.store.processes import process_gone
-
-Clock = Callable[[], datetime]
 
 
 def owner_name(label: str = "serve") -> str:

@@ -27,7 +27,7 @@ Times come from the injected ``clock`` (aware UTC), never from the wall clock he
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -36,6 +36,7 @@ import numpy as np
 from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
+from service.core.clock import Clock
 from service.store.identity import (
     N_JOINTS,
     checked_setup_text,
@@ -82,7 +83,6 @@ __all__ = [
     "versions",
 ]
 
-Clock = Callable[[], datetime]
 ROBOT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 # (from state, event kind) -> new state.

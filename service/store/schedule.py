@@ -20,9 +20,9 @@ from datetime import datetime, timedelta
 from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session, aliased
 
-from monitors.knock_hazard import WALL_TIME, Exposure, job_exposure
-from service.plan import Job, Plan, Window, free_windows
-from service.scheduler import Decision, ForcedRequest
+from service.core.clock import Clock
+from service.scheduling.decision import Decision, ForcedRequest
+from service.scheduling.plan import Job, Plan, Window, free_windows
 from service.store import registry
 from service.store.models import (
     AlertKind,
@@ -40,8 +40,6 @@ from service.store.models import (
     ScheduleAlert,
     VersionEvent,
 )
-
-Clock = Callable[[], datetime]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -237,25 +235,15 @@ def knock_history(session: Session, robot: str) -> tuple[int, datetime]:
     return int(count or 0), row.created_at
 
 
-def plan_exposure(session: Session, robot: str) -> Exposure:
-    """Return the robot's knock exposure: the time its plans cover, wall time outside them all.
-
-    A plan's horizon is when its cell runs (jobs, and the moves between
-    them); between the first plan's start and the last one's end the time no
-    plan covers (a night, a weekend) is not exposed
-    (:func:`monitors.knock_hazard.job_exposure`); no plan: wall time.
-    """
+def plan_horizons(session: Session, robot: str) -> list[tuple[datetime, datetime]]:
+    """Return the horizons of the robot's stored plans, (start, end), in no order."""
     robot_id = registry.robot_row(session, robot).id
     spans = session.execute(
         select(ProductionPlan.horizon_start, ProductionPlan.horizon_end).where(
             ProductionPlan.robot_id == robot_id
         )
     ).all()
-    if not spans:
-        return WALL_TIME
-    return job_exposure(
-        [(a, b) for a, b in spans], min(a for a, _ in spans), max(b for _, b in spans)
-    )
+    return [(a, b) for a, b in spans]
 
 
 def last_check(session: Session, robot: str) -> datetime | None:

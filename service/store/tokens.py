@@ -17,7 +17,7 @@ import hashlib
 import hmac
 import re
 import secrets
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -26,9 +26,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
+from service.core.clock import Clock
 from service.store.models import NAME_LENGTH, ApiToken, AuditEntry, TokenRole
 
-Clock = Callable[[], datetime]
 PREFIX = "zc_"
 TOKEN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._@-]*")
 # What each role may do, beyond the roles below it.

@@ -17,7 +17,7 @@ from datetime import datetime
 from sqlalchemy import func, or_, select
 from sqlalchemy.orm import Session
 
-from service.plan import Job
+from service.scheduling.plan import Job
 from service.store import registry
 from service.store.models import (
     AccuracyEstimate,

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from calibration import atomic
-from calibration.atomic import OutputError, check_outputs, write_all, write_text
 from calibration.errors import InputError
+from calibration.io import atomic
+from calibration.io.atomic import OutputError, check_outputs, write_all, write_text
 
 
 def listing(folder: Path) -> list[str]:

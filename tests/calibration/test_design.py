@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from cells import TILTED_OFF_AXIS, cell
 
-from calibration.design import CellTime, select
+from calibration.design.design import CellTime, select
+from calibration.design.sampler import ContactPoses, contacts_from_poses, sample_contact_poses
 from calibration.errors import InputError
-from calibration.noise import NoiseModel
-from calibration.observability import predicted_covariance
-from calibration.sampler import ContactPoses, contacts_from_poses, sample_contact_poses
-from calibration.solver import solve
+from calibration.identify.noise import NoiseModel
+from calibration.identify.observability import predicted_covariance
+from calibration.identify.solver import solve
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 NOISE = NoiseModel.uniform(0.0005, 0.001)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from cells import TILTED_OFF_AXIS, cell
 
-from calibration.design import MAX_CONTACTS, MAX_POOL, candidate_pool, check_counts, select
+from calibration.design.design import MAX_CONTACTS, MAX_POOL, candidate_pool, check_counts, select
+from calibration.design.sampler import sample_contact_poses
 from calibration.errors import InputError
-from calibration.sampler import sample_contact_poses
 
 
 def test_a_huge_count_is_refused_before_any_work():

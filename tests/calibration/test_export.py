@@ -10,9 +10,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from calibration.export import calibrated_urdf, offsets_json
-from calibration.kinematics import chain_state
-from calibration.robots import RobotModel, dh_model, from_urdf
+from calibration.io.export import calibrated_urdf, offsets_json
+from calibration.models.kinematics import chain_state
+from calibration.models.robots import RobotModel, dh_model, from_urdf
 
 
 def tool0_in_base(urdf_text: str, q: np.ndarray) -> np.ndarray:

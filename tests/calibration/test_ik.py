@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from cells import TILTED_OFF_AXIS, cell
 
+from calibration.design.ik import solve_ik, standoff_joints, standoff_solutions
+from calibration.design.sampler import sample_contact_poses
 from calibration.errors import IKFailed
-from calibration.ik import solve_ik, standoff_joints, standoff_solutions
-from calibration.kinematics import tcp_pose_jacobian
-from calibration.sampler import sample_contact_poses
+from calibration.models.kinematics import tcp_pose_jacobian
 
 
 @pytest.fixture(scope="module")

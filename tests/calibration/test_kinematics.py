@@ -6,14 +6,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from calibration.export import calibrated_urdf
-from calibration.kinematics import (
+from calibration.io.export import calibrated_urdf
+from calibration.models.kinematics import (
     tcp_along_normals,
     tcp_pose_jacobian,
     tcp_position_jacobian,
     tcp_positions,
 )
-from calibration.robots import BUILTIN_MODELS, RobotModel, dh_model, from_urdf
+from calibration.models.robots import BUILTIN_MODELS, RobotModel, dh_model, from_urdf
 
 TCP = np.array([0.03, -0.02, 0.11])
 

@@ -21,10 +21,10 @@ from hypothesis import strategies as st
 from io_helpers import SETUP
 
 from calibration.errors import InputError
-from calibration.export import calibrated_urdf
-from calibration.robots import dh_model, from_urdf
-from calibration.samples import POSES_MARKER, load_poses, load_samples
-from calibration.setup import CellSetup, load_setup
+from calibration.io.export import calibrated_urdf
+from calibration.io.samples import POSES_MARKER, load_poses, load_samples
+from calibration.io.setup import CellSetup, load_setup
+from calibration.models.robots import dh_model, from_urdf
 
 SETTINGS = settings(
     max_examples=200,

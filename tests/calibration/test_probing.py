@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 from cells import EXAMPLE, OFFSETS, model_tcp, true_height
 
-from calibration.design import candidate_pool, select
+from calibration.design.design import candidate_pool, select
+from calibration.design.sampler import ContactPoses, sample_contact_poses
+from calibration.design.tour import visiting_order
 from calibration.errors import ContactNotDetected, IKFailed, ProtectiveStop
-from calibration.kinematics import tcp_pose_jacobian
-from calibration.probing import ProbingConfig, probe_contacts
-from calibration.probing_result import NoContactRecorded, ProbingProgress
-from calibration.robot_protocol import RobotState
-from calibration.sampler import ContactPoses, sample_contact_poses
-from calibration.setup import load_setup
-from calibration.tour import visiting_order
+from calibration.io.setup import load_setup
+from calibration.models.kinematics import tcp_pose_jacobian
+from calibration.probing.procedure import ProbingConfig, probe_contacts
+from calibration.probing.result import NoContactRecorded, ProbingProgress
+from calibration.probing.robot import RobotState
 from sim.emulator import Emulator, EmulatorConfig
 from sim.faults import PlateMissingFault, ProtectiveStopFault
 

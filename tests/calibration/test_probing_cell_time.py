@@ -13,14 +13,14 @@ import pytest
 from cells import EXAMPLE, EXAMPLES, OFFSETS, true_height
 from scipy import stats
 
-from calibration.design import CellTime, candidate_pool, select
+from calibration.design.design import CellTime, candidate_pool, select
+from calibration.design.ik import standoff_joints
+from calibration.design.sampler import ContactPoses
+from calibration.design.transit import lowest_height, near_surface
 from calibration.errors import NoSafeTransit
-from calibration.ik import standoff_joints
-from calibration.probing import BEFORE_CELL_TIME, PHASES, ProbingConfig, probe_contacts
-from calibration.sampler import ContactPoses
-from calibration.setup import load_setup
-from calibration.surface_predictor import SurfacePredictor
-from calibration.transit import lowest_height, near_surface
+from calibration.io.setup import load_setup
+from calibration.probing.procedure import BEFORE_CELL_TIME, PHASES, ProbingConfig, probe_contacts
+from calibration.probing.surface_predictor import SurfacePredictor
 from sim.config import emulator_config
 from sim.emulator import HOME, Emulator
 from sim.faults import PlateMissingFault

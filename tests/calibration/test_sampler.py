@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from cells import HORIZONTAL_AXIAL, THREE_PLATES, TILTED_OFF_AXIS, cell
 
-from calibration import sampler
+from calibration.design import sampler
+from calibration.design.ik import DEFAULT_CLEARANCE, DEFAULT_STANDOFF, standoff_solutions
+from calibration.design.sampler import SKIP_REASONS, contacts_from_poses, sample_contact_poses
 from calibration.errors import IKFailed, InputError
-from calibration.ik import DEFAULT_CLEARANCE, DEFAULT_STANDOFF, standoff_solutions
-from calibration.kinematics import chain_state
-from calibration.sampler import SKIP_REASONS, contacts_from_poses, sample_contact_poses
+from calibration.models.kinematics import chain_state
 
 CONE_DEG = 25.0
 

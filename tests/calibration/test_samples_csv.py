@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from io_helpers import EXAMPLES, SETUP, check_error, write
 
-from calibration.atomic import OutputError
 from calibration.errors import SamplesError
-from calibration.samples import (
+from calibration.io.atomic import OutputError
+from calibration.io.samples import (
     POSES_MARKER,
     ContactSamples,
     PosesError,
@@ -20,7 +20,7 @@ from calibration.samples import (
     write_poses,
     write_samples,
 )
-from calibration.setup import load_setup
+from calibration.io.setup import load_setup
 
 # ---------------------------------------------------------------------------
 # Contact samples.

@@ -9,10 +9,10 @@ import pytest
 from io_helpers import EXAMPLES, SETUP, check_error, line_of, replace_line, write
 
 from calibration.errors import SetupError
-from calibration.export import calibrated_urdf
-from calibration.kinematics import chain_state
-from calibration.robots import BUILTIN_MODELS, dh_model
-from calibration.setup import DEFAULT_PLATE_SIZE, load_setup
+from calibration.io.export import calibrated_urdf
+from calibration.io.setup import DEFAULT_PLATE_SIZE, load_setup
+from calibration.models.kinematics import chain_state
+from calibration.models.robots import BUILTIN_MODELS, dh_model
 
 # ---------------------------------------------------------------------------
 # Cell setup: bad input. Each case: the line to replace, its replacement

@@ -10,9 +10,9 @@ import pytest
 from io_helpers import SETUP, check_error, line_of, replace_line, write
 
 from calibration.errors import SetupError
-from calibration.export import calibrated_urdf
-from calibration.robots import dh_model
-from calibration.setup import load_setup
+from calibration.io.export import calibrated_urdf
+from calibration.io.setup import load_setup
+from calibration.models.robots import dh_model
 
 # ---------------------------------------------------------------------------
 # Numbers at the boundary: plausible magnitudes, named with their line.

@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 from cells import HORIZONTAL_AXIAL, THREE_PLATES, TILTED_OFF_AXIS, cell
 
+from calibration.design.sampler import contacts_from_poses, lift_off_planes, sample_contact_poses
+from calibration.design.synthetic import synthesize
 from calibration.errors import InsufficientSamples, PoorObservability
-from calibration.noise import ENCODER_RESOLUTION_RAD, QUANTISATION_NOISE, NoiseModel
-from calibration.observability import predicted_covariance
-from calibration.problem import Planes, Problem
-from calibration.sampler import contacts_from_poses, lift_off_planes, sample_contact_poses
-from calibration.samples import ContactSamples
-from calibration.solver import SolveOptions, solve
-from calibration.synthetic import synthesize
-from calibration.verdict import MIN_PLATE_POSES, POSE_MARGIN
+from calibration.identify.noise import ENCODER_RESOLUTION_RAD, QUANTISATION_NOISE, NoiseModel
+from calibration.identify.observability import predicted_covariance
+from calibration.identify.problem import Planes, Problem
+from calibration.identify.solver import SolveOptions, solve
+from calibration.identify.verdict import MIN_PLATE_POSES, POSE_MARGIN
+from calibration.io.samples import ContactSamples
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 ALL = [True] * 6

@@ -13,12 +13,12 @@ from cells import THREE_PLATES
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from calibration.design.synthetic import synthesize
 from calibration.errors import ZerocalError
-from calibration.noise import NoiseModel
-from calibration.samples import ContactSamples
-from calibration.setup import parse_setup
-from calibration.solver import SolveOptions, solve
-from calibration.synthetic import synthesize
+from calibration.identify.noise import NoiseModel
+from calibration.identify.solver import SolveOptions, solve
+from calibration.io.samples import ContactSamples
+from calibration.io.setup import parse_setup
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 DOC = tomllib.loads(THREE_PLATES)

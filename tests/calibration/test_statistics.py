@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from cells import TILTED_OFF_AXIS, cell
 
-from calibration.noise import NoiseModel
-from calibration.observability import predicted_covariance
-from calibration.sampler import contacts_from_poses, sample_contact_poses
-from calibration.solver import solve
+from calibration.design.sampler import contacts_from_poses, sample_contact_poses
+from calibration.identify.noise import NoiseModel
+from calibration.identify.observability import predicted_covariance
+from calibration.identify.solver import solve
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 Q_HALF, P_HALF = 0.0005, 0.001

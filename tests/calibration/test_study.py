@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from cells import TILTED_OFF_AXIS, cell
 
-from calibration.kinematics import tcp_positions
-from calibration.study import Run, perturb, run_study, table1
-from calibration.synthetic import synthesize
+from calibration.design.synthetic import synthesize
+from calibration.identify.study import Run, perturb, run_study, table1
+from calibration.models.kinematics import tcp_positions
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from cells import TILTED_OFF_AXIS, cell
 
-from calibration.kinematics import tcp_pose_jacobian
-from calibration.sampler import sample_contact_poses
-from calibration.surface_predictor import SurfacePredictor
+from calibration.design.sampler import sample_contact_poses
+from calibration.models.kinematics import tcp_pose_jacobian
+from calibration.probing.surface_predictor import SurfacePredictor
 
 
 def test_surface_predictor_learns_a_linear_model_error():

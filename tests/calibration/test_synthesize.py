@@ -10,14 +10,14 @@ import pytest
 from cells import TILTED_OFF_AXIS, cell
 from io_helpers import write
 
+from calibration.design.sampler import contacts_from_poses, sample_contact_poses
+from calibration.design.synthetic import synthesize, synthesize_chunks
 from calibration.errors import IKFailed
-from calibration.export import calibrated_urdf
-from calibration.kinematics import tcp_positions
-from calibration.robots import dh_model
-from calibration.sampler import contacts_from_poses, sample_contact_poses
-from calibration.samples import load_samples, write_samples
-from calibration.setup import CellSetup, load_setup
-from calibration.synthetic import synthesize, synthesize_chunks
+from calibration.io.export import calibrated_urdf
+from calibration.io.samples import load_samples, write_samples
+from calibration.io.setup import CellSetup, load_setup
+from calibration.models.kinematics import tcp_positions
+from calibration.models.robots import dh_model
 
 OFFSETS = np.full(6, 0.01)
 

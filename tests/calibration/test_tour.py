@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from cells import TILTED_OFF_AXIS, cell
 
-from calibration.design import CellTime, select
-from calibration.sampler import sample_contact_poses
-from calibration.tour import (
+from calibration.design.design import CellTime, select
+from calibration.design.sampler import sample_contact_poses
+from calibration.design.tour import (
     in_visiting_order,
     move_costs,
     nearest_neighbour,

@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 from cells import EXAMPLE, TILTED_OFF_AXIS, cell
 
-from calibration.check_design import choose_check_poses
-from calibration.design import CANDIDATE_CONE_DEG, candidate_pool
-from calibration.ik import DEFAULT_CLEARANCE, standoff_joints, standoff_solutions
-from calibration.sampler import sample_contact_poses
-from calibration.setup import load_setup
-from calibration.transit import clear_configurations, path_is_clear, transit
-from service.operations import POOL
-from service.robot_config import RobotConfig
+from calibration.design.check import choose_check_poses
+from calibration.design.design import CANDIDATE_CONE_DEG, candidate_pool
+from calibration.design.ik import DEFAULT_CLEARANCE, standoff_joints, standoff_solutions
+from calibration.design.sampler import sample_contact_poses
+from calibration.design.transit import clear_configurations, path_is_clear, transit
+from calibration.io.setup import load_setup
+from service.config.robot import RobotConfig
+from service.runs.operations import POOL
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +43,7 @@ def test_transit_avoids_the_plate(setup):
 def example_pools():
     """The example cell and the candidate pools the service draws for robots 1..3."""
     example = load_setup(EXAMPLE)
-    # The service's check design: service.operations.Operations._check_poses.
+    # The service's check design: service.runs.operations.Operations._check_poses.
     return example, [
         candidate_pool(example, POOL, np.random.default_rng([robot_id, 0xC4EC]))
         for robot_id in (1, 2, 3)

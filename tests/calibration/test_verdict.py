@@ -10,20 +10,20 @@ import pytest
 from cells import TILTED_OFF_AXIS, cell
 from verdict_cases import EXAMPLES, SAMPLES, hostile_setups, twice
 
+from calibration.design.synthetic import synthesize
 from calibration.errors import InputError, InsufficientSamples, SetupError, ZerocalError
-from calibration.noise import ENCODER_RESOLUTION_RAD, NoiseModel
-from calibration.repeats import find_repeats
-from calibration.samples import load_samples
-from calibration.setup import load_setup
-from calibration.solver import solve
-from calibration.synthetic import synthesize
-from calibration.verdict import (
+from calibration.identify.noise import ENCODER_RESOLUTION_RAD, NoiseModel
+from calibration.identify.repeats import find_repeats
+from calibration.identify.solver import solve
+from calibration.identify.verdict import (
     CHI2_LEVEL,
     MAX_OFFSET_STD_RAD,
     MAX_RESIDUAL_RMS_M,
     chi2_scale_limit,
     judge,
 )
+from calibration.io.samples import load_samples
+from calibration.io.setup import load_setup
 
 NOISE = NoiseModel.uniform(5e-4, 1e-3)  # the README's example noise
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from cells import THREE_PLATES_UR5E, setup_from_text
 
-from calibration.setup import CellSetup
+from calibration.io.setup import CellSetup
 from monitors.accuracy import cell_metric
 
 

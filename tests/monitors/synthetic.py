@@ -12,10 +12,10 @@ from datetime import UTC, datetime, timedelta
 
 import numpy as np
 
-from calibration.noise import NoiseModel
-from calibration.problem import Problem
-from calibration.sampler import sample_contact_poses
-from calibration.setup import CellSetup
+from calibration.design.sampler import sample_contact_poses
+from calibration.identify.noise import NoiseModel
+from calibration.identify.problem import Problem
+from calibration.io.setup import CellSetup
 from monitors.measurement import Measurement
 from sim.drift import DriftConfig, offsets_at
 

@@ -10,9 +10,9 @@ import pytest
 from scipy.stats import norm
 from synthetic import T0, at
 
-from calibration.advise import workspace_configurations
+from calibration.design.advise import workspace_configurations
 from calibration.errors import InputError
-from calibration.kinematics import tcp_positions
+from calibration.models.kinematics import tcp_positions
 from monitors.accuracy import (
     current_error,
     exceedance_at,

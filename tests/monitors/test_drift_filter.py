@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from synthetic import NOISE, T0, SyntheticChecks, at
 
+from calibration.design.sampler import sample_contact_poses
 from calibration.errors import InputError
-from calibration.kinematics import tcp_positions
-from calibration.sampler import sample_contact_poses
-from calibration.samples import ContactSamples
+from calibration.io.samples import ContactSamples
+from calibration.models.kinematics import tcp_positions
 from monitors.drift import DEFAULT_WALK_STD, KNOCK_STD, DriftFilter, DriftModel
 from monitors.measurement import Measurement, check_measurement
 from monitors.noise_learning import transition

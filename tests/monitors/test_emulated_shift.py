@@ -3,7 +3,7 @@
 The MuJoCo emulator (sim.emulator) hides offsets that warm up towards a
 plateau, walk, and (in one test) get knocked; the filter sees only the
 contacts of checks of five contacts at fixed poses, probed with
-calibration.probing under the active version, which comes from a real
+calibration.probing.procedure under the active version, which comes from a real
 40-contact calibration on the same emulated cell. The truth, for the
 assertions only: the TCP error ``sqrt(e^T M e)`` of the true offset error
 ``sim.drift.offsets_at - active`` with the filter's own metric M.
@@ -16,10 +16,10 @@ import pytest
 from cells import OFFSETS
 from synthetic import NOISE, at
 
-from calibration.probing import probe_contacts
-from calibration.result import CalibrationResult
-from calibration.sampler import sample_contact_poses
-from calibration.solver import solve
+from calibration.design.sampler import sample_contact_poses
+from calibration.identify.result import CalibrationResult
+from calibration.identify.solver import solve
+from calibration.probing.procedure import probe_contacts
 from monitors.accuracy import current_error, tcp_error
 from monitors.drift import DriftFilter
 from monitors.measurement import check_measurement

@@ -19,7 +19,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from service.cli import run
+from service.cli.main import run
 
 ROOT = Path(__file__).resolve().parents[2]
 CELL = ROOT / "examples" / "cell.toml"
@@ -50,7 +50,7 @@ def script(
 def zerocal(*args: object, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     """Run ``zerocal ARGS`` in-process in ``cwd``: the exit code the script would exit with.
 
-    :func:`service.cli.run` is what the script's ``main`` calls before
+    :func:`service.cli.main.run` is what the script's ``main`` calls before
     ``sys.exit``; argparse's own exits (usage errors 2, ``--help`` 0) are
     caught. ``sys.stdout`` and ``sys.stderr`` are captured as text (not
     terminals, as a process's pipes) and the working folder is ``cwd`` (when

@@ -3,7 +3,7 @@
 As a script, ``operation_runner.py URL ROBOT PHASE [--contacts N] [--lease S]``:
 imports everything, writes ``STARTED`` and waits for a line on stdin (so the
 test can prepare the store meanwhile); then runs
-:meth:`service.operations.Operations.run_calibration` of ``ROBOT`` on the
+:meth:`service.runs.operations.Operations.run_calibration` of ``ROBOT`` on the
 store at ``URL`` (already migrated) with the wall clock and a phase hook. On
 reaching ``PHASE`` the hook writes ``REACHED <contacts committed so far>
 <PHASE>``, flushes and sleeps until the process is killed: the robot stays
@@ -35,8 +35,8 @@ from sqlalchemy import select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
-from service.operations import Operations
-from service.run_records import Request
+from service.runs.journal import Request
+from service.runs.operations import Operations
 from service.store.engine import make_engine
 from service.store.errors import RobotBusy
 from service.store.locks import holder_alive

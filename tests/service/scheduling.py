@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from datetime import UTC, datetime, timedelta
 
-from service.durations import DEFAULT_SECONDS_PER_CONTACT, durations
-from service.scheduler import SchedulerConfig
+from service.scheduling.config import SchedulerConfig
+from service.scheduling.durations import DEFAULT_SECONDS_PER_CONTACT, durations
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 CONFIG = SchedulerConfig()

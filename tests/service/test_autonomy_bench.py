@@ -20,9 +20,9 @@ from bench import autonomy
 from bench.autonomy import run_robot
 from bench.autonomy_emulation import EmulatedRobot, build_cell, random_shift
 from bench.autonomy_report import ZERO, matched_budgets, over_streams
-from service import scheduler
-from service.budget import SHIFT
-from service.scheduler import SchedulerConfig
+from service.scheduling import policy as scheduler
+from service.scheduling.budget import SHIFT
+from service.scheduling.config import SchedulerConfig
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 
@@ -141,7 +141,7 @@ def test_a_budgeted_robot_spends_at_most_its_cap_and_its_share_of_the_job_time(c
 def test_a_scarce_budget_places_its_calibration_from_the_real_filters_curves(cell, monkeypatch):
     """Two shifts at (a)'s budget (0.69 % of job time): rule 7's placement is what decides.
 
-    The spy records the decisions of the real :func:`service.scheduler.decide`, fed by the
+    The spy records the decisions of the real :func:`service.scheduling.policy.decide`, fed by the
     drift filter's curves as the daemon feeds it; without the curve after a calibration, or
     with a budget that is never scarce, no decision would name the placement.
     """

@@ -1,7 +1,7 @@
 """A robot's cell-time budget: what it counts, and how the policy keeps to it.
 
-The budget's arithmetic (:mod:`service.budget`) on hand-made runs; the
-policy's rule 7 (:func:`service.scheduler.decide`) with a frozen clock: a
+The budget's arithmetic (:mod:`service.scheduling.budget`) on hand-made runs; the
+policy's rule 7 (:func:`service.scheduling.policy.decide`) with a frozen clock: a
 calibration moves to where the budget holds it, a check that would leave no
 calibration's worth is dropped, a person's request is outside the budget and
 the monitor's is not; the daemon reads the budget from the service config and
@@ -16,16 +16,18 @@ from datetime import timedelta
 import pytest
 from sqlalchemy import select
 
-import service.daemon as daemon_module
+import service.daemon.loop as daemon_module
 from calibration.errors import InputError
-from service.budget import Budget, replay, typical
-from service.commands.robot import open_store, robot_add, robot_force
+from service.commands.robot import robot_add, robot_force
 from service.commands.schedule import robot_plan
-from service.config import ServiceConfig
-from service.daemon import Daemon
-from service.durations import Durations
-from service.plan import Window
-from service.scheduler import ForcedRequest, RobotSchedulingState, decide, due_risk
+from service.config.settings import ServiceConfig
+from service.daemon.loop import Daemon
+from service.runs.context import open_store
+from service.scheduling.budget import Budget, replay, typical
+from service.scheduling.decision import ForcedRequest, RobotSchedulingState
+from service.scheduling.durations import Durations
+from service.scheduling.plan import Window
+from service.scheduling.policy import decide, due_risk
 from service.store import schedule
 from service.store.models import Run
 from tests.cells import EXAMPLE

@@ -27,7 +27,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from bench.api_serve import ROOT, serving
-from service.commands.robot import open_store, robot_add
+from service.commands.robot import robot_add
+from service.runs.context import open_store
 from service.store import tokens
 from service.store.engine import make_engine
 from service.store.models import ControllerEvent, PlannedJob, TokenRole

@@ -13,10 +13,10 @@ import pinocchio as pin
 import pytest
 from cells import HORIZONTAL_AXIAL as HORIZONTAL
 
-from calibration.kinematics import chain_state
-from calibration.samples import load_samples
-from calibration.setup import load_setup
-from service.cli import run
+from calibration.io.samples import load_samples
+from calibration.io.setup import load_setup
+from calibration.models.kinematics import chain_state
+from service.cli.main import run
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 CELL = EXAMPLES / "cell.toml"

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 from cells import HORIZONTAL_AXIAL
 
-from calibration.samples import POSES_MARKER, load_poses
-from calibration.setup import load_setup
-from service.cli import run
+from calibration.io.samples import POSES_MARKER, load_poses
+from calibration.io.setup import load_setup
+from service.cli.main import run
 
 ROOT = Path(__file__).resolve().parents[2]
 CELL = ROOT / "examples" / "cell.toml"

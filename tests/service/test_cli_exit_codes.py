@@ -1,4 +1,4 @@
-"""Every documented exit code through the real command line (``service.cli.run`` in-process).
+"""Every documented exit code through the real command line (``service.cli.main.run`` in-process).
 
 Faults that the command line cannot ask for (a protective stop, a missing
 plate, a bug) are injected into the real emulator or the real command
@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from calibration.design.ik import solve_ik
 from calibration.errors import (
     ContactNotDetected,
     IKFailed,
@@ -23,11 +24,11 @@ from calibration.errors import (
     RobotConnectionLost,
     ZerocalError,
 )
-from calibration.ik import solve_ik
-from calibration.kinematics import tcp_pose_jacobian
-from calibration.setup import load_setup
-from service import cli, cli_console
-from service.cli import EXIT_MEANINGS, Exit, exit_code, run
+from calibration.io.setup import load_setup
+from calibration.models.kinematics import tcp_pose_jacobian
+from service.cli import console as cli_console
+from service.cli import main as cli
+from service.cli.main import EXIT_MEANINGS, Exit, exit_code, run
 from service.commands import cell, files
 from service.drivers.errors import DriverUnavailable, ImplausibleKinematics
 from service.store.errors import StoreError

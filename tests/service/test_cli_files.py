@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 from hostile import zerocal
 
-from calibration import atomic
-from calibration.export import calibrated_urdf
-from calibration.robots import dh_model
-from service.cli import run
+from calibration.io import atomic
+from calibration.io.export import calibrated_urdf
+from calibration.models.robots import dh_model
+from service.cli.main import run
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 CELL_TEXT = (EXAMPLES / "cell.toml").read_text()
@@ -129,7 +129,7 @@ def test_synth_onto_its_setup_and_plan_onto_a_folder_are_refused(tmp_path: Path,
 def test_full_disk_during_synth_exits_2_and_leaves_nothing(tmp_path: Path, cell, capsys):
     """ENOSPC while synth writes its file.
 
-    In process (``service.cli.run``), because the fault is injected: no file
+    In process (``service.cli.main.run``), because the fault is injected: no file
     system here can be filled on demand, so ``os.write`` fails as a full disk
     does. The files, temporary names and clean-up are real.
     """

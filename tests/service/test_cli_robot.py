@@ -1,6 +1,6 @@
 """``zerocal robot ...`` end to end: a session from add to rollback, a knock, the history.
 
-Most tests call :func:`service.cli.run` in-process on a real SQLite file; one
+Most tests call :func:`service.cli.main.run` in-process on a real SQLite file; one
 session runs on both backends (the store's ``database_url`` fixture: a SQLite
 file and a fresh database on the real PostgreSQL), and one runs the installed
 script as a process. A calibration takes seconds, so a calibrated store is
@@ -31,9 +31,9 @@ import pytest
 from sqlalchemy.orm import Session
 from store.conftest import database_url, fresh_postgres_url  # the store's backends
 
-from calibration.export import calibrated_urdf
-from calibration.setup import load_setup
-from service.cli import run
+from calibration.io.export import calibrated_urdf
+from calibration.io.setup import load_setup
+from service.cli.main import run
 from service.store import registry
 from service.store.engine import make_engine
 from service.store.history import add_estimates

@@ -16,7 +16,7 @@ import pytest
 from sqlalchemy.orm import Session
 from test_cli_robot import CELL, Cli, Ran, script, strict_json
 
-from service.cli import run
+from service.cli.main import run
 from service.store import registry
 from service.store.engine import make_engine
 from service.store.locks import hold_robot

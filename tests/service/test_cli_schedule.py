@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import run
+from service.cli.main import run
 from tests.cells import EXAMPLE
 
 PLAN = {

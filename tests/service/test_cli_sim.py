@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 from hostile import zerocal
 
-from calibration.samples import load_samples
-from calibration.setup import load_setup
-from calibration.study import PAPER_TABLE1
-from service.cli import run
+from calibration.identify.study import PAPER_TABLE1
+from calibration.io.samples import load_samples
+from calibration.io.setup import load_setup
+from service.cli.main import run
 
 ROOT = Path(__file__).resolve().parents[2]
 CELL = ROOT / "examples" / "cell.toml"
@@ -145,7 +145,7 @@ def test_study_says_which_offsets_a_setup_cannot_identify(tmp_path, capsys):
 def test_the_studys_built_in_cell_is_the_example_cell():
     import tomllib
 
-    from calibration.setup import parse_setup
+    from calibration.io.setup import parse_setup
     from service.commands.study import PAPER_CELL
 
     built_in = parse_setup(tomllib.loads(PAPER_CELL))

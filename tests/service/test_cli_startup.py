@@ -21,16 +21,16 @@ HEAVY = (
 GUARD_S = 120  # only so a broken build cannot hang the suite; never a speed check
 PROBE = f"""
 import json, sys
-import service.cli
-service.cli.build_parser()
+import service.cli.main
+service.cli.main.build_parser()
 loaded = sorted({{name.partition(".")[0] for name in sys.modules}} & set({HEAVY!r}))
-print(json.dumps({{"cli": service.cli.__file__, "loaded": loaded}}))
+print(json.dumps({{"cli": service.cli.main.__file__, "loaded": loaded}}))
 """
 
 
 def test_building_the_parser_imports_no_heavy_module():
     # A fresh interpreter: this one has imported everything already. From the
-    # checkout's root, so that it is this checkout's service.cli that loads.
+    # checkout's root, so that it is this checkout's service.cli.main that loads.
     ran = subprocess.run(
         [sys.executable, "-c", PROBE],
         cwd=ROOT,
@@ -40,5 +40,5 @@ def test_building_the_parser_imports_no_heavy_module():
         check=True,
     )
     seen = json.loads(ran.stdout)
-    assert Path(seen["cli"]).resolve() == ROOT / "service" / "cli.py"
+    assert Path(seen["cli"]).resolve() == ROOT / "service" / "cli" / "main.py"
     assert seen["loaded"] == []

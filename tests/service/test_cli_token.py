@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from service.cli import run
-from service.commands.robot import open_store
+from service.cli.main import run
+from service.runs.context import open_store
 from service.store import tokens
 
 

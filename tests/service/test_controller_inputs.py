@@ -15,9 +15,10 @@ from sqlalchemy import func, select, text
 from sqlalchemy.exc import IntegrityError
 
 from calibration.errors import InputError
-from service.commands.robot import open_store, robot_add
-from service.controller_inputs import report_event, report_observation
-from service.monitoring import Monitor
+from service.commands.robot import robot_add
+from service.runs.context import open_store
+from service.runs.controller_inputs import report_event, report_observation
+from service.runs.monitor import Monitor
 from service.store import schedule
 from service.store.models import AccuracyEstimate, ControllerEvent, Run
 from tests.cells import EXAMPLE

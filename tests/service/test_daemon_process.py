@@ -18,8 +18,9 @@ from pathlib import Path
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.commands.robot import open_store, robot_add
+from service.commands.robot import robot_add
 from service.commands.schedule import robot_plan
+from service.runs.context import open_store
 from service.store.engine import make_engine
 from service.store.models import OffsetVersion, Run
 from tests.cells import EXAMPLE, FREE_PORTS

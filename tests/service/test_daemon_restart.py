@@ -26,9 +26,10 @@ import numpy as np
 from sqlalchemy import func, select
 
 from monitors.drift import DriftFilter
-from service.commands.robot import open_store, robot_add, robot_force, robot_knock
+from service.commands.robot import robot_add, robot_force, robot_knock
 from service.commands.schedule import robot_plan
-from service.run_records import Request
+from service.runs.context import open_store
+from service.runs.journal import Request
 from service.store import history, registry
 from service.store.engine import make_engine
 from service.store.models import Booking, Contact, Requester, Run

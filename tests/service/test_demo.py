@@ -1,7 +1,7 @@
 """``zerocal demo``: a shift served by the whole service on the emulated clock, and its report.
 
 One real 2-hour shift (MuJoCo arm, SQLite store, the real daemon) with a knock
-of the setup's own at 1 h, run once for the module through ``service.cli.run``;
+of the setup's own at 1 h, run once for the module through ``service.cli.main.run``;
 the report it prints is compared with the store it leaves. The refusals need
 no shift.
 """
@@ -15,10 +15,11 @@ from pathlib import Path
 import pytest
 from sqlalchemy import select
 
-from service import cli
-from service.cli_demo import load_demo_plan
-from service.commands.robot import open_store, robot_runs
-from service.shift import demo_data
+from service.cli import main as cli
+from service.cli.demo import load_demo_plan
+from service.commands.robot import robot_runs
+from service.demo.shift import demo_data
+from service.runs.context import open_store
 from service.store import registry
 from service.store.models import OffsetVersion
 

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from service.commands.robot import open_store, robot_add
+from service.commands.robot import robot_add
+from service.runs.context import open_store
 from tests.cells import EXAMPLE, FREE_PORTS
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -22,16 +22,16 @@ import numpy as np
 import pytest
 from cells import OFFSETS, TILTED_OFF_AXIS, cell
 
+from calibration.design.sampler import contacts_from_poses, sample_contact_poses
+from calibration.design.synthetic import synthesize
 from calibration.errors import InputError
-from calibration.noise import NoiseModel
-from calibration.probing import probe_contacts
-from calibration.problem import Planes
-from calibration.sampler import contacts_from_poses, sample_contact_poses
-from calibration.samples import ContactSamples
-from calibration.solver import solve
-from calibration.synthetic import synthesize
+from calibration.identify.noise import NoiseModel
+from calibration.identify.problem import Planes
+from calibration.identify.solver import solve
+from calibration.io.samples import ContactSamples
+from calibration.probing.procedure import probe_contacts
 from service.commands.cell import EMULATED_NOISE
-from service.gates import (
+from service.runs.gates import (
     GATE_NAMES,
     Gate,
     GateConfig,

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from hostile import CELL, NOISE, SAMPLES, error_line, files_in, script, setup_file, zerocal
 
-from calibration.noise import QUANTISATION_NOISE, NoiseModel
-from calibration.observability import predicted_covariance
-from calibration.samples import load_samples
-from calibration.setup import load_setup
+from calibration.identify.noise import QUANTISATION_NOISE, NoiseModel
+from calibration.identify.observability import predicted_covariance
+from calibration.io.samples import load_samples
+from calibration.io.setup import load_setup
 
 TRUE = "0.004,-0.003,0.005,-0.002,0.003,-0.004"
 TRUE_OFFSETS = np.array([float(v) for v in TRUE.split(",")])

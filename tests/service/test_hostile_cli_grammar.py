@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 from hostile import CELL, EXE, GUARD_S, NOISE, SAMPLES, files_in, setup_file, zerocal
 
-from service.cli import build_parser
+from service.cli.main import build_parser
 
 # Each command that prints a result, with small counts; files go to the run's folder.
 JSON_COMMANDS = {

@@ -8,7 +8,7 @@ import logging
 import threading
 import time
 
-from service.logs import configure
+from service.core.logs import configure
 
 
 def test_a_record_is_one_json_line_with_robot_run_and_event():

@@ -3,7 +3,7 @@
 The calibration runs in a real process (``operation_runner.py``) that stops
 dead at a phase and is killed there: no ``finally``, no rollback, no lock
 release runs. The test process then opens the store as the service does at
-start (:func:`service.commands.robot.open_store`, which recovers) and finds
+start (:func:`service.runs.context.open_store`, which recovers) and finds
 the run ``aborted`` in the phase it died in, its committed contacts kept, no
 trace of a version it did not commit, the active version unchanged, and the
 robot free for the next calibration: on SQLite because the lock row's holder
@@ -29,8 +29,9 @@ from sqlalchemy import func, select, text
 from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.orm import Session
 
-from service.commands.robot import open_store, robot_add
-from service.run_records import Request
+from service.commands.robot import robot_add
+from service.runs.context import open_store
+from service.runs.journal import Request
 from service.store import registry
 from service.store.engine import SQLITE_BEGIN, make_engine
 from service.store.locks import lock_status

@@ -28,9 +28,10 @@ from sqlalchemy import func, insert, select, text
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
-from service.commands.robot import open_store, robot_add
-from service.operations import Operations
-from service.run_records import Request
+from service.commands.robot import robot_add
+from service.runs.context import open_store
+from service.runs.journal import Request
+from service.runs.operations import Operations
 from service.store import registry
 from service.store.engine import make_engine
 from service.store.errors import RobotBusy

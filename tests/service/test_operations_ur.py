@@ -18,10 +18,11 @@ import numpy as np
 import pytest
 from sqlalchemy import select
 
-from service.commands.robot import open_store, robot_add
+from service.commands.robot import robot_add
 from service.drivers.ur import RECEIVE_VARIABLES, UrRobot
-from service.operations import Operations
-from service.run_records import Request
+from service.runs.context import open_store
+from service.runs.journal import Request
+from service.runs.operations import Operations
 from service.store import registry
 from service.store.models import Contact, Requester
 from tests.cells import EXAMPLE, OFFSETS

@@ -1,6 +1,6 @@
 """A scarce budget's one calibration, placed where it keeps the most production in tolerance.
 
-:mod:`service.placement` and rule 7 of :func:`service.scheduler.decide`
+:mod:`service.scheduling.placement` and rule 7 of :func:`service.scheduling.policy.decide`
 with a frozen clock and hand-made curves, whose expected out-of-tolerance
 job times are worked out in the comments (the grid's steps are 10 min).
 """
@@ -11,10 +11,11 @@ from datetime import timedelta
 
 import pytest
 
-from service.budget import Budget
-from service.placement import best_calibration, job_spans
-from service.plan import Window
-from service.scheduler import RobotSchedulingState, decide
+from service.scheduling.budget import Budget
+from service.scheduling.decision import RobotSchedulingState
+from service.scheduling.placement import best_calibration, job_spans
+from service.scheduling.plan import Window
+from service.scheduling.policy import decide
 from tests.service.scheduling import CONFIG, DUR, at
 from tests.service.test_budget import budget
 

@@ -15,16 +15,16 @@ from cells import EXAMPLE, OFFSETS, model_tcp, true_height
 from ur_loopback import StandInControl, StandInDashboard, emulated_ur
 from ur_rtde_required import require_rtde_receive
 
+from calibration.design.sampler import ContactPoses, sample_contact_poses
 from calibration.errors import (
     ContactNotDetected,
     EarlyContact,
     ProtectiveStop,
     RobotConnectionLost,
 )
-from calibration.probing import ProbingConfig, probe_contacts
-from calibration.robot_protocol import Robot, RobotState
-from calibration.sampler import ContactPoses, sample_contact_poses
-from calibration.setup import load_setup
+from calibration.io.setup import load_setup
+from calibration.probing.procedure import ProbingConfig, probe_contacts
+from calibration.probing.robot import Robot, RobotState
 from service.drivers.ur import RECEIVE_VARIABLES, UrRobot
 from sim.emulator import Emulator
 from sim.faults import (

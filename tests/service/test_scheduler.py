@@ -30,11 +30,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from calibration.errors import InputError
-from service.deadline import DeadlineGuard, DeadlineReached, deadline_guard
-from service.durations import DEFAULT_SECONDS_PER_CONTACT, estimate_duration, seconds_per_contact
-from service.plan import Job, Plan, Window, free_windows, idle_windows, parse_plan
-from service.scheduler import ForcedRequest, RobotSchedulingState, decide
-from service.triggers import install_triggers, wakeups
+from service.scheduling.deadline import DeadlineGuard, DeadlineReached, deadline_guard
+from service.scheduling.decision import ForcedRequest, RobotSchedulingState
+from service.scheduling.durations import (
+    DEFAULT_SECONDS_PER_CONTACT,
+    estimate_duration,
+    seconds_per_contact,
+)
+from service.scheduling.plan import Job, Plan, Window, free_windows, idle_windows, parse_plan
+from service.scheduling.policy import decide
+from service.scheduling.triggers import install_triggers, wakeups
 from tests.service.scheduling import CONFIG, DUR, T0, at
 
 

@@ -1,4 +1,4 @@
-"""Rule 5 of service.scheduler: a check right after a job when a knock in it is likely enough.
+"""Rule 5 of the policy: a check right after a job when a knock in it is likely enough.
 
 A knock in a job is found only by the next measurement; the check in the
 window right after the job makes that the first window after it. The rule
@@ -12,8 +12,9 @@ from __future__ import annotations
 
 from datetime import datetime, timedelta
 
-from service.plan import Window
-from service.scheduler import ForcedRequest, RobotSchedulingState, decide
+from service.scheduling.decision import ForcedRequest, RobotSchedulingState
+from service.scheduling.plan import Window
+from service.scheduling.policy import decide
 from tests.service.scheduling import CONFIG, DUR, at
 
 BAND = CONFIG.check_band * CONFIG.risk  # 1.25 % at the defaults

@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 from test_scheduler import CONFIG, DUR, T0, _windows, at
 
-from calibration.check_design import choose_check_poses
-from calibration.design import candidate_pool
-from calibration.setup import load_setup
+from calibration.design.check import choose_check_poses
+from calibration.design.design import candidate_pool
+from calibration.io.setup import load_setup
 from monitors.accuracy import cell_metric, exceedance_at
 from monitors.drift import DriftFilter, DriftModel
 from monitors.knock_hazard import DEFAULT_PRIOR
 from monitors.measurement import Measurement
-from service.plan import Window
-from service.policy_state import check_information, scheduling_state
-from service.robot_config import RobotConfig
-from service.scheduler import (
+from service.config.robot import RobotConfig
+from service.runs.policy_view import check_information, scheduling_state
+from service.scheduling.plan import Window
+from service.scheduling.policy import (
     decide,
 )
 from tests.cells import EXAMPLE

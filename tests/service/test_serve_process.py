@@ -21,7 +21,8 @@ from pathlib import Path
 import httpx
 from asyncua import Client
 
-from service.commands.robot import open_store, robot_add
+from service.commands.robot import robot_add
+from service.runs.context import open_store
 from service.store import tokens
 from service.store.models import TokenRole
 from tests.cells import EXAMPLE

@@ -26,9 +26,10 @@ from pathlib import Path
 import httpx
 import pytest
 
-from service.commands.robot import open_store, robot_add
-from service.config import ServiceConfig
-from service.daemon import Daemon
+from service.commands.robot import robot_add
+from service.config.settings import ServiceConfig
+from service.daemon.loop import Daemon
+from service.runs.context import open_store
 from service.store import tokens
 from service.store.models import TokenRole
 from tests.cells import EXAMPLE

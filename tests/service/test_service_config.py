@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from monitors.knock_hazard import DEFAULT_PRIOR
-from service.config import DEFAULT_RISK, ServiceConfig, ServiceConfigError
-from service.config_defaults import DEFAULT_BUDGET_RISK
+from service.config.defaults import DEFAULT_BUDGET_RISK
+from service.config.settings import DEFAULT_RISK, ServiceConfig, ServiceConfigError
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "zerocal.toml"
 

@@ -6,12 +6,13 @@ import json
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from service.commands.robot import open_store, robot_add
+from service.commands.robot import robot_add
 from service.commands.schedule import robot_plan
-from service.config import RobotPolicy
-from service.controller_inputs import report_event, report_observation
-from service.monitoring import Monitor
-from service.status import AccuracyCache, RobotState, accuracy_now, robot_status
+from service.config.settings import RobotPolicy
+from service.runs.context import open_store
+from service.runs.controller_inputs import report_event, report_observation
+from service.runs.monitor import Monitor
+from service.runs.status import AccuracyCache, RobotState, accuracy_now, robot_status
 from tests.cells import EXAMPLE
 
 T0 = datetime(2026, 12, 19, 6, 0, tzinfo=UTC)

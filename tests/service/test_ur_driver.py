@@ -19,10 +19,10 @@ from cells import EXAMPLE, OFFSETS, setup_from_text
 from ur_loopback import StandInControl, StandInDashboard, emulated_ur
 from ur_rtde_required import require_rtde_receive
 
+from calibration.design.sampler import sample_contact_poses
 from calibration.errors import ProtectiveStop, RobotConnectionLost, RobotError
-from calibration.robot_protocol import RobotState
-from calibration.sampler import sample_contact_poses
-from calibration.setup import load_setup
+from calibration.io.setup import load_setup
+from calibration.probing.robot import RobotState
 from service.drivers.errors import DriverUnavailable
 from service.drivers.ur import RECEIVE_VARIABLES, UrRobot
 from sim import rtde_protocol

@@ -20,8 +20,8 @@ import pinocchio as pin
 import pytest
 
 from calibration.errors import RobotConnectionLost, RobotError
-from calibration.kinematics import tcp_positions
-from service.cli import run
+from calibration.models.kinematics import tcp_positions
+from service.cli.main import run
 from service.drivers.ur_primary import read_controller_kinematics
 
 # ur-rtde's ports are fixed (RTDE 30004): make test runs these after the others, serially.

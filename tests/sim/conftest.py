@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from cells import EXAMPLE, THREE_PLATES_UR5E, setup_from_text
 
-from calibration.sampler import ContactPoses, sample_contact_poses
-from calibration.setup import CellSetup, load_setup
+from calibration.design.sampler import ContactPoses, sample_contact_poses
+from calibration.io.setup import CellSetup, load_setup
 
 
 @pytest.fixture(scope="session")

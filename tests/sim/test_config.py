@@ -10,7 +10,7 @@ import pytest
 from cells import EXAMPLE, EXAMPLES, OFFSETS
 
 from calibration.errors import SetupError
-from calibration.setup import load_setup
+from calibration.io.setup import load_setup
 from sim.config import DEFAULT, drift_config, emulator_config
 from sim.drift import constant, offsets_at
 from sim.emulator import Emulator

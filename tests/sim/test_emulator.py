@@ -9,7 +9,7 @@ import pytest
 from cells import OFFSETS, go_above, model_tcp, true_height
 
 from calibration.errors import ProtectiveStop
-from calibration.robot_protocol import RobotState
+from calibration.probing.robot import RobotState
 from sim import mjcf
 from sim.drift import DriftConfig
 from sim.emulator import HOME, Emulator, EmulatorConfig

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from cells import EXAMPLES, OFFSETS
 
-from calibration.probing import probe_contacts
-from calibration.sampler import sample_contact_poses
-from calibration.setup import load_setup
-from calibration.solver import solve
+from calibration.design.sampler import sample_contact_poses
+from calibration.identify.solver import solve
+from calibration.io.setup import load_setup
+from calibration.probing.procedure import probe_contacts
 from sim.config import drift_config, emulator_config
 from sim.emulator import Emulator, EmulatorConfig
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from cells import OFFSETS, model_tcp, true_height
 
+from calibration.design.sampler import ContactPoses
 from calibration.errors import (
     ContactNotDetected,
     EarlyContact,
@@ -15,9 +16,8 @@ from calibration.errors import (
     RobotConnectionLost,
     UnconfirmedContact,
 )
-from calibration.probing import ProbingConfig, probe_contacts
-from calibration.robot_protocol import RobotState
-from calibration.sampler import ContactPoses
+from calibration.probing.procedure import ProbingConfig, probe_contacts
+from calibration.probing.robot import RobotState
 from sim.emulator import Emulator
 from sim.errors import SimulationUnstable
 from sim.faults import (

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from cells import EXAMPLE, EXAMPLES, setup_from_text
 
-from calibration.export import calibrated_urdf
-from calibration.kinematics import tcp_positions
-from calibration.robots import from_urdf
-from calibration.setup import CellSetup, load_setup
+from calibration.io.export import calibrated_urdf
+from calibration.io.setup import CellSetup, load_setup
+from calibration.models.kinematics import tcp_positions
+from calibration.models.robots import from_urdf
 from sim import mjcf
 from sim.config import emulator_config
 from sim.mjcf import Obstacle, SceneOptions

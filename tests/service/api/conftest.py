@@ -27,9 +27,10 @@ import uvicorn
 from fastapi import FastAPI
 
 from service.api.app import create_app
-from service.commands.robot import Store, open_store, robot_add
-from service.config import ServiceConfig
-from service.monitoring import Monitor
+from service.commands.robot import robot_add
+from service.config.settings import ServiceConfig
+from service.runs.context import Store, open_store
+from service.runs.monitor import Monitor
 from service.store import tokens
 from service.store.models import TokenRole
 from tests.cells import EXAMPLE

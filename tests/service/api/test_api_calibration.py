@@ -13,7 +13,7 @@ from datetime import timedelta
 
 from prometheus_client.parser import text_string_to_metric_families
 
-from service.daemon import Daemon
+from service.daemon.loop import Daemon
 from tests.service.api.conftest import T0, Live
 
 

@@ -12,9 +12,9 @@ import uuid
 import httpx
 
 from service.api.app import create_app
-from service.commands.robot import open_store
-from service.config import ServiceConfig
-from service.monitoring import Monitor
+from service.config.settings import ServiceConfig
+from service.runs.context import open_store
+from service.runs.monitor import Monitor
 from tests.service.api.conftest import Clock, add_tokens, serving
 from tests.service.store.conftest import (
     _admin,

@@ -15,8 +15,8 @@ from sqlalchemy import text
 from monitors.drift import FORMAT, DriftFilter
 from service.api.schemas import HistoryPage
 from service.commands.robot import robot_history
-from service.controller_inputs import report_event
-from service.status import accuracy_now
+from service.runs.controller_inputs import report_event
+from service.runs.status import accuracy_now
 from service.store import history, registry
 from tests.service.api.conftest import T0, Live
 
@@ -220,7 +220,7 @@ def test_reads_are_served_while_a_writer_holds_its_transaction(live: Live, robot
 
 
 def test_the_accuracy_read_sees_a_write_made_outside_the_api(live: Live):
-    # The API keeps each robot's newest estimate (service.status.AccuracyCache):
+    # The API keeps each robot's newest estimate (service.runs.status.AccuracyCache):
     # a write the scheduler or the CLI makes in the store is seen by the next read.
     reader, name = live.client("read"), live.add_robot("cached")
     live.clock.now = T0 + timedelta(hours=30)

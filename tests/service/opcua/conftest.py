@@ -5,7 +5,7 @@ each test module shares one server (module scope) over one store, and each
 test works on robots of its own. The store is a SQLite file or a fresh
 PostgreSQL database made for the module (the store's conftest's helpers); the
 clock is frozen, so what the server shows can be compared with
-:func:`service.status.robot_status` at the same instant.
+:func:`service.runs.status.robot_status` at the same instant.
 """
 
 from __future__ import annotations
@@ -20,10 +20,10 @@ from typing import Any
 import pytest
 from asyncua import Client, Node, ua
 
-from service.commands.robot import Store, open_store
-from service.config import ServiceConfig
-from service.monitoring import Monitor
-from service.opcua import OpcuaServer, OpcuaThread
+from service.config.settings import ServiceConfig
+from service.opcua.server import OpcuaServer, OpcuaThread
+from service.runs.context import Store, open_store
+from service.runs.monitor import Monitor
 from service.store.models import TokenRole
 from service.store.tokens import add_token
 from tests.clocks import FrozenClock

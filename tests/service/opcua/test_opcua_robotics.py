@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from service.commands.robot import robot_add
-from service.controller_inputs import report_event
-from service.opcua_robotics import ARTICULATED_ROBOT, AXIS_PARAMETERS
-from service.status import robot_status
+from service.opcua.robotics import ARTICULATED_ROBOT, AXIS_PARAMETERS
+from service.runs.controller_inputs import report_event
+from service.runs.status import robot_status
 from service.store import registry
 from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import Cell, robot_node, run, serving

@@ -21,12 +21,12 @@ from sqlalchemy import select
 
 from service.commands.robot import robot_add
 from service.commands.schedule import robot_plan
-from service.controller_inputs import report_event
-from service.daemon import Daemon
-from service.opcua_events import DueWatch
-from service.opcua_model import ITEM_STATES, VARIABLES, Machinery, machinery_of
-from service.plan import Window
-from service.status import RobotState, RobotStatus, robot_status
+from service.daemon.loop import Daemon
+from service.opcua.events import DueWatch
+from service.opcua.model import ITEM_STATES, VARIABLES, Machinery, machinery_of
+from service.runs.controller_inputs import report_event
+from service.runs.status import RobotState, RobotStatus, robot_status
+from service.scheduling.plan import Window
 from service.store import registry, schedule
 from service.store.models import ControllerEvent, Run
 from service.store.schedule import AlertRecord, BookingRecord

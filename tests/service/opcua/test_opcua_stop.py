@@ -15,7 +15,7 @@ import threading
 import time
 from pathlib import Path
 
-from service.commands.robot import open_store
+from service.runs.context import open_store
 from service.store import migrate
 from tests.service.opcua.conftest import serving
 

@@ -25,8 +25,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from calibration.errors import InputError
 from service.commands.robot import robot_add
-from service.opcua import APPLICATION_URI, OpcuaServer, OpcuaThread
-from service.opcua_trust import thumbprint
+from service.config.certificates import thumbprint
+from service.opcua.server import APPLICATION_URI, OpcuaServer, OpcuaThread
 from service.store import registry
 from service.store.models import Run, TokenRole
 from service.store.tokens import add_token, revoke

@@ -14,9 +14,9 @@ import pytest
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
-from service.cli import run
-from service.config import ServiceConfig, ServiceConfigError
-from service.opcua import APPLICATION_URI
+from service.cli.main import run
+from service.config.settings import ServiceConfig, ServiceConfigError
+from service.opcua.server import APPLICATION_URI
 from tests.service.opcua.certs import issue, revocation_list
 
 SERVER = 'certificate = "server.pem"\nprivate_key = "server-key.pem"\n'

@@ -15,11 +15,12 @@ from sqlalchemy import select
 
 from monitors.accuracy import cell_metric, tcp_error
 from monitors.drift import DriftFilter
-from service.commands.robot import open_store, robot_add, robot_force
+from service.commands.robot import robot_add, robot_force
 from service.commands.schedule import robot_plan
-from service.config import ServiceConfig
-from service.daemon import Daemon
+from service.config.settings import ServiceConfig
+from service.daemon.loop import Daemon
 from service.drivers.connect import load_stored_setup
+from service.runs.context import open_store
 from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, Robot, Run
 from tests.cells import EXAMPLE

@@ -18,7 +18,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from monitors.drift import FORMAT, DriftFilter
-from service.monitoring import Monitor
+from service.runs.monitor import Monitor
 from service.store.history import HistoryError, add_estimates, latest_estimate, learning_window
 from service.store.models import AccuracyEstimate
 from tests.service.store.test_history import T0, _robot

@@ -17,11 +17,12 @@ from sqlalchemy import func, select
 
 from monitors.accuracy import cell_metric, tcp_error
 from monitors.drift import FORMAT, DriftFilter
-from service.commands.robot import Store, open_store, robot_add, robot_knock
+from service.commands.robot import robot_add, robot_knock
 from service.drivers.connect import load_stored_setup
-from service.emulated_arm import arm_state
-from service.monitoring import Monitor
-from service.run_records import Request
+from service.drivers.emulated import arm_state
+from service.runs.context import Store, open_store
+from service.runs.journal import Request
+from service.runs.monitor import Monitor
 from service.store import history, registry
 from service.store.models import AccuracyEstimate, Requester
 from tests.cells import EXAMPLE

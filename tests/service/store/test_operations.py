@@ -21,16 +21,17 @@ from sqlalchemy import func, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
-from calibration.export import calibrated_urdf
-from service.commands.robot import Store, open_store, robot_add, robot_knock
+from calibration.io.export import calibrated_urdf
+from service.commands.robot import robot_add, robot_knock
 from service.commands.robot_versions import robot_activate, robot_export, robot_rollback
 from service.drivers.connect import load_stored_setup
-from service.emulated_arm import arm_state
-from service.operations import Operations
-from service.run_records import Request
+from service.drivers.emulated import arm_state
+from service.runs.context import Store, open_store
+from service.runs.journal import Request
+from service.runs.operations import Operations
+from service.runs.provenance import resolve_version
 from service.store import registry
 from service.store.models import Contact, OffsetVersion, Requester, Run, VersionState
-from service.version_solve import resolve_version
 from sim.faults import PlateMissingFault
 from tests.cells import EXAMPLE, HORIZONTAL_AXIAL
 

@@ -20,14 +20,18 @@ import pytest
 from sqlalchemy import select
 
 from calibration.errors import InputError
-from service.commands.robot import Store, open_store, robot_add, robot_force
+from service.commands.robot import robot_add, robot_force
 from service.commands.schedule import robot_jobs, robot_plan
-from service.deadline import DeadlineGuard, DeadlineReached
-from service.durations import DEFAULT_SECONDS_PER_CONTACT, durations
-from service.operations import Operations
-from service.plan import Job, Plan
-from service.run_records import Request
-from service.scheduler import RobotSchedulingState, SchedulerConfig, decide
+from service.runs.context import Store, open_store
+from service.runs.journal import Request
+from service.runs.operations import Operations
+from service.runs.policy_view import plan_exposure
+from service.scheduling.config import SchedulerConfig
+from service.scheduling.deadline import DeadlineGuard, DeadlineReached
+from service.scheduling.decision import RobotSchedulingState
+from service.scheduling.durations import DEFAULT_SECONDS_PER_CONTACT, durations
+from service.scheduling.plan import Job, Plan
+from service.scheduling.policy import decide
 from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, Booking, BookingState, Requester, Run, RunState
 from tests.cells import EXAMPLE
@@ -287,12 +291,12 @@ def test_the_knock_history_counts_the_knock_alerts_since_the_robot_was_added(
 
 def test_the_knock_exposure_is_the_time_the_stored_plans_cover(store: Store, clock: Clock):
     with store.sessions() as session:
-        wall = schedule.plan_exposure(session, "arm")
+        wall = plan_exposure(session, "arm")
         assert wall(T0, at(60)) == 3600.0  # no plan yet: wall time
     store_plan(store, clock, plan([("A", 0, 60), ("B", 120, 180)], end=480))
     store_plan(store, clock, plan([("C", 1440, 1500)], start=1440, end=1920))  # the next day
     with store.sessions() as session:
-        exposure = schedule.plan_exposure(session, "arm")
+        exposure = plan_exposure(session, "arm")
     assert exposure(T0, at(1920)) == 16 * 3600.0  # the two 8 h plans; the night not counted
     assert exposure(at(-60), T0) == 3600.0  # before the first plan: wall time
     assert exposure(at(1920), at(1980)) == 3600.0  # after the last: wall time

@@ -16,7 +16,7 @@ from hostile import EXE, GUARD_S, error_line, script, zerocal
 from sqlalchemy import text
 
 from calibration.errors import InputError
-from service.cli import run
+from service.cli.main import run
 from service.store import migrate
 from service.store.engine import ENV_VAR, make_engine, resolve_database_url
 

@@ -1,0 +1,90 @@
+"""What a solve returns: the offsets, their uncertainty, every diagnostic and the verdict."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.identify.observability import Observability
+from calibration.identify.verdict import Verdict
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class PlaneEstimate:
+    """A plate's calibration plane after the solve."""
+
+    name: str
+    normal: np.ndarray  # (3,) unit, base frame
+    height: float  # [m] of normal . p = height (surface + probe radius)
+    estimated: bool
+    contacts: int
+    residual_rms_m: float
+    std: np.ndarray | None  # (3,) tilt u, tilt v [rad], height [m]; None when known
+
+    def to_json(self) -> dict[str, object]:
+        """Return the plane as a JSON-ready dict."""
+        out: dict[str, object] = {
+            "estimated": self.estimated,
+            "normal": self.normal.tolist(),
+            "height_m": self.height,
+            "contacts": self.contacts,
+            "residual_rms_m": self.residual_rms_m,
+        }
+        if self.std is not None:
+            out["std"] = {
+                "tilt_u_rad": self.std[0],
+                "tilt_v_rad": self.std[1],
+                "height_m": self.std[2],
+            }
+        return out
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class CalibrationResult:
+    """The identified offsets with every diagnostic of the solve."""
+
+    offsets: np.ndarray  # (6,) [rad], q_model = q_read + offsets
+    std: np.ndarray  # (6,) [rad], NaN where not identifiable
+    covariance: np.ndarray  # (6, 6) [rad^2], zero rows/cols where not identifiable
+    identifiable: np.ndarray  # (6,) bool
+    reasons: tuple[str, ...]  # one sentence per unidentifiable offset
+    observability: Observability
+    residuals: np.ndarray  # (n,) [m] signed distance from the plane, every row
+    inliers: np.ndarray  # (n,) bool
+    residual_rms_m: float  # over the inliers
+    # sqrt of the weighted residual variance: 1 when the noise model fits; the
+    # residual std [m] without a model. The covariance uses it floored (identify.solver).
+    sigma_scale: float
+    iterations: int
+    converged: bool
+    distinct_poses: int  # among all rows (readings equal within the encoder resolution)
+    planes: tuple[PlaneEstimate, ...]
+    verdict: Verdict
+
+    @property
+    def outliers(self) -> np.ndarray:
+        """Row indices treated as outliers."""
+        return np.flatnonzero(~self.inliers)
+
+    def to_json(self) -> dict[str, object]:
+        """Return the ARCHITECTURE.md solve object."""
+        return {
+            "offsets": self.offsets.tolist(),
+            "std": [
+                None if not ok else float(s)
+                for ok, s in zip(self.identifiable, self.std, strict=True)
+            ],
+            "identifiable": self.identifiable.tolist(),
+            "min_singular_value": self.observability.o3,
+            "condition_number": self.observability.condition_number,
+            "residual_rms_m": self.residual_rms_m,
+            "iterations": self.iterations,
+            "inliers": int(self.inliers.sum()),
+            "outliers": self.outliers.tolist(),
+            "distinct_poses": self.distinct_poses,
+            "planes": {p.name: p.to_json() for p in self.planes},
+            "reasons": list(self.reasons),
+            "converged": self.converged,
+            "verdict": self.verdict.to_json(),
+        }

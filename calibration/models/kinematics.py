@@ -1,0 +1,170 @@
+"""Batched forward kinematics and Jacobians over ``(n, 6)`` joint arrays.
+
+No per-sample Python loop: each joint is one batched 4x4 product over all
+configurations. Pinocchio (``RobotModel.pinocchio_model``) is the oracle these
+are tested against. Because an offset adds to the joint angle, the derivative
+of a point with respect to the offsets is the position Jacobian at
+``q_read + offsets``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.models.robots import N_JOINTS, RobotModel
+
+
+@dataclass(frozen=True, eq=False)
+class ChainState:
+    """Frames along the chain for a batch of configurations (base frame, m).
+
+    Stored with the batch axis last (contiguous per component), which keeps
+    numpy's inner loops long; the properties give the usual batch-first views.
+    """
+
+    frames_last: np.ndarray  # (4, 4, n) flange pose in the base frame
+    axes_last: np.ndarray  # (6, 3, n) joint axes in the base frame
+    origins_last: np.ndarray  # (6, 3, n) a point on each joint axis [m]
+
+    @property
+    def flange2base(self) -> np.ndarray:
+        """Flange poses in the base frame, shape (n, 4, 4) [m]."""
+        return self.frames_last.transpose(2, 0, 1)
+
+    @property
+    def axes(self) -> np.ndarray:
+        """Joint axes in the base frame, shape (n, 6, 3)."""
+        return self.axes_last.transpose(2, 0, 1)
+
+    @property
+    def origins(self) -> np.ndarray:
+        """A point on each joint axis in the base frame, shape (n, 6, 3) [m]."""
+        return self.origins_last.transpose(2, 0, 1)
+
+    def point_last(self, point_in_flange: np.ndarray) -> np.ndarray:
+        """Return a flange-fixed point in the base frame, shape (3, n) [m]."""
+        frames = self.frames_last
+        return (
+            frames[:3, 3]
+            + frames[:3, 0] * point_in_flange[0]
+            + frames[:3, 1] * point_in_flange[1]
+            + frames[:3, 2] * point_in_flange[2]
+        )
+
+    def point(self, point_in_flange: np.ndarray) -> np.ndarray:
+        """Return a flange-fixed point in the base frame, shape (n, 3) [m]."""
+        return self.point_last(np.asarray(point_in_flange, float)).T
+
+
+def check_joints(q: np.ndarray, name: str = "q") -> np.ndarray:
+    """Return ``q`` as a float array of shape (n, 6), or raise ``ValueError``."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != N_JOINTS:
+        raise ValueError(f"{name} must have shape (n, 6), got {q.shape}")
+    return q
+
+
+def chain_state(model: RobotModel, q: np.ndarray) -> ChainState:
+    """Return the joint axes, joint origins and flange pose for each row of ``q``.
+
+    Parameters
+    ----------
+    model : RobotModel
+    q : ndarray, shape (n, 6)
+        Model joint angles [rad] (readings plus offsets).
+    """
+    q = check_joints(q)
+    n = q.shape[0]
+    chain = model.z_chain
+    sin, cos = np.sin(q.T), np.cos(q.T)
+    # Only the top three rows of each homogeneous frame change (the last stays
+    # 0 0 0 1), and rows do not mix under a right-multiplication: carry three.
+    frames = np.ascontiguousarray(np.broadcast_to(chain[0][:3, :, None], (3, 4, n)))
+    axes = np.empty((N_JOINTS, 3, n))
+    origins = np.empty((N_JOINTS, 3, n))
+    turned = np.empty((3, 4, n))
+    for i in range(N_JOINTS):
+        axes[i] = frames[:, 2]
+        origins[i] = frames[:, 3]
+        # frames @ Rz(q_i): only the first two columns mix.
+        turned[:, 0] = frames[:, 0] * cos[i] + frames[:, 1] * sin[i]
+        turned[:, 1] = frames[:, 1] * cos[i] - frames[:, 0] * sin[i]
+        turned[:, 2:] = frames[:, 2:]
+        # ... @ placement: for every row r, new[r] = placement.T @ turned[r] (BLAS, n long).
+        frames = np.matmul(chain[i + 1].T, turned)
+    flange = np.empty((4, 4, n))
+    flange[:3] = frames
+    flange[3] = np.array([0.0, 0.0, 0.0, 1.0])[:, None]
+    return ChainState(frames_last=flange, axes_last=axes, origins_last=origins)
+
+
+def point_jacobian(state: ChainState, point_in_base: np.ndarray) -> np.ndarray:
+    """Return d(point)/d(q), shape (n, 3, 6) [m/rad], for a point fixed to the flange."""
+    lever = point_in_base[:, None, :] - state.origins  # (n, 6, 3)
+    return np.cross(state.axes, lever).transpose(0, 2, 1)
+
+
+def tcp_positions(model: RobotModel, q: np.ndarray, tcp_in_flange: np.ndarray) -> np.ndarray:
+    """Return the TCP in the base frame, shape (n, 3) [m], for ``q`` of shape (n, 6)."""
+    return chain_state(model, q).point(np.asarray(tcp_in_flange, float))
+
+
+def tcp_position_jacobian(
+    model: RobotModel, q: np.ndarray, tcp_in_flange: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the TCP positions (n, 3) [m] and their Jacobians (n, 3, 6) [m/rad].
+
+    Parameters
+    ----------
+    q : ndarray, shape (n, 6)
+        Model joint angles [rad].
+    tcp_in_flange : ndarray, shape (3,)
+        Probe-centre position in the flange frame [m].
+    """
+    state = chain_state(model, q)
+    tcp = state.point(np.asarray(tcp_in_flange, float))
+    return tcp, point_jacobian(state, tcp)
+
+
+def tcp_along_normals(
+    model: RobotModel, q: np.ndarray, tcp_in_flange: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Return the TCP (n, 3) [m] and ``normal . dTCP/dq`` per row, shape (n, 6) [m/rad].
+
+    The solver's inner kernel: the derivative of each contact's height above
+    its plane, without forming the full (n, 3, 6) Jacobian.
+
+    Parameters
+    ----------
+    q : ndarray, shape (n, 6)
+        Model joint angles [rad].
+    normals : ndarray, shape (n, 3)
+        Unit plane normal of each row's plate, base frame.
+    """
+    state = chain_state(model, q)
+    tcp = state.point_last(np.asarray(tcp_in_flange, float))  # (3, n)
+    lever = tcp - state.origins_last  # (6, 3, n)
+    # normal . (axis x lever) = axis . (lever x normal)
+    nx, ny, nz = normals.T
+    lx, ly, lz = lever[:, 0], lever[:, 1], lever[:, 2]
+    ax, ay, az = state.axes_last[:, 0], state.axes_last[:, 1], state.axes_last[:, 2]
+    rows = ax * (ly * nz - lz * ny) + ay * (lz * nx - lx * nz) + az * (lx * ny - ly * nx)
+    return tcp.T, rows.T
+
+
+def tcp_pose_jacobian(
+    model: RobotModel, q: np.ndarray, tcp_in_flange: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the TCP position (n, 3), the flange rotation (n, 3, 3) and the 6x6 Jacobian.
+
+    The Jacobian, shape (n, 6, 6), stacks the TCP linear velocity over the
+    angular velocity, both in the base frame, per unit joint rate.
+    """
+    state = chain_state(model, q)
+    tcp = state.point(np.asarray(tcp_in_flange, float))
+    jac = np.empty((tcp.shape[0], 6, N_JOINTS))
+    jac[:, :3] = point_jacobian(state, tcp)
+    jac[:, 3:] = state.axes.transpose(0, 2, 1)
+    return tcp, state.flange2base[:, :3, :3], jac

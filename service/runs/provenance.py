@@ -1,0 +1,101 @@
+"""What a stored offset version carries of its solve, and how to solve it again from the store.
+
+A calibration run keeps beside its contacts what its solve was given (the
+noise model and the prior offsets: :func:`solve_config`, in the run's
+``solve_config``); its candidate keeps the solve's figures
+(:func:`version_payload`). :func:`resolve_version` solves a stored version
+again from its run's stored fit contacts with the same inputs: the offsets
+come out the same (the solve is deterministic; the store keeps 64-bit floats).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from calibration.identify.noise import NoiseModel
+from calibration.identify.problem import Planes
+from calibration.identify.result import CalibrationResult
+from calibration.identify.solver import solve
+from calibration.io.setup import CellSetup
+from service.runs.gates import GateReport
+from service.runs.journal import stored_samples
+from service.store.identity import software_version
+from service.store.models import ContactRole, Run
+from service.store.records import RegistryError, VersionRecord
+
+SOLVE_CONFIG_VERSION = 1
+
+
+def solve_config(noise: NoiseModel, prior_offsets: np.ndarray) -> dict[str, Any]:
+    """Return the solve inputs a run keeps: noise model [rad, m] and prior offsets [rad]."""
+    return {
+        "format": SOLVE_CONFIG_VERSION,
+        "noise": {"q_std_rad": float(noise.q_std), "p_std_m": float(noise.p_std)},
+        "prior_offsets": [float(v) for v in prior_offsets],
+    }
+
+
+def version_payload(solved: CalibrationResult, report: GateReport) -> dict[str, Any]:
+    """Return the candidate's columns for :func:`service.store.registry.add_candidate`.
+
+    The verdict column holds the solve's verdict and the gates (each with its
+    reason); the residuals column the per-contact residuals and the plane
+    estimates (a check with this version measures against those planes).
+    """
+    obs = solved.observability
+    return {
+        "offsets": solved.offsets,
+        "covariance": np.where(
+            np.outer(solved.identifiable, solved.identifiable), solved.covariance, np.nan
+        ),
+        "observability": {
+            "identifiable": solved.identifiable.tolist(),
+            "reasons": list(solved.reasons),
+            "singular_values": obs.singular_values.tolist(),
+            "o1": obs.o1,
+            "o3": obs.o3,
+            "o4": obs.o4,
+            "condition_number": obs.condition_number,
+        },
+        "verdict": {**solved.verdict.to_json(), "gates": report.to_json()},
+        "residuals": {
+            "rms_m": solved.residual_rms_m,
+            "sigma_scale": solved.sigma_scale,
+            "per_contact_m": solved.residuals.tolist(),
+            "outliers": solved.outliers.tolist(),
+            "planes": {p.name: p.to_json() for p in solved.planes},
+        },
+        "software_version": software_version(),
+    }
+
+
+def planes_of(setup: CellSetup, version: VersionRecord) -> Planes:
+    """Return the planes to measure against with ``version``: its estimates, else the setup's."""
+    planes = Planes.from_setup(setup)
+    stored = (version.residuals or {}).get("planes", {})
+    normals, heights = planes.normals.copy(), planes.heights.copy()
+    for k, plate in enumerate(setup.plates):
+        estimate = stored.get(plate.name)
+        if estimate and estimate.get("estimated"):
+            normals[k] = np.asarray(estimate["normal"], dtype=float)
+            heights[k] = float(estimate["height_m"])
+    return Planes(normals, heights)
+
+
+def resolve_version(
+    session: Session, setup: CellSetup, version: VersionRecord
+) -> CalibrationResult:
+    """Solve ``version`` again from its run's stored fit contacts and solve inputs."""
+    if version.run is None:
+        raise RegistryError(f"robot {version.robot!r}", f"version {version.version} has no run")
+    run = session.get_one(Run, version.run)
+    config = run.solve_config
+    if not config or config.get("format") != SOLVE_CONFIG_VERSION:
+        raise RegistryError(f"run {run.id}", "keeps no solve inputs this zerocal can read")
+    names = [p.name for p in setup.plates]
+    fit, _ = stored_samples(session, run.id, names, [ContactRole.FIT])
+    noise = NoiseModel(q_std=config["noise"]["q_std_rad"], p_std=config["noise"]["p_std_m"])
+    return solve(setup, fit, noise=noise, prior_offsets=np.asarray(config["prior_offsets"]))
