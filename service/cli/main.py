@@ -54,7 +54,7 @@ from calibration.errors import (
 from service.cli.console import Console
 from service.cli.demo import add_demo_command, demo
 from service.cli.options import add_commands
-from service.cli.robot import add_robot_command
+from service.cli.robot import add_robot_command, robot
 from service.cli.serve import add_serve_command, serve
 from service.cli.token import add_token_command, token
 from service.drivers.errors import DriverUnavailable
@@ -292,8 +292,6 @@ def _db(args: argparse.Namespace, console: Console) -> Exit:
 
 
 def _robot(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli.robot_handlers import robot
-
     return Exit(robot(args, console))
 
 

@@ -1,22 +1,44 @@
-"""``zerocal robot ...``: the robot commands and their options.
+"""``zerocal robot ...``: the store's robots, with the commands' options, handlers and output.
 
-Their handlers are in :mod:`service.cli.robot_handlers`. Times are ISO 8601
-with a zone, given and shown; a time without one is refused.
+Each subcommand's options are below (``add_robot_command``), then its handler
+and the text, JSON or CSV (``--csv``, for history, runs, versions and jobs) it
+prints. The handlers are thin: each parses nothing itself and calls one typed
+function of :mod:`service.commands.robot`, :mod:`service.commands.robot_versions`
+or :mod:`service.commands.schedule`, imported when it runs (``zerocal --help``
+loads no store). Times are ISO 8601 with a zone, given and shown; a time
+without one is refused.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import getpass
-from collections.abc import Callable
+import io
+import math
+import os
+from collections.abc import Callable, Sequence
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from calibration.errors import InputError
+from service.cli.console import Console
 from service.cli.options import Formatter, count, database_url_option, in_range, six_offsets
 from service.config.defaults import DEFAULT_THRESHOLD_MM
 from service.store.intervals import parse_every
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from service.commands.robot import RobotDetail
+    from service.drivers.emulated import ArmState
+    from service.runs import context
+    from service.runs.monitor import MonitorUpdate
+    from service.runs.operations import CalibrationOutcome, CheckOutcome
+    from service.store.registry import EventRecord, RobotRecord, VersionRecord
+
+# The options
 
 
 def _negative_first(option: str) -> str:
@@ -291,3 +313,490 @@ def _schedule_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
         metavar="MM",
         help="the TCP error the cell tolerates [mm]",
     )
+
+
+# The handlers: one per subcommand, in a store opened for the command
+
+
+def robot(args: argparse.Namespace, console: Console) -> int:
+    """Run ``zerocal robot SUBCOMMAND``."""
+    from service.runs import context
+
+    with context.open_store(args.database_url, environ=os.environ, config={}) as store:
+        return _HANDLERS[args.robot_command](store, args, console)
+
+
+def _add(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+    from service.commands.robot_versions import robot_json
+
+    record = commands.robot_add(
+        store,
+        args.name,
+        setup=args.setup,
+        driver=args.driver,
+        who=args.who,
+        host=args.host,
+        config_path=args.config,
+        prior_offsets=args.prior_offsets,
+        true_offsets=args.true_offsets,
+    )
+    console.show(args.json, robot_json(record), robot_added(record))
+    return 0
+
+
+def _list(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+    from service.commands.robot_versions import robot_json
+
+    records = commands.robot_list(store)
+    console.show(args.json, {"robots": [robot_json(r) for r in records]}, robot_table(records))
+    return 0
+
+
+def _show(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+
+    detail = commands.robot_show(store, args.name)
+    console.show(args.json, detail_json(detail), detail_text(detail))
+    return 0
+
+
+def _check(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+
+    outcome = commands.robot_check(store, args.name, n=args.count, who=args.who)
+    console.show(args.json, outcome.to_json(), check_text(outcome))
+    return 0
+
+
+def _calibrate(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+
+    outcome = commands.robot_calibrate(
+        store, args.name, reason=args.reason, who=args.who, budget_s=args.budget
+    )
+    console.show(args.json, outcome.to_json(), calibration_text(outcome))
+    if outcome.activated:
+        return 0
+    console.error("not activated", not_activated(outcome))
+    return 9  # Exit.NOT_TRUSTWORTHY: parked or rejected, see the gates
+
+
+def _force(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+
+    run = commands.robot_force(store, args.name, reason=args.reason, who=args.who)
+    console.show(
+        args.json,
+        run.to_json(),
+        f"run {run.id}: calibration of {run.robot} planned; the scheduler serves it "
+        "in the next idle window that fits",
+    )
+    return 0
+
+
+def _history(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+
+    listing = commands.robot_history(
+        store, args.name, since=args.since, until=args.until, every=args.every
+    )
+    show_table(console, args, listing.to_json(), listing.rows(), listing.columns())
+    return 0
+
+
+def _runs(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+
+    runs = commands.robot_runs(store, args.name, limit=args.limit)
+    docs = [r.to_json() for r in runs]
+    show_table(console, args, {"robot": args.name, "runs": docs}, docs, RUN_COLUMNS)
+    return 0
+
+
+def _versions(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot_versions as versions
+
+    listing = versions.robot_versions(store, args.name)
+    if args.json:  # a list of versions, each with its events
+        console.json(versions.versions_json(listing))
+        return 0
+    if args.csv:
+        show_table(console, args, {}, [version_row(v) for v in listing.versions], VERSION_COLUMNS)
+        return 0
+    console.result(versions_text(listing.versions) + "\n" + events_text(listing.events))
+    return 0
+
+
+def _activate(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot_versions as versions
+
+    record = versions.robot_activate(
+        store, args.name, args.version, reason=args.reason, who=args.who
+    )
+    console.show(
+        args.json,
+        versions.version_json(record),
+        f"{record.robot}: version {record.version} active (hash {record.hash[:12]})",
+    )
+    return 0
+
+
+def _rollback(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot_versions as versions
+
+    record = versions.robot_rollback(store, args.name, reason=args.reason, who=args.who)
+    console.show(
+        args.json,
+        versions.version_json(record),
+        f"{record.robot}: rolled back to version {record.version} (hash {record.hash[:12]})",
+    )
+    return 0
+
+
+def _export(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot_versions as versions
+
+    outcome = versions.robot_export(
+        store, args.name, version=args.version, urdf=args.urdf, json_path=args.json_file
+    )
+    text = f"{args.name}: version {outcome.version.version} written to " + ", ".join(
+        str(p) for p in outcome.written
+    )
+    console.show(args.json_file is not None, outcome.to_json(), text)
+    return 0
+
+
+def _knock(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import robot as commands
+
+    state = commands.robot_knock(store, args.name, args.delta)
+    console.show(
+        args.json,
+        arm_json(state),
+        f"{args.name}: emulated arm knocked at t = {state.emulated_time_s:.0f} s",
+    )
+    return 0
+
+
+def _plan(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import schedule as schedule_commands
+
+    stored = schedule_commands.robot_plan(store, args.name, args.path)
+    windows = len(stored.windows)
+    console.show(
+        args.json,
+        stored.to_json(),
+        f"{args.name}: plan {stored.plan_id} stored, {len(stored.plan.jobs)} jobs, "
+        f"{windows} idle windows",
+    )
+    return 0
+
+
+def _jobs(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+    from service.commands import schedule as schedule_commands
+
+    found = schedule_commands.robot_jobs(
+        store, args.name, suspect=args.suspect, threshold_m=args.threshold * 1e-3
+    )
+    docs = [j.to_json() for j in found]
+    columns = ("job", "start", "end", "version", "error_bound_m", "suspect")
+    show_table(console, args, {"robot": args.name, "jobs": docs}, docs, columns)
+    return 0
+
+
+_HANDLERS: dict[str, Callable[[context.Store, argparse.Namespace, Console], int]] = {
+    "add": _add,
+    "list": _list,
+    "show": _show,
+    "check": _check,
+    "calibrate": _calibrate,
+    "force": _force,
+    "history": _history,
+    "runs": _runs,
+    "versions": _versions,
+    "activate": _activate,
+    "rollback": _rollback,
+    "export": _export,
+    "knock": _knock,
+    "plan": _plan,
+    "jobs": _jobs,
+}
+
+
+# The output: text, JSON and CSV of the records
+
+RUN_COLUMNS = (
+    "run",
+    "kind",
+    "state",
+    "phase",
+    "requested_by",
+    "requester",
+    "reason",
+    "state_reason",
+    "created_at",
+    "started_at",
+    "ended_at",
+    "cell_time_s",
+    "contacts",
+)
+VERSION_COLUMNS = (
+    "version",
+    "state",
+    "active",
+    "hash",
+    "created_at",
+    "run",
+    *(f"o{j}" for j in range(1, 7)),
+    *(f"std{j}" for j in range(1, 7)),
+)
+
+
+def _mrad(values: np.ndarray) -> str:
+    return " ".join(f"{v * 1e3:+.3f}" for v in values)
+
+
+def robot_added(record: RobotRecord) -> str:
+    """Return the line ``robot add`` prints."""
+    return (
+        f"robot {record.name} added ({record.driver}"
+        + (f" at {record.address}" if record.address else "")
+        + f"); version 0 active, offsets [mrad] {_mrad(record.active.offsets)}"
+    )
+
+
+def robot_table(records: Sequence[RobotRecord]) -> str:
+    """Return one line per robot."""
+    if not records:
+        return "no robots in the store (zerocal robot add NAME --setup FILE --driver sim|ur)"
+    lines = [f"{'name':<20} {'driver':<6} {'active':>6}  hash          offsets [mrad]"]
+    for r in records:
+        lines.append(
+            f"{r.name:<20} {r.driver:<6} {r.active.version:>6}  "
+            f"{r.active.hash[:12]}  {_mrad(r.active.offsets)}"
+        )
+    return "\n".join(lines)
+
+
+def arm_json(state: ArmState) -> dict[str, object]:
+    """Return the emulated arm's hidden state as a JSON object."""
+    return {
+        "emulated_time_s": state.emulated_time_s,
+        "true_offsets": state.true_offsets.tolist(),
+        "knocks": state.knocks,
+    }
+
+
+def lock_json(detail: RobotDetail) -> dict[str, object] | None:
+    """Return who holds (or, after a crash, last held) the robot, as a JSON object."""
+    lock = detail.lock
+    if lock is None:
+        return None
+    return {
+        "run": lock.run_id,
+        "run_kind": lock.run_kind,
+        "holder": lock.shown_holder,
+        "taken_at": lock.taken_at.isoformat(),
+        "lease_until": lock.lease_until.isoformat(),
+    }
+
+
+def detail_json(detail: RobotDetail) -> dict[str, object]:
+    """Return ``robot show`` as a JSON object."""
+    from service.commands.robot_versions import robot_json
+
+    lock = detail.lock
+    return {
+        **robot_json(detail.robot),
+        "config": detail.config.to_json(),
+        "last_run": None if detail.last_run is None else detail.last_run.to_json(),
+        "lock": None if lock is None else lock_json(detail),
+        "emulated_arm": None if detail.arm is None else arm_json(detail.arm),
+    }
+
+
+def detail_text(detail: RobotDetail) -> str:
+    """Return ``robot show`` as text."""
+    r, active = detail.robot, detail.robot.active
+    lines = [
+        f"robot {r.name}: driver {r.driver}" + (f" at {r.address}" if r.address else ""),
+        f"  setup sha256 {r.setup_sha256[:16]}, added {r.created_at.isoformat()}",
+        f"  active version {active.version} (hash {active.hash[:12]}), "
+        f"offsets [mrad] {_mrad(active.offsets)}",
+    ]
+    if active.std is not None:
+        lines.append("  std [mrad] " + _std_mrad(active.std))
+    run = detail.last_run
+    lines.append(
+        "  last run: none"
+        if run is None
+        else f"  last run {run.id}: {run.kind} {run.state} ({run.state_reason or run.phase})"
+    )
+    lock = detail.lock
+    lines.append(
+        "  lock: free"
+        if lock is None
+        else f"  lock: {lock.shown_holder}"
+        + ("" if lock.run_id is None else f", run {lock.run_id} ({lock.run_kind})")
+        + f", since {lock.taken_at.isoformat()}"
+    )
+    if detail.arm is not None:
+        lines.append(
+            f"  emulated arm: t = {detail.arm.emulated_time_s:.0f} s, "
+            f"true offsets [mrad] {_mrad(detail.arm.true_offsets)}"
+        )
+    c = detail.config
+    lines.append(
+        f"  settings: check {c.check_contacts} contacts; calibration up to "
+        f"{c.calibration_contacts} contacts in {c.calibration_budget_s:.0f} s"
+    )
+    return "\n".join(lines)
+
+
+def accuracy_text(update: MonitorUpdate | None) -> str:
+    """Return the drift monitor's estimate after a run as a line ("" without a monitor)."""
+    if update is None:
+        return ""
+    line = (
+        f"\n  estimated TCP error {update.tcp_error_m * 1e3:.4f} mm "
+        f"+- {update.tcp_error_std_m * 1e3:.4f} mm over the working volume"
+    )
+    if update.update.knock_suspected:
+        line += f"; a knock is suspected (NIS {update.update.nis:.3g}): calibration requested"
+    return line
+
+
+def check_text(outcome: CheckOutcome) -> str:
+    """Return what a check measured, and the monitor's estimate after it."""
+    import numpy as np
+
+    if not len(outcome.residuals_m):
+        return f"run {outcome.run}: no check contact recorded ({outcome.failed_poses} poses failed)"
+    return (
+        f"run {outcome.run}: {len(outcome.residuals_m)} check contacts with version "
+        f"{outcome.version}: distance from the plates RMS {outcome.rms_m * 1e3:.4f} mm, "
+        f"largest {np.max(np.abs(outcome.residuals_m)) * 1e3:.4f} mm; "
+        f"{outcome.cell_time_s:.1f} s of cell time"
+    ) + accuracy_text(outcome.accuracy)
+
+
+def calibration_text(outcome: CalibrationOutcome) -> str:
+    """Return the run's end, the candidate, its offsets with std, and each gate."""
+    v, result = outcome.candidate, outcome.result
+    lines = [
+        f"run {outcome.run}: {outcome.state.value}: {outcome.reason}",
+        f"  version {v.version} ({v.state.value}, hash {v.hash[:12]}) from "
+        f"{outcome.contacts} contacts ({outcome.held_out} held out), "
+        f"{outcome.cell_time_s:.1f} s of cell time",
+    ]
+    for j in range(6):
+        std = "not identifiable" if not result.identifiable[j] else f"+- {result.std[j] * 1e3:.4f}"
+        lines.append(f"  q{j + 1}  {result.offsets[j] * 1e3:+9.4f} mrad  {std}")
+    for gate in outcome.gates.gates:
+        lines.append(f"  gate {gate.name:<12} {'pass' if gate.passed else 'FAIL'}: {gate.reason}")
+    return "\n".join(lines) + accuracy_text(outcome.accuracy)
+
+
+def not_activated(outcome: CalibrationOutcome) -> str:
+    """Return the stderr line of a calibration whose candidate was parked or rejected."""
+    from service.store.models import VersionState
+
+    v, gate = outcome.candidate, outcome.gates.deciding
+    by = "" if gate is None else f" by the {gate.name} gate"
+    line = f"version {v.version} {v.state.value}{by}; the active version stays as it was"
+    if v.state == VersionState.PARKED:
+        line += f"; to use it: zerocal robot activate {outcome.robot} {v.version} --reason TEXT"
+    return line
+
+
+def version_row(v: VersionRecord) -> dict[str, object]:
+    """Return a version as a flat row (the CSV of ``robot versions``)."""
+    import numpy as np
+
+    std = v.std if v.std is not None else np.full(6, np.nan)
+    row: dict[str, object] = {
+        "version": v.version,
+        "state": v.state.value,
+        "active": v.active,
+        "hash": v.hash,
+        "created_at": v.created_at.isoformat(),
+        "run": v.run,
+    }
+    row.update({f"o{j + 1}": float(v.offsets[j]) for j in range(6)})
+    row.update(
+        {f"std{j + 1}": None if not np.isfinite(std[j]) else float(std[j]) for j in range(6)}
+    )
+    return row
+
+
+def versions_text(listed: Sequence[VersionRecord]) -> str:
+    """Return one line per version: state, short hash, run, offsets and std in mrad."""
+    lines = [
+        f"{'version':>7}  {'state':<10}  {'hash':<12}  {'run':>5}  "
+        f"{'created_at':<32}  offsets [mrad]  (std)"
+    ]
+    for v in listed:
+        std = "" if v.std is None else "  (" + _std_mrad(v.std) + ")"
+        marker = "*" if v.active else " "
+        lines.append(
+            f"{v.version:>6}{marker}  {v.state.value:<10}  {v.hash[:12]}  "
+            f"{'' if v.run is None else v.run:>5}  {v.created_at.isoformat():<32}  "
+            f"{_mrad(v.offsets)}{std}"
+        )
+    return "\n".join(lines)
+
+
+def _std_mrad(std: np.ndarray) -> str:
+    import numpy as np
+
+    return " ".join("n/a" if not np.isfinite(s) else f"{s * 1e3:.3f}" for s in std)
+
+
+def events_text(events: Sequence[EventRecord]) -> str:
+    """Return the audit trail, one event a line."""
+    lines = ["events:"]
+    for e in events:
+        lines.append(
+            f"  {e.at.isoformat()}  v{e.version:<4} {e.kind.value:<9} by {e.who}: {e.reason}"
+        )
+    return "\n".join(lines)
+
+
+def _cell(value: Any, *, exact: bool = True) -> str:
+    """Return a table cell: floats exact (``repr``, for CSV) or to 6 digits (text tables)."""
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return ""
+    if isinstance(value, float):
+        return repr(value) if exact else f"{value:.6g}"
+    return str(value)
+
+
+def show_table(
+    console: Console,
+    args: argparse.Namespace,
+    doc: dict[str, object],
+    rows: Sequence[dict[str, object]],
+    columns: Sequence[str],
+) -> None:
+    """Print ``doc`` as JSON (``--json``), ``rows`` as CSV (``--csv``) or as aligned text."""
+    if getattr(args, "json", False):
+        console.json(doc)
+        return
+    if getattr(args, "csv", False):
+        out = io.StringIO()
+        writer = csv.writer(out, lineterminator="\n")
+        writer.writerow(columns)
+        for row in rows:
+            writer.writerow([_cell(row.get(c)) for c in columns])
+        console.result(out.getvalue().rstrip("\n"))
+        return
+    if not rows:
+        console.result("(none)")
+        return
+    cells = [[_cell(row.get(c), exact=False) for c in columns] for row in rows]
+    widths = [max(len(c), *(len(r[k]) for r in cells)) for k, c in enumerate(columns)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True)).rstrip()]
+    lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in cells]
+    console.result("\n".join(lines))
