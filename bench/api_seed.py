@@ -57,7 +57,7 @@ from service.runs.context import Store, open_store
 from service.runs.monitor import Monitor
 from service.runs.policy_view import CheckInformation, robot_check_information
 from service.store import history, registry
-from service.store.models import AccuracyEstimate, Robot, TokenRole
+from service.store.models import AccuracyEstimate, RobotRow, TokenRole
 from service.store.tokens import add_token
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"
@@ -150,7 +150,7 @@ def reuse(url: str, *, every: timedelta) -> Seeded | None:
     """
     with open_store(url, environ={}, config={}) as store, store.sessions.begin() as session:
         names = session.scalars(
-            select(Robot.name).where(Robot.name.like(f"{PREFIX}%")).order_by(Robot.id)
+            select(RobotRow.name).where(RobotRow.name.like(f"{PREFIX}%")).order_by(RobotRow.id)
         ).all()
         if not names:
             return None

@@ -40,7 +40,7 @@ from calibration.design.sampler import ContactPoses
 from calibration.design.tour import in_visiting_order
 from calibration.design.transit import path_is_clear
 from calibration.io.setup import CellSetup, load_setup
-from calibration.probing.procedure import BEFORE_CELL_TIME, PHASES, ProbingConfig, probe_contacts
+from calibration.probing.procedure import PHASES, ProbingConfig, probe_contacts
 from calibration.probing.result import ProbingResult
 from sim.config import emulator_config
 from sim.emulator import HOME, Emulator
@@ -49,7 +49,20 @@ TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 CELLS = ("cell.toml", "cell_realistic.toml")
 POOL = 2000
-# The procedure's settings before the cell-time issue (the baseline).
+# The procedure's settings before the cell-time work: the baseline this bench and
+# tests/calibration/probing/test_probing_cell_time.py compare the defaults against.
+BEFORE_CELL_TIME = ProbingConfig(
+    fast_speed=0.025,
+    search_speed=0.002,
+    slow_speed=0.002,
+    slow_window=0.0015,
+    confirm_backoff=0.0003,
+    confident_spread=0.0,
+    departure=0.0,
+    transit_speed=1.5,
+    transit_acceleration=2.5,
+)
+# The baseline as measured, with its linear speed.
 OLD = replace(BEFORE_CELL_TIME, linear_speed=0.25)
 OLD_CELL_TIME = CellTime(per_contact_s=4.9, per_radian_s=0.27, per_run_s=0.0)  # before refit
 

@@ -47,7 +47,7 @@ from service.store import migrate, registry
 from service.store.downsample import downsampled
 from service.store.engine import make_engine
 from service.store.history import add_estimates, estimates, latest_estimate
-from service.store.models import Robot
+from service.store.models import RobotRow
 
 CELL = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"
 START = datetime(2026, 1, 1, tzinfo=UTC)
@@ -102,7 +102,7 @@ def add_robots(engine: Engine, n_robots: int) -> list[int]:
                 who="bench",
                 clock=lambda: START,
             )
-        return list(session.scalars(select(Robot.id).order_by(Robot.id)))
+        return list(session.scalars(select(RobotRow.id).order_by(RobotRow.id)))
 
 
 def robot_day(rng: np.random.Generator, day: int, error_m: float) -> tuple[list, float]:

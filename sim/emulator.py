@@ -29,7 +29,7 @@ import numpy as np
 
 from calibration.errors import ProtectiveStop, RobotConnectionLost
 from calibration.io.setup import CellSetup
-from calibration.probing.robot import ContactReading, RobotState
+from calibration.probing.robot import ContactReading, ControllerState
 from sim import mjcf
 from sim.arm import Arm, EmulatorConfig, read_only
 from sim.drift import DriftConfig, constant
@@ -109,7 +109,7 @@ class Emulator:
         start = np.asarray(HOME if q_start is None else q_start, dtype=float)
         self._arm = Arm(setup, self._drift, rng, self._config, start, time_origin)
         self._model, self._data = self._arm.model, self._arm.data
-        self._state = RobotState.READY
+        self._state = ControllerState.READY
         self._faults: list[tuple[Fault, int]] = []
         self._approaches = 0
         self._motion: Iterator[None] | None = None
@@ -177,7 +177,7 @@ class Emulator:
         return self._arm.probe_in_contact()
 
     # -- the Robot protocol -----------------------------------------------
-    def state(self) -> RobotState:
+    def state(self) -> ControllerState:
         """Return the emulated controller's state."""
         return self._state
 
@@ -269,23 +269,23 @@ class Emulator:
         self._require_link()
         self._motion = None
         self._arm.hold_here()
-        if self._state is RobotState.READY:
+        if self._state is ControllerState.READY:
             for _ in self._settle():
                 self._guarded_tick()
 
     def unlock_protective_stop(self) -> None:
         """Clear a protective stop (the real arm needs the dashboard and a 5 s wait)."""
         self._require_link()
-        if self._state is RobotState.PROTECTIVE_STOP:
-            self._state = RobotState.READY
+        if self._state is ControllerState.PROTECTIVE_STOP:
+            self._state = ControllerState.READY
 
     def reconnect(self) -> None:
         """Restore the link after a connection loss, unless the loss is permanent."""
-        if self._state is not RobotState.DISCONNECTED:
+        if self._state is not ControllerState.DISCONNECTED:
             return
         if self._permanent_loss:
             raise RobotConnectionLost("emulated controller does not answer (permanent loss)")
-        self._state = RobotState.READY
+        self._state = ControllerState.READY
 
     def advance(self, duration: float) -> None:
         """Let ``duration`` [s] of emulated time pass with the arm holding still.
@@ -392,16 +392,16 @@ class Emulator:
                 continue
             faults.remove(fault)
             if isinstance(fault, ProtectiveStopFault):
-                self._halt(RobotState.PROTECTIVE_STOP)
+                self._halt(ControllerState.PROTECTIVE_STOP)
                 raise ProtectiveStop("safety system stopped the arm (injected fault)")
             if isinstance(fault, ConnectionLossFault):
                 self._permanent_loss = fault.permanent
-                self._halt(RobotState.DISCONNECTED)
+                self._halt(ControllerState.DISCONNECTED)
                 raise RobotConnectionLost("emulated controller stopped answering (injected fault)")
             if isinstance(fault, ForceSpikeFault):
                 self._arm.spike_next(np.asarray(fault.force))
 
-    def _halt(self, state: RobotState) -> None:
+    def _halt(self, state: ControllerState) -> None:
         """Stop the arm where it is (the controller's own stop) and enter ``state``."""
         self._state = state
         self._motion = None
@@ -411,14 +411,14 @@ class Emulator:
 
     # -- the controller -----------------------------------------------------
     def _require_link(self) -> None:
-        if self._state is RobotState.DISCONNECTED:
+        if self._state is ControllerState.DISCONNECTED:
             raise RobotConnectionLost("emulated controller is not connected")
-        if self._state is RobotState.FAULT:
+        if self._state is ControllerState.FAULT:
             raise SimulationUnstable(self.time(), "the emulation failed earlier")
 
     def _require_ready(self) -> None:
         self._require_link()
-        if self._state is RobotState.PROTECTIVE_STOP:
+        if self._state is ControllerState.PROTECTIVE_STOP:
             raise ProtectiveStop("the arm is protective-stopped; unlock it first")
 
     def _joint_setpoints(
@@ -485,7 +485,7 @@ class Emulator:
         force = self._arm.force()
         magnitude2 = float(force @ force)
         if magnitude2 > self._config.force_limit**2 and self._arm.probe_in_contact():
-            self._halt(RobotState.PROTECTIVE_STOP)
+            self._halt(ControllerState.PROTECTIVE_STOP)
             raise ProtectiveStop(f"contact force over the {self._config.force_limit:.0f} N limit")
         return magnitude2
 
@@ -494,6 +494,6 @@ class Emulator:
         try:
             self._arm.tick()
         except SimulationUnstable:
-            self._state = RobotState.FAULT
+            self._state = ControllerState.FAULT
             self._motion = None
             raise

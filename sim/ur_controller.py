@@ -41,7 +41,7 @@ import numpy as np
 from calibration.errors import ProtectiveStop, RobotConnectionLost, ZerocalError
 from calibration.io.setup import load_setup
 from calibration.models.kinematics import tcp_pose_jacobian
-from calibration.probing.robot import RobotState
+from calibration.probing.robot import ControllerState
 from sim import faults
 from sim.config import drift_config, emulator_config
 from sim.emulator import Emulator, EmulatorConfig, TickSample
@@ -134,14 +134,14 @@ class EmulatedController:
                 self.running = False  # a permanent loss: nobody can come back
             return
         if not self.emu.moving:
-            self._finish_moves(ok=self.emu.state() is RobotState.READY)
+            self._finish_moves(ok=self.emu.state() is ControllerState.READY)
         self.rtde.publish(self._rtde_state(self.last))
 
     def _rtde_state(self, sample: TickSample) -> dict[str, Any]:
         tcp, rot, _ = tcp_pose_jacobian(
             self.setup.robot, sample.q_read[None], self.setup.probe.tcp_in_flange
         )
-        protective = self.emu.state() is RobotState.PROTECTIVE_STOP
+        protective = self.emu.state() is ControllerState.PROTECTIVE_STOP
         return {
             "timestamp": sample.t,
             "actual_q": sample.q_read,

@@ -69,7 +69,7 @@ from calibration.probing.result import (
     progress_after,
     wrench_in_flange,
 )
-from calibration.probing.robot import ContactPlan, ContactReading, Robot, RobotState
+from calibration.probing.robot import ContactPlan, ContactReading, ControllerState, Robot
 from calibration.probing.surface_predictor import SurfacePredictor
 
 __all__ = ["PHASES", "ProbingConfig", "probe_contacts"]
@@ -188,7 +188,7 @@ class _Run:
         """
         try:
             self.robot.stop()
-            if self.robot.state() is RobotState.READY:
+            if self.robot.state() is ControllerState.READY:
                 self.retract_to_clearance()
             else:
                 interrupt.add_note(
@@ -306,11 +306,11 @@ class _Run:
         """After a robot error: clear it if possible and retract; return a second error."""
         try:
             state = self.robot.state()
-            if state is RobotState.DISCONNECTED:
+            if state is ControllerState.DISCONNECTED:
                 self.robot.reconnect()
-            elif state is RobotState.PROTECTIVE_STOP:
+            elif state is ControllerState.PROTECTIVE_STOP:
                 self.robot.unlock_protective_stop()
-            if self.robot.state() is RobotState.READY:
+            if self.robot.state() is ControllerState.READY:
                 self.retract_to_clearance()
         except ZerocalError as exc:
             # The run is aborted already; the second error (the reconnect
@@ -318,21 +318,6 @@ class _Run:
             self.plate = None
             return exc
         return None
-
-
-# The procedure's settings before the cell-time work: the baseline bench/sim.py
-# and the accuracy test compare the current defaults against.
-BEFORE_CELL_TIME = ProbingConfig(
-    fast_speed=0.025,
-    search_speed=0.002,
-    slow_speed=0.002,
-    slow_window=0.0015,
-    confirm_backoff=0.0003,
-    confident_spread=0.0,
-    departure=0.0,
-    transit_speed=1.5,
-    transit_acceleration=2.5,
-)
 
 
 def probe_contacts(

@@ -2,7 +2,7 @@
 
 Implemented by :class:`sim.emulator.Emulator` and :class:`service.drivers.ur.UrRobot`,
 which import it from here; both pass the same contract tests. Also the values
-that cross it (:class:`RobotState`, :class:`ContactReading`) and what a plan
+that cross it (:class:`ControllerState`, :class:`ContactReading`) and what a plan
 handed to :func:`calibration.probing.procedure.probe_contacts` provides (:class:`ContactPlan`).
 """
 
@@ -15,7 +15,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 
-class RobotState(enum.Enum):
+class ControllerState(enum.Enum):
     """What the robot's controller says about itself."""
 
     READY = "ready"
@@ -66,7 +66,7 @@ class Robot(Protocol):
     drops.
     """
 
-    def state(self) -> RobotState:
+    def state(self) -> ControllerState:
         """Return the controller's state (ready, protective stop, disconnected ...)."""
         ...
 

@@ -38,7 +38,7 @@ from prometheus_client.registry import Collector
 
 from service.api import queries
 from service.api.auth import ApiContext
-from service.runs.status import RobotState, RobotStatus, robot_status
+from service.runs.status import RobotActivity, RobotStatus, robot_status
 from service.store import registry
 from service.store.models import AlertKind, RunKind, RunState
 
@@ -130,7 +130,7 @@ def _states(statuses: list[RobotStatus]) -> Iterator[Metric]:
     )
     version = _gauge("zerocal_active_version", "The robot's active offset version.")
     for s in statuses:
-        for value in RobotState:
+        for value in RobotActivity:
             state.add_metric([s.name, value.value], 1.0 if s.state == value else 0.0)
         version.add_metric([s.name], s.active.version)
     yield from (state, version)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from service.store.models import Contact, Robot, Run
+from service.store.models import Contact, RobotRow, Run
 
 
 def run_contacts(session: Session, run_id: int) -> list[dict[str, object]]:
@@ -41,9 +41,9 @@ def run_counts(session: Session) -> dict[tuple[str, str, str], int]:
     another run served it) is not a run of the cell.
     """
     query = (
-        select(Robot.name, Run.kind, Run.state, func.count(Run.id))
-        .join(Robot, Robot.id == Run.robot_id)
+        select(RobotRow.name, Run.kind, Run.state, func.count(Run.id))
+        .join(RobotRow, RobotRow.id == Run.robot_id)
         .where(Run.started_at.is_not(None))
-        .group_by(Robot.name, Run.kind, Run.state)
+        .group_by(RobotRow.name, Run.kind, Run.state)
     )
     return {(name, kind, state): int(n) for name, kind, state, n in session.execute(query)}

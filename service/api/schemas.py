@@ -18,7 +18,7 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, AwareDatetime, BaseModel, ConfigDict, Field
 
-from service.runs.status import RobotState
+from service.runs.status import RobotActivity
 from service.store.models import NAME_LENGTH, RunKind, RunState, TokenRole, VersionState
 
 
@@ -252,7 +252,7 @@ class RobotDetail(BaseModel):
     address: str | None
     setup_sha256: str
     created_at: datetime
-    state: RobotState
+    state: RobotActivity
     active_version: ActiveVersionBrief
     accuracy: Accuracy | None
     alerts: list[Alert]

@@ -12,9 +12,9 @@ from __future__ import annotations
 import csv
 import io
 import time
-import tomllib
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,6 +36,7 @@ from calibration.io.setup import CellSetup, load_setup, parse_setup
 from calibration.probing.procedure import probe_contacts
 from calibration.probing.result import ProbingProgress
 from service.commands.cell import DEFAULT_TRUE_OFFSETS
+from service.core.files import read_toml
 from sim.config import emulator_config
 from sim.emulator import Emulator
 
@@ -43,23 +44,9 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 FIGURE_NOISE = (0.0005, 0.001)  # the paper's Figure 2: dq = 0.0005 rad, dp = 0.001 m
-# The paper's situation: one plate at the UR5's base and a 0.01 m probe. The
-# plate is tilted by 29 deg and the probe sits 30 mm off the flange axis, since
-# with a horizontal plate and an axial probe joints 1 and 6 are not
-# identifiable at all (and averaging their noise into the RMS would say
-# nothing). This is examples/cell.toml.
-PAPER_CELL = """
-[robot]
-model = "ur5"
-[probe]
-tcp = [0.03, 0.0, 0.10]
-radius = 0.01
-[[planes]]
-name = "plate0"
-point = [0.0, -0.45, 0.10]
-normal = [0.0, -0.479, 0.878]
-size = [0.30, 0.30]
-"""
+# The paper's situation (calibration/identify/paper_cell.toml, the example cell):
+# one tilted plate beside a UR5 and a probe 30 mm off the flange axis.
+PAPER_CELL = Path(str(resources.files("calibration.identify").joinpath("paper_cell.toml")))
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -111,7 +98,7 @@ def run(
     removes those already written, so no partial set is left.
     """
     setup: CellSetup = (
-        parse_setup(tomllib.loads(PAPER_CELL), "<paper cell>")
+        parse_setup(read_toml(PAPER_CELL), "<paper cell>")
         if setup_path is None
         else load_setup(setup_path)
     )

@@ -44,7 +44,7 @@ from apscheduler.triggers.interval import IntervalTrigger
 
 from calibration.errors import ZerocalError
 from calibration.identify.problem import N_OFFSETS
-from calibration.probing.robot import Robot as RobotArm
+from calibration.probing.robot import Robot
 from monitors.accuracy import tcp_error
 from monitors.drift import READABLE, DriftFilter
 from service.config.settings import RobotPolicy, ServiceConfig
@@ -83,7 +83,7 @@ class Daemon:
         config: ServiceConfig,
         *,
         clock: Clock,
-        arm_hook: Callable[[RobotArm], None] | None = None,
+        arm_hook: Callable[[Robot], None] | None = None,
     ) -> None:
         """``arm_hook``: called with each run's arm once connected (the demo's clock follows it)."""
         self.store, self.config, self.clock = store, config, clock

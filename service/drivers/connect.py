@@ -15,14 +15,14 @@ from contextlib import contextmanager
 from sqlalchemy.orm import Session, sessionmaker
 
 from calibration.io.setup import CellSetup, parse_setup
-from calibration.probing.robot import Robot as RobotArm
+from calibration.probing.robot import Robot
 from service.core.clock import Clock
 from service.drivers.emulated import open_arm
 from service.drivers.ur import UrRobot
-from service.store.models import Driver, Robot
+from service.store.models import Driver, RobotRow
 
 
-def load_stored_setup(robot: Robot) -> CellSetup:
+def load_stored_setup(robot: RobotRow) -> CellSetup:
     """Return the robot's setup parsed from the text the store keeps (checked at ``robot add``)."""
     return parse_setup(
         tomllib.loads(robot.setup_toml), f"robot {robot.name!r} setup", robot.setup_toml
@@ -40,14 +40,14 @@ def connect(
     *,
     clock: Clock,
     ur_factory: UrFactory = UrRobot,
-) -> Iterator[RobotArm]:
+) -> Iterator[Robot]:
     """Yield the arm of stored robot ``robot_id``, released when the block ends.
 
     ``ur_factory(address)`` connects a UR robot (the tests connect one to the
     emulated controller over loopback: no arm is here).
     """
     with sessions() as session:
-        robot = session.get_one(Robot, robot_id)
+        robot = session.get_one(RobotRow, robot_id)
         driver, address = robot.driver, robot.address
     if driver == Driver.SIM:
         with open_arm(sessions, robot_id, setup, clock=clock) as emulator:

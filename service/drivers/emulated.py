@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from calibration.errors import InputError
 from calibration.io.setup import CellSetup
 from service.core.clock import Clock
-from service.store.models import EmulatedArm, Robot
+from service.store.models import EmulatedArm, RobotRow
 from sim.config import drift_config, emulator_config
 from sim.drift import DriftConfig, Knock, offsets_at
 from sim.emulator import Emulator
@@ -66,7 +66,7 @@ def drift_from_json(value: dict[str, Any]) -> DriftConfig:
 
 
 def create_arm(
-    session: Session, robot: Robot, setup: CellSetup, true_offsets: np.ndarray, *, clock: Clock
+    session: Session, robot: RobotRow, setup: CellSetup, true_offsets: np.ndarray, *, clock: Clock
 ) -> None:
     """Store a new emulated arm for ``robot``: ``true_offsets`` (6,) [rad] at time 0.
 
@@ -89,7 +89,7 @@ def create_arm(
     session.flush()
 
 
-def _arm_row(session: Session, robot: Robot) -> EmulatedArm:
+def _arm_row(session: Session, robot: RobotRow) -> EmulatedArm:
     row = session.get(EmulatedArm, robot.id)
     if row is None:
         raise ArmMissing(
@@ -113,7 +113,7 @@ class ArmState:
     knocks: int
 
 
-def arm_state(session: Session, robot: Robot, *, clock: Clock) -> ArmState:
+def arm_state(session: Session, robot: RobotRow, *, clock: Clock) -> ArmState:
     """Return the arm's clock and true offsets now."""
     row = _arm_row(session, robot)
     drift = drift_from_json(row.drift)
@@ -121,7 +121,7 @@ def arm_state(session: Session, robot: Robot, *, clock: Clock) -> ArmState:
     return ArmState(t, offsets_at(drift, t), len(drift.knocks))
 
 
-def knock(session: Session, robot: Robot, delta: np.ndarray, *, clock: Clock) -> ArmState:
+def knock(session: Session, robot: RobotRow, delta: np.ndarray, *, clock: Clock) -> ArmState:
     """Knock the arm now: its true offsets step by ``delta`` (6,) [rad]. Flushes.
 
     The emulator's stand-in for a collision or a swapped motor.
@@ -147,7 +147,7 @@ def knock(session: Session, robot: Robot, delta: np.ndarray, *, clock: Clock) ->
     return ArmState(t, offsets_at(knocked, t), len(knocked.knocks))
 
 
-def replace_drift(session: Session, robot: Robot, drift: DriftConfig) -> None:
+def replace_drift(session: Session, robot: RobotRow, drift: DriftConfig) -> None:
     """Give ``robot``'s arm the drift ``drift`` (its times from the arm's addition). Flushes.
 
     For an experiment set up in code (the demo's shift, the benchmark's): the
@@ -171,7 +171,7 @@ def open_arm(
     the time the arm spent is spent.
     """
     with sessions.begin() as session:
-        robot = session.get_one(Robot, robot_id)
+        robot = session.get_one(RobotRow, robot_id)
         row = _arm_row(session, robot)
         drift = drift_from_json(row.drift)
         origin = emulated_now(row, clock())

@@ -39,7 +39,7 @@ import numpy as np
 from calibration.errors import ProtectiveStop, RobotConnectionLost, RobotError
 from calibration.io.setup import CellSetup
 from calibration.models.kinematics import check_joints, tcp_positions
-from calibration.probing.robot import ContactReading, RobotState
+from calibration.probing.robot import ContactReading, ControllerState
 from service.drivers.errors import DriverUnavailable
 
 log = logging.getLogger(__name__)
@@ -139,20 +139,20 @@ class UrRobot:
         self.receive, self.control, self.dashboard = receive, control, dashboard
 
     # -- reading --------------------------------------------------------------
-    def state(self) -> RobotState:
+    def state(self) -> ControllerState:
         """Return the controller's state from the RTDE safety fields."""
         try:
             if not self.receive.isConnected():
-                return RobotState.DISCONNECTED
+                return ControllerState.DISCONNECTED
             if self.receive.isEmergencyStopped():
-                return RobotState.EMERGENCY_STOP
+                return ControllerState.EMERGENCY_STOP
             if self.receive.isProtectiveStopped():
-                return RobotState.PROTECTIVE_STOP
+                return ControllerState.PROTECTIVE_STOP
             if self.receive.getSafetyMode() not in (SAFETY_NORMAL, SAFETY_REDUCED):
-                return RobotState.FAULT
+                return ControllerState.FAULT
         except RuntimeError:
-            return RobotState.DISCONNECTED
-        return RobotState.READY
+            return ControllerState.DISCONNECTED
+        return ControllerState.READY
 
     def time(self) -> float:
         """Return the controller's clock (RTDE ``timestamp``) [s]."""
@@ -324,17 +324,17 @@ class UrRobot:
 
     def _ready(self) -> None:
         state = self.state()
-        if state is RobotState.DISCONNECTED:
+        if state is ControllerState.DISCONNECTED:
             raise RobotConnectionLost(f"no RTDE link to {self.host}")
-        if state is RobotState.PROTECTIVE_STOP:
+        if state is ControllerState.PROTECTIVE_STOP:
             raise ProtectiveStop("the arm is protective-stopped; unlock it first")
-        if state is not RobotState.READY:
+        if state is not ControllerState.READY:
             raise RobotError(f"the controller is not ready: {state.value}")
 
     def _refused(self, command: str) -> None:
         state = self.state()
-        if state is RobotState.PROTECTIVE_STOP:
+        if state is ControllerState.PROTECTIVE_STOP:
             raise ProtectiveStop(f"{command} ended in a protective stop")
-        if state is RobotState.DISCONNECTED:
+        if state is ControllerState.DISCONNECTED:
             raise RobotConnectionLost(f"{command}: the link dropped")
         raise RobotError(f"the controller refused {command} (state {state.value})")

@@ -36,7 +36,7 @@ from typing import cast
 
 from asyncua import Node, Server, ua
 
-from service.runs.status import RobotState, RobotStatus
+from service.runs.status import RobotActivity, RobotStatus
 
 NAMESPACE = "urn:zerocal"
 # OPC 40001-1's state numbers (MachineryItemState_StateMachineType,
@@ -132,7 +132,7 @@ def machinery_of(status: RobotStatus | None) -> Machinery:
     """Return the Machinery state and mode of ``status`` (None: not readable)."""
     if status is None:
         return Machinery("NotAvailable", "None")
-    if status.state in (RobotState.CHECKING, RobotState.CALIBRATING):
+    if status.state in (RobotActivity.CHECKING, RobotActivity.CALIBRATING):
         return Machinery("Executing", "Maintenance")
     if status.job is not None:
         return Machinery("Executing", "Processing")

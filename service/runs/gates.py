@@ -30,7 +30,7 @@ from calibration.identify.verdict import CHI2_LEVEL
 from calibration.io.samples import JOINT_COLUMNS, ContactSamples
 from calibration.io.setup import CellSetup
 from service.config.gates import GateConfig, checked_setting
-from service.runs.validation import compare_predictions, fitted_planes, planes_of
+from service.runs.validation import compare_predictions, fitted_planes, solved_planes
 
 GATE_NAMES = ("verdict", "held_out", "identified", "jump")
 Outcome = Literal["activate", "reject", "park"]
@@ -138,7 +138,11 @@ def held_out_gate(
         )
     active_planes = fitted_planes(setup, fit.subset(result.inliers), active_offsets, noise)
     comparison = compare_predictions(
-        setup, held_out, (result.offsets, planes_of(result)), (active_offsets, active_planes), noise
+        setup,
+        held_out,
+        (result.offsets, solved_planes(result)),
+        (active_offsets, active_planes),
+        noise,
     )
     figures = {**comparison.to_json(), "margin": margin}
     m, t, c = comparison.n_held_out, comparison.t, comparison

@@ -34,9 +34,9 @@ from monitors.measurement import check_measurement
 from service.config.robot import RobotConfig
 from service.drivers.connect import load_stored_setup
 from service.runs.journal import stored_samples
-from service.runs.provenance import planes_of
+from service.runs.provenance import version_planes
 from service.store import history, registry
-from service.store.models import ContactRole, Robot, Run
+from service.store.models import ContactRole, RobotRow, Run
 from service.store.records import VersionRecord
 
 log = logging.getLogger("zerocal.monitor")
@@ -94,7 +94,7 @@ class Monitor:
             fitted = run.kind == "calibration" and active.run == run_id
             if len(samples) and not fitted:
                 measurement = check_measurement(
-                    setup, samples, active.offsets, config.noise, planes_of(setup, active)
+                    setup, samples, active.offsets, config.noise, version_planes(setup, active)
                 )
                 update = filt.update_contacts(t, measurement)
             else:
@@ -181,7 +181,7 @@ def _estimate(filt: DriftFilter, error: TcpError) -> tuple[object, ...]:
     return (filt.time, error.rms_m, error.std_m, filt.state_dict(), filt.take_joined())
 
 
-def locked_robot(session: Session, name: str) -> Robot:
+def locked_robot(session: Session, name: str) -> RobotRow:
     """Return robot ``name``'s row, locked for this transaction on PostgreSQL.
 
     Every filter update reads the latest estimate and appends the next: two at
@@ -189,7 +189,7 @@ def locked_robot(session: Session, name: str) -> Robot:
     transactions are serial already (BEGIN IMMEDIATE); FOR UPDATE is not
     emitted there.
     """
-    row = session.scalar(select(Robot).where(Robot.name == name).with_for_update())
+    row = session.scalar(select(RobotRow).where(RobotRow.name == name).with_for_update())
     return row if row is not None else registry.robot_row(session, name)  # raises UnknownRobot
 
 

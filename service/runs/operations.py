@@ -44,7 +44,7 @@ from calibration.io.samples import ContactSamples
 from calibration.io.setup import CellSetup
 from calibration.probing.procedure import probe_contacts
 from calibration.probing.result import ProbingProgress, ProbingResult
-from calibration.probing.robot import Robot as RobotArm
+from calibration.probing.robot import Robot
 from service.config.robot import RobotConfig
 from service.core.clock import Clock
 from service.drivers.connect import UrFactory, connect, load_stored_setup
@@ -62,11 +62,11 @@ from service.runs.journal import (
 )
 from service.runs.monitor import Monitor, MonitorUpdate
 from service.runs.outcomes import CalibrationOutcome, CheckOutcome
-from service.runs.provenance import planes_of, solve_config, version_payload
+from service.runs.provenance import solve_config, version_payload, version_planes
 from service.scheduling.deadline import DeadlineReached
 from service.store import registry
 from service.store.locks import RobotHold, hold_robot
-from service.store.models import ContactRole, Robot, RunKind, RunState
+from service.store.models import ContactRole, RobotRow, RunKind, RunState
 from service.store.records import VersionRecord
 
 PhaseHook = Callable[[str], None]
@@ -104,7 +104,7 @@ class Operations:
         clock: Clock,
         lease_s: float = 30.0,
         phase_hook: PhaseHook | None = None,
-        arm_hook: Callable[[RobotArm], None] | None = None,
+        arm_hook: Callable[[Robot], None] | None = None,
         ur_factory: UrFactory = UrRobot,
         monitor: Monitor | None = None,
     ) -> None:
@@ -149,7 +149,7 @@ class Operations:
         with self.sessions() as session:
             active = registry.active_version(session, robot)
         poses = self._check_poses(robot_id, setup, config, n)
-        planes = planes_of(setup, active)
+        planes = version_planes(setup, active)
         residuals: list[float] = []
 
         def residual_of(plate: int, q_read: np.ndarray) -> float:
@@ -191,7 +191,7 @@ class Operations:
     ) -> ContactPoses:
         """Return the robot's first ``n`` check poses, designed once and stored with the robot."""
         with self.sessions.begin() as session:
-            row = session.get_one(Robot, robot_id)
+            row = session.get_one(RobotRow, robot_id)
             stored = row.check_poses
             if stored is None or len(stored["plate"]) < n:
                 rng = np.random.default_rng([robot_id, 0xC4EC])

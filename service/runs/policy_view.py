@@ -60,7 +60,7 @@ from service.config.robot import RobotConfig
 from service.scheduling.decision import RobotSchedulingState
 from service.scheduling.durations import Durations
 from service.store import schedule
-from service.store.models import Robot
+from service.store.models import RobotRow
 
 SOURCE = "policy state"
 CHECK_POSE_POOL = (
@@ -120,7 +120,7 @@ def design_check_poses(
 _designed: dict[tuple[int, str, int], tuple[np.ndarray, np.ndarray]] = {}
 
 
-def robot_check_information(row: Robot, setup: CellSetup) -> CheckInformation:
+def robot_check_information(row: RobotRow, setup: CellSetup) -> CheckInformation:
     """Return the information of a stored robot's check: its stored poses, else designed.
 
     The robot's settings give the count and the noise model

@@ -72,7 +72,7 @@ def version_payload(solved: CalibrationResult, report: GateReport) -> dict[str, 
     }
 
 
-def planes_of(setup: CellSetup, version: VersionRecord) -> Planes:
+def version_planes(setup: CellSetup, version: VersionRecord) -> Planes:
     """Return the planes to measure against with ``version``: its estimates, else the setup's."""
     planes = Planes.from_setup(setup)
     stored = (version.residuals or {}).get("planes", {})

@@ -32,12 +32,12 @@ from service.config.settings import RobotPolicy
 from service.drivers.connect import load_stored_setup
 from service.runs.monitor import Monitor
 from service.store import history, registry, schedule
-from service.store.models import PlannedJob, Robot, Run, RunState
+from service.store.models import PlannedJob, RobotRow, Run, RunState
 from service.store.records import VersionRecord
 from service.store.schedule import AlertRecord, BookingRecord
 
 
-class RobotState(StrEnum):
+class RobotActivity(StrEnum):
     """What a robot is doing, as an interface shows it."""
 
     IDLE = "idle"
@@ -107,7 +107,7 @@ class RobotStatus:
 
     name: str
     driver: str
-    state: RobotState
+    state: RobotActivity
     active: VersionRecord
     accuracy: Accuracy | None
     alerts: tuple[AlertRecord, ...]
@@ -232,7 +232,7 @@ def accuracy_now(
     return answer
 
 
-def _known(session: Session, monitor: Monitor, row: Robot, estimate_id: int) -> _Known:
+def _known(session: Session, monitor: Monitor, row: RobotRow, estimate_id: int) -> _Known:
     """Return what estimate ``estimate_id`` of robot ``row`` gives: its state and the metric."""
     latest = history.estimate_by_id(session, estimate_id)
     if latest is None or latest.state_version not in READABLE or not latest.filter_state:
@@ -302,13 +302,15 @@ def robot_status(
         )
     )
     if running is not None:
-        state = RobotState.CALIBRATING if running.kind == "calibration" else RobotState.CHECKING
+        state = (
+            RobotActivity.CALIBRATING if running.kind == "calibration" else RobotActivity.CHECKING
+        )
     elif alerts:
-        state = RobotState.ALERT
+        state = RobotActivity.ALERT
     elif in_job is not None:
-        state = RobotState.IN_PRODUCTION
+        state = RobotActivity.IN_PRODUCTION
     else:
-        state = RobotState.IDLE
+        state = RobotActivity.IDLE
     return RobotStatus(
         name=name,
         driver=row.driver,

@@ -126,7 +126,7 @@ def compare_predictions(
     )
 
 
-def planes_of(result: CalibrationResult) -> Planes:
+def solved_planes(result: CalibrationResult) -> Planes:
     """Return the planes the candidate predicts with: the solve's, estimated or as given."""
     normals, heights = [p.normal for p in result.planes], [p.height for p in result.planes]
     return Planes(np.array(normals), np.array(heights))

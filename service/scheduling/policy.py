@@ -1,100 +1,12 @@
 """When to check and when to calibrate: a pure policy over the drift risk and the idle windows.
 
-:func:`decide` is a function of (now, the robot's risk, the idle windows, the
-forced requests, the configuration); it reads no clock and no database, so
-the daemon, the demo and the benchmark share it. It returns one
-:class:`Decision`: the next operation to run and the window it runs in.
-
-The durations it books are :mod:`service.scheduling.durations`'s (the robot's measured
-seconds per contact, with a margin).
-
-The rule, in order:
-
-1. a forced request (an operator's, or the filter's after a knock) takes the
-   first window whose remaining time holds it (the filter's calibration, in
-   a cold window, as late as it fits: see 3);
-2. when the probability of exceeding the threshold by the end of the horizon
-   exceeds ``risk`` (with a budget, the higher level :func:`due_risk` gives
-   as its bucket empties: see 7), a calibration is *needed* unless a check
-   could settle it. *A check first*: when the state has a curve after a check (the
-   preposterior: the covariance after the check's information, the mean
-   unchanged; :mod:`service.runs.policy_view`) and, for a check at some moment
-   before the calibration's window (or in it, when it holds both), that
-   curve is under ``risk`` at the horizon, or under it at the next window's
-   start where the state is over it, or before the next window within
-   ``risk`` of what a calibration would leave (when the state has that curve
-   too), the check goes to the first such moment, at least
-   ``recheck_after`` after the last check (:mod:`service.scheduling.gains`). The
-   risk that comes from uncertainty (a warm-up rate not yet seen, right
-   after a calibration, a knock since the last run) is settled by a check;
-   the risk that comes from the mean is not, and then:
-3. the calibration goes to the last window that holds it and ends before the
-   predicted crossing (waiting longer would pass the risk before the next
-   window that can hold it), a warm window (right after a job) preferred
-   over a cold one when one fits before the crossing; in a warm window it
-   starts at once (the arm warm from production), in a cold one as late as
-   it fits with ``late_slack`` to spare (closest to the next job). When none
-   ends before the crossing the decision is an ``alert`` (with the earliest
-   window that fits, if any; in a cold one as late as it fits too, once the
-   robot has been measured: no job runs in it, and a calibration at its
-   start would leave the rest of it to the drift, calibrated away again by
-   the next decision; a robot never measured calibrates at once, what it
-   finds is the first thing known of it): overrunning a job is never an
-   option. When the
-   state has a curve after a calibration and the calibration would not lower
-   the probability at the next window's start by more than ``risk`` (one was
-   just made, and the risk is the warm-up's or the walk's still to come), it
-   is not booked: the robot is *watched* instead, one check a window
-   (whatever ``check_every`` says) in the windows after which the
-   probability at the next window's start is over ``risk`` (with a knock
-   hazard in the curves, :mod:`service.runs.policy_view`, the risk at the
-   horizon is over its level all along: the check comes in the last window
-   before the knock probability since the last check passes the risk),
-   until a calibration would help;
-4. a check goes to the first window that holds it (and comes before the
-   booked calibration) when the probability at the horizon is at least
-   ``check_band x risk`` (a check could change the decision) and the last
-   check is older than ``check_every``;
-5. *after a job*: when the rules above start nothing now, a job has ended
-   since the last check and the probability of a knock since it (the
-   state's ``knock_since``) is at least ``check_band x risk``, a check in
-   the window right after that job (before a calibration booked later in
-   the same window, when both fit): a knock in a job is found at the first
-   window after it, the floor of any policy that acts between jobs (a
-   calibration needs a check to know it is due; the oracle of
-   bench/autonomy.py calibrates there);
-6. otherwise idle;
-7. last, the robot's cell-time budget, when it has one
-   (:mod:`service.scheduling.budget`). When it is *scarce* (what it will have saved
-   by the horizon holds fewer than two calibrations), the state has the
-   curve after a calibration and the probability of exceeding the
-   threshold by the horizon is over ``risk`` (the risk says whether, the
-   placement where), the one calibration it holds goes where it keeps the
-   most production in tolerance: the window (from the moment the budget
-   holds it) with the least expected out-of-tolerance job time to the
-   horizon, when that is lower than without one by more than the
-   calibration's robot time (:mod:`service.scheduling.placement`). It replaces
-   whatever rules 2-5 chose; when no calibration the budget holds is worth
-   it, a calibration they chose gives way to idle (the robot saves what it
-   has). Otherwise a calibration the budget does not hold yet moves to the
-   first window from the moment it does (an alert when no window does),
-   and a check that would not leave a calibration's worth is dropped
-   (idle). A person's forced request is outside the budget; the monitor's
-   (after a knock) is not. The budget also says *whether* a calibration is
-   due (rule 2, and the gain a calibration must bring): at ``risk`` with a
-   full bucket (what it does not spend, the cap loses), rising
-   geometrically to ``budget_risk`` with an empty one (:func:`due_risk`),
-   so a budget running low keeps its calibrations for a robot likely over
-   its threshold, not one that might be; where a calibration goes, and
-   the checks, stay judged at ``risk``.
-
-An operation starts only when its estimate fits before the window's
-*deadline* (window end minus ``stop_s``, the time a safe stop needs);
-:class:`service.scheduling.deadline.DeadlineGuard` stops a run that overruns
-(:class:`service.scheduling.deadline.DeadlineReached`).
-
-The daemon's APScheduler 3.x triggers (derived from the store's truth, never
-stored) are in :mod:`service.scheduling.triggers`.
+:func:`decide` is a function of (now, the robot's risk curves, the idle
+windows, the forced requests, the configuration); it reads no clock and no
+database, so the daemon, the demo, the tests and the benchmark share it. It
+returns one :class:`~service.scheduling.decision.Decision`: the next operation
+and the window it runs in, or idle, or an alert, with the reason in words.
+The rules, in order, with the budget's due risk (:func:`due_risk`) and what
+the daemon asks of the policy when: ``service/scheduling/README.md``.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from sqlalchemy import Select, bindparam, insert, select, text
 from sqlalchemy.orm import Session
 
 from service.store.errors import HistoryError
-from service.store.models import AccuracyEstimate, Robot
+from service.store.models import AccuracyEstimate, RobotRow
 from service.store.records import UnknownRobot
 
 __all__ = [
@@ -96,7 +96,7 @@ def add_estimates(
     """
     if isinstance(state_version, bool) or not isinstance(state_version, int) or state_version < 0:
         raise HistoryError("state_version", f"expected an int >= 0, got {state_version!r}")
-    if session.scalar(select(Robot.id).where(Robot.id == robot_id)) is None:
+    if session.scalar(select(RobotRow.id).where(RobotRow.id == robot_id)) is None:
         raise HistoryError(f"robot id {robot_id!r}", "no robot with this id in the store")
     statement = insert(AccuracyEstimate)
     count = 0
@@ -157,7 +157,7 @@ def _check_aware(t: Any, source: str) -> None:
 
 def robot_id_of(session: Session, name: str) -> int:
     """Return the id of the robot named ``name`` (the command line's NAME); UnknownRobot if none."""
-    found = session.scalar(select(Robot.id).where(Robot.name == name))
+    found = session.scalar(select(RobotRow.id).where(RobotRow.name == name))
     if found is None:
         raise UnknownRobot(name)
     return found

@@ -42,7 +42,7 @@ from sqlalchemy.orm import Session
 
 from service.store.engine import SQLITE_BEGIN, unavailable_as_store_error
 from service.store.errors import LockLost, RobotBusy
-from service.store.models import Robot, RobotLock, Run
+from service.store.models import RobotLock, RobotRow, Run
 from service.store.processes import HOLDER, host_name, pid_gone
 from service.store.records import UnknownRobot
 from service.store.registry import Clock
@@ -439,7 +439,7 @@ def _busy(robot: str, info: LockInfo | None) -> RobotBusy:
 
 
 def _require_robot(connection: Connection, robot_id: int, robot: str) -> None:
-    name = connection.execute(select(Robot.name).where(Robot.id == robot_id)).scalar()
+    name = connection.execute(select(RobotRow.name).where(RobotRow.id == robot_id)).scalar()
     if name is None:
         raise UnknownRobot(robot)
     if name != robot:

@@ -110,7 +110,7 @@ class EventKind(StrEnum):
 _BIG_ID = BigInteger().with_variant(Integer(), "sqlite")
 
 
-class Robot(Base):
+class RobotRow(Base):
     """A robot arm the service keeps calibrated: its setup as given, how to reach it."""
 
     __tablename__ = "robots"

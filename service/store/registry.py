@@ -50,7 +50,7 @@ from service.store.models import (
     Driver,
     EventKind,
     OffsetVersion,
-    Robot,
+    RobotRow,
     VersionEvent,
     VersionState,
 )
@@ -131,10 +131,10 @@ def add_robot(
     if driver not in {d.value for d in Driver}:
         raise RegistryError(f"robot {name!r}", f"unknown driver {driver!r} (use sim or ur)")
     offsets = _offsets(prior_offsets, f"robot {name!r}")
-    if session.scalar(select(Robot.id).where(Robot.name == name)) is not None:
+    if session.scalar(select(RobotRow.id).where(RobotRow.name == name)) is not None:
         raise DuplicateRobot(name)
     now = clock()
-    robot = Robot(
+    robot = RobotRow(
         name=name,
         setup_toml=setup_text,
         setup_sha256=setup_sha256(setup_text),
@@ -301,7 +301,7 @@ def robot(session: Session, name: str) -> RobotRecord:
 
 def robots(session: Session) -> list[RobotRecord]:
     """Return every robot, by name."""
-    rows = session.scalars(select(Robot).order_by(Robot.name)).all()
+    rows = session.scalars(select(RobotRow).order_by(RobotRow.name)).all()
     return [_robot_record(session, row) for row in rows]
 
 
@@ -387,10 +387,10 @@ def _event(
 
 # Built once: the interfaces look a robot up on every request, and building
 # the statement and its cache key each time cost more than running it.
-_ROBOT_BY_NAME = select(Robot).where(Robot.name == bindparam("name"))
+_ROBOT_BY_NAME = select(RobotRow).where(RobotRow.name == bindparam("name"))
 
 
-def robot_row(session: Session, name: str) -> Robot:
+def robot_row(session: Session, name: str) -> RobotRow:
     """Return the row of the robot called ``name`` (UnknownRobot when there is none)."""
     row = session.scalar(_ROBOT_BY_NAME, {"name": name})
     if row is None:
@@ -398,7 +398,7 @@ def robot_row(session: Session, name: str) -> Robot:
     return row
 
 
-def _version_row(session: Session, robot: Robot, version: int) -> OffsetVersion:
+def _version_row(session: Session, robot: RobotRow, version: int) -> OffsetVersion:
     row = session.scalar(
         select(OffsetVersion).where(
             OffsetVersion.robot_id == robot.id, OffsetVersion.version == version
@@ -409,7 +409,7 @@ def _version_row(session: Session, robot: Robot, version: int) -> OffsetVersion:
     return row
 
 
-def _active_row(session: Session, robot: Robot) -> OffsetVersion:
+def _active_row(session: Session, robot: RobotRow) -> OffsetVersion:
     row = session.scalar(
         select(OffsetVersion).where(
             OffsetVersion.robot_id == robot.id, OffsetVersion.state == VersionState.ACTIVE.value
@@ -420,7 +420,7 @@ def _active_row(session: Session, robot: Robot) -> OffsetVersion:
     return row
 
 
-def _robot_record(session: Session, robot: Robot) -> RobotRecord:
+def _robot_record(session: Session, robot: RobotRow) -> RobotRecord:
     return RobotRecord(
         name=robot.name,
         driver=robot.driver,

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from cells import THREE_PLATES_UR5E, setup_from_text
 
 from calibration.io.setup import CellSetup
 from monitors.accuracy import cell_metric
+from tests.support.cells import THREE_PLATES_UR5E, setup_from_text
 
 
 @pytest.fixture(scope="session")

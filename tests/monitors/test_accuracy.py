@@ -8,7 +8,6 @@ from datetime import timedelta
 import numpy as np
 import pytest
 from scipy.stats import norm
-from synthetic import T0, at
 
 from calibration.design.advise import workspace_configurations
 from calibration.errors import InputError
@@ -24,6 +23,7 @@ from monitors.accuracy import (
     working_volume_metric,
 )
 from monitors.drift import DriftFilter, DriftModel
+from tests.support.drift_synthetic import T0, at
 
 ALL = np.ones(6, dtype=bool)
 

@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-from synthetic import NOISE, T0, SyntheticChecks, at
 
 from calibration.design.sampler import sample_contact_poses
 from calibration.errors import InputError
@@ -16,6 +15,7 @@ from monitors.drift import DEFAULT_WALK_STD, KNOCK_STD, DriftFilter, DriftModel
 from monitors.measurement import Measurement, check_measurement
 from monitors.noise_learning import transition
 from sim.drift import DriftConfig, Knock, offsets_at
+from tests.support.drift_synthetic import NOISE, T0, SyntheticChecks, at
 
 ALL = np.ones(6, dtype=bool)
 VERSION_COV = np.eye(6) * (1e-4) ** 2

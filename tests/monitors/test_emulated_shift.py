@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from cells import OFFSETS
-from synthetic import NOISE, at
 
 from calibration.design.sampler import sample_contact_poses
 from calibration.identify.result import CalibrationResult
@@ -25,6 +23,8 @@ from monitors.drift import DriftFilter
 from monitors.measurement import check_measurement
 from sim.drift import DriftConfig, Knock, offsets_at
 from sim.emulator import Emulator
+from tests.support.cells import OFFSETS
+from tests.support.drift_synthetic import NOISE, at
 
 THERMAL = (0.0, 4e-4, -3e-4, 2e-4, 0.0, 0.0)  # rad, about half a millimetre warm
 WALK_STD = 2e-6  # rad/sqrt(s): 2.9 x the filter's default std, 8.6 x its intensity

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from synthetic import T0, SyntheticChecks, at
 
 from monitors.accuracy import current_error, tcp_error
 from monitors.drift import DEFAULT_WALK_STD, DriftFilter
 from monitors.noise_learning import SCALE_BOUNDS, CheckTerms, check_terms, learned_scale
 from sim.drift import DriftConfig, offsets_at
+from tests.support.drift_synthetic import T0, SyntheticChecks, at
 
 ALL = np.ones(6, dtype=bool)
 VERSION_COV = np.eye(6) * (1e-4) ** 2

@@ -9,10 +9,8 @@ reads the latest and continues exactly where the first left off.
 from __future__ import annotations
 
 import numpy as np
-from cells import THREE_PLATES_UR5E
 from sqlalchemy import select
 from sqlalchemy.orm import Session
-from synthetic import T0, SyntheticChecks, at
 
 from monitors.accuracy import current_error
 from monitors.drift import FORMAT, DriftFilter
@@ -28,6 +26,8 @@ from tests.service.store.conftest import (  # the store's real-database fixtures
     postgres_template,
     sqlite_template,
 )
+from tests.support.cells import THREE_PLATES_UR5E
+from tests.support.drift_synthetic import T0, SyntheticChecks, at
 
 __all__ = [
     "database_url",

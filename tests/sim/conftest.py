@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from cells import EXAMPLE, THREE_PLATES_UR5E, setup_from_text
 
 from calibration.design.sampler import ContactPoses, sample_contact_poses
 from calibration.io.setup import CellSetup, load_setup
+from tests.support.cells import EXAMPLE, THREE_PLATES_UR5E, setup_from_text
 
 
 @pytest.fixture(scope="session")

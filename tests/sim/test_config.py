@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cells import EXAMPLE, EXAMPLES, OFFSETS
 
 from calibration.errors import SetupError
 from calibration.io.setup import load_setup
 from sim.config import DEFAULT, drift_config, emulator_config
 from sim.drift import constant, offsets_at
 from sim.emulator import Emulator
+from tests.support.cells import EXAMPLE, EXAMPLES, OFFSETS
 
 REALISTIC = EXAMPLES / "cell_realistic.toml"
 FULL = """

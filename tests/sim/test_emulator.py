@@ -6,16 +6,16 @@ import math
 
 import numpy as np
 import pytest
-from cells import OFFSETS, go_above, model_tcp, true_height
 
 from calibration.errors import ProtectiveStop
-from calibration.probing.robot import RobotState
+from calibration.probing.robot import ControllerState
 from sim import mjcf
 from sim.drift import DriftConfig
 from sim.emulator import HOME, Emulator, EmulatorConfig
 from sim.errors import SimulationUnstable
 from sim.faults import NumericalFault
 from sim.mjcf import SceneOptions
+from tests.support.cells import OFFSETS, go_above, model_tcp, true_height
 
 
 def _emulator(setup, config=None, offsets=OFFSETS, seed=0):
@@ -201,7 +201,7 @@ def test_hitting_at_speed_trips_the_force_limit(cell, poses):
     emu.tare()
     with pytest.raises(ProtectiveStop, match="limit"):
         emu.approach(poses.approach[0], speed=0.1, force_threshold=1000.0, max_travel=0.02)
-    assert emu.state() is RobotState.PROTECTIVE_STOP
+    assert emu.state() is ControllerState.PROTECTIVE_STOP
     with pytest.raises(ProtectiveStop, match="unlock"):
         emu.move_joints(HOME)
     emu.unlock_protective_stop()
@@ -223,7 +223,7 @@ def test_numerical_blow_up_raises_and_stays_failed(cell):
     emu.inject(NumericalFault())
     with pytest.raises(SimulationUnstable):
         emu.move_joints(np.array(HOME) + 0.01)
-    assert emu.state() is RobotState.FAULT
+    assert emu.state() is ControllerState.FAULT
     with pytest.raises(SimulationUnstable):
         emu.read_joints()
 
@@ -234,7 +234,7 @@ def test_every_step_of_a_long_run_is_free_of_mujoco_warnings(cell, poses):
     emu = _emulator(cell, EmulatorConfig(scene=SceneOptions(compliance=True)))
     for k in range(len(poses)):
         go_above(emu, cell, poses.q[k], poses.approach[k], 0.01)
-    assert emu.state() is RobotState.READY
+    assert emu.state() is ControllerState.READY
     assert np.all(np.isfinite(emu.true_joint_angles()))
 
 

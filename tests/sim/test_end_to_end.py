@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from cells import EXAMPLES, OFFSETS
 
 from calibration.design.sampler import sample_contact_poses
 from calibration.identify.solver import solve
@@ -12,6 +11,7 @@ from calibration.io.setup import load_setup
 from calibration.probing.procedure import probe_contacts
 from sim.config import drift_config, emulator_config
 from sim.emulator import Emulator, EmulatorConfig
+from tests.support.cells import EXAMPLES, OFFSETS
 
 
 @pytest.mark.slow

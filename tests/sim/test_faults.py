@@ -6,7 +6,6 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from cells import OFFSETS, model_tcp, true_height
 
 from calibration.design.sampler import ContactPoses
 from calibration.errors import (
@@ -17,7 +16,7 @@ from calibration.errors import (
     UnconfirmedContact,
 )
 from calibration.probing.procedure import ProbingConfig, probe_contacts
-from calibration.probing.robot import RobotState
+from calibration.probing.robot import ControllerState
 from sim.emulator import Emulator
 from sim.errors import SimulationUnstable
 from sim.faults import (
@@ -29,6 +28,7 @@ from sim.faults import (
     ProtectiveStopFault,
     obstacle_before_contact,
 )
+from tests.support.cells import OFFSETS, model_tcp, true_height
 
 IN_ORDER = ProbingConfig(reorder=False)
 
@@ -59,7 +59,7 @@ def test_protective_stop_aborts_the_run_retracted(cell, poses, emu):
     result = probe_contacts(emu, cell, _plan(poses, 3), config=IN_ORDER)
     assert isinstance(result.aborted, ProtectiveStop)
     assert [f.pose_index for f in result.failures] == [0] and len(result) == 0
-    assert emu.state() is RobotState.READY and _retracted(emu, cell)
+    assert emu.state() is ControllerState.READY and _retracted(emu, cell)
 
 
 def test_connection_loss_aborts_the_run_reconnected_and_retracted(cell, poses, emu):
@@ -68,14 +68,14 @@ def test_connection_loss_aborts_the_run_reconnected_and_retracted(cell, poses, e
     assert isinstance(result.aborted, RobotConnectionLost)
     assert list(result.pose_index) == [0]  # pose 0 was made before the loss
     assert [f.pose_index for f in result.failures] == [1]
-    assert emu.state() is RobotState.READY and _retracted(emu, cell)
+    assert emu.state() is ControllerState.READY and _retracted(emu, cell)
 
 
 def test_permanent_connection_loss_leaves_the_arm_halted_clear_of_the_plate(cell, poses, emu):
     emu.inject(ConnectionLossFault(approach=0, after_travel=0.0, permanent=True))
     result = probe_contacts(emu, cell, _plan(poses, 2), config=IN_ORDER)
     assert isinstance(result.aborted, RobotConnectionLost) and len(result) == 0
-    assert emu.state() is RobotState.DISCONNECTED
+    assert emu.state() is ControllerState.DISCONNECTED
     assert not emu.probe_in_contact()  # halted at the stand-off, never reached the plate
 
 

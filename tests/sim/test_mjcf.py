@@ -9,7 +9,6 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import pytest
-from cells import EXAMPLE, EXAMPLES, setup_from_text
 
 from calibration.io.export import calibrated_urdf
 from calibration.io.setup import CellSetup, load_setup
@@ -18,6 +17,7 @@ from calibration.models.robots import from_urdf
 from sim import mjcf
 from sim.config import emulator_config
 from sim.mjcf import Obstacle, SceneOptions
+from tests.support.cells import EXAMPLE, EXAMPLES, setup_from_text
 
 SCENES = {
     "stiff": SceneOptions(),

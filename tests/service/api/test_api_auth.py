@@ -26,7 +26,7 @@ from service.store.models import (
     TokenRole,
 )
 from tests.service.api.conftest import T0, Live
-from tests.service.versions import candidate
+from tests.support.versions import candidate
 
 
 def _plan(name: str) -> dict:

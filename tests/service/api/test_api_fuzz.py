@@ -30,7 +30,7 @@ from schemathesis.checks import (
 from monitors.drift import FORMAT
 from service.store import history, registry
 from tests.service.api.conftest import T0, Live
-from tests.service.versions import candidate
+from tests.support.versions import candidate
 
 EXAMPLES = {GenerationMode.POSITIVE: 8, GenerationMode.NEGATIVE: 6}
 CHECKS = [

@@ -10,7 +10,7 @@ import pytest
 
 from service.commands.schedule import robot_plan_document
 from tests.service.api.conftest import MAX_BODY, T0, Live
-from tests.service.versions import candidate
+from tests.support.versions import candidate
 
 
 def _iso(minutes: float) -> str:

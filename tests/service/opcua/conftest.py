@@ -26,12 +26,12 @@ from service.runs.context import Store, open_store
 from service.runs.monitor import Monitor
 from service.store.models import TokenRole
 from service.store.tokens import add_token
-from tests.clocks import FrozenClock
 from tests.service.store.conftest import (  # noqa: F401 (the templates: fixtures migrated_copy asks for)
     migrated_copy,
     postgres_template,
     sqlite_template,
 )
+from tests.support.clocks import FrozenClock
 
 T0 = datetime(2026, 12, 15, 6, 0, tzinfo=UTC)
 NAMESPACE = "urn:zerocal"

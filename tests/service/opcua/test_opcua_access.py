@@ -27,8 +27,8 @@ from service.opcua.server import APPLICATION_URI, OpcuaServer, OpcuaThread
 from service.store import registry
 from service.store.models import Run
 from service.store.tokens import revoke
-from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import Cell, call, connected, robot_node, run, serving
+from tests.support.cells import EXAMPLE
 
 
 def _credentials(folder: Path, name: str, uri: str, usage: x509.ObjectIdentifier) -> Path:

@@ -16,9 +16,9 @@ from service.opcua.robotics import ARTICULATED_ROBOT, AXIS_PARAMETERS
 from service.runs.controller_inputs import report_event
 from service.runs.status import robot_status
 from service.store import registry
-from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import Cell, robot_node, run, serving
-from tests.service.versions import candidate
+from tests.support.cells import EXAMPLE
+from tests.support.versions import candidate
 
 
 @pytest.fixture(scope="module")

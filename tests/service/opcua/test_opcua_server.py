@@ -25,14 +25,14 @@ from service.daemon.loop import Daemon
 from service.opcua.events import DueWatch
 from service.opcua.model import ITEM_STATES, VARIABLES, Machinery, machinery_of
 from service.runs.controller_inputs import report_event
-from service.runs.status import RobotState, RobotStatus, robot_status
+from service.runs.status import RobotActivity, RobotStatus, robot_status
 from service.scheduling.plan import Window
 from service.store import registry, schedule
 from service.store.models import ControllerEvent, Run
 from service.store.schedule import AlertRecord, BookingRecord
 from service.store.tokens import audit
-from tests.cells import EXAMPLE
 from tests.service.opcua.conftest import T0, Cell, call, robot_node, run, serving
+from tests.support.cells import EXAMPLE
 
 ROBOTS = (
     "values",
@@ -411,13 +411,13 @@ def test_the_machinery_state_and_mode_follow_the_robot_state(cell):
     fresh = _status_of(cell, "fresh")
     assert machinery_of(None) == Machinery("NotAvailable", "None")
     assert machinery_of(fresh) == Machinery("NotExecuting", "None")
-    for state in (RobotState.CHECKING, RobotState.CALIBRATING):
+    for state in (RobotActivity.CHECKING, RobotActivity.CALIBRATING):
         assert machinery_of(replace(fresh, state=state)) == Machinery("Executing", "Maintenance")
-    in_job = replace(fresh, state=RobotState.IN_PRODUCTION, job="J1")
+    in_job = replace(fresh, state=RobotActivity.IN_PRODUCTION, job="J1")
     assert machinery_of(in_job) == Machinery("Executing", "Processing")
     # An alert does not stop production: the job decides.
-    assert machinery_of(replace(in_job, state=RobotState.ALERT)).item_state == "Executing"
-    assert machinery_of(replace(fresh, state=RobotState.ALERT)).item_state == "NotExecuting"
+    assert machinery_of(replace(in_job, state=RobotActivity.ALERT)).item_state == "Executing"
+    assert machinery_of(replace(fresh, state=RobotActivity.ALERT)).item_state == "NotExecuting"
 
 
 def test_a_booking_moved_at_each_tick_is_one_calibration_due_not_one_a_tick(cell):

@@ -30,9 +30,9 @@ from service.opcua.server import APPLICATION_URI, OpcuaServer, OpcuaThread
 from service.store import registry
 from service.store.models import Run, TokenRole
 from service.store.tokens import add_token, revoke
-from tests.cells import EXAMPLE
-from tests.service.opcua.certs import Credentials, issue, revocation_list
 from tests.service.opcua.conftest import Cell, call, robot_node, run, serving
+from tests.support.cells import EXAMPLE
+from tests.support.certs import Credentials, issue, revocation_list
 
 EXPIRED = (timedelta(days=-3), timedelta(days=-1))
 

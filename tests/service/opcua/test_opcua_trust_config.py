@@ -17,7 +17,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 from service.cli.main import run
 from service.config.settings import ServiceConfig, ServiceConfigError
 from service.opcua.server import APPLICATION_URI
-from tests.service.opcua.certs import issue, revocation_list
+from tests.support.certs import issue, revocation_list
 
 SERVER = 'certificate = "server.pem"\nprivate_key = "server-key.pem"\n'
 

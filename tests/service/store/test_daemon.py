@@ -22,8 +22,8 @@ from service.daemon.loop import Daemon
 from service.drivers.connect import load_stored_setup
 from service.runs.context import open_store
 from service.store import history, registry, schedule, traceability
-from service.store.models import AlertKind, Robot, Run
-from tests.cells import EXAMPLE
+from service.store.models import AlertKind, RobotRow, Run
+from tests.support.cells import EXAMPLE
 
 T0 = datetime(2026, 12, 15, 6, 0, tzinfo=UTC)
 
@@ -135,7 +135,7 @@ def test_a_rejected_calibration_holds_automatic_ones_until_a_version_is_activate
         assert held.action == "idle" and "an operator must act" in held.reason
         # The operator fixes the noise model and forces one: it runs despite the hold.
         with store.sessions.begin() as session:
-            session.scalar(select(Robot).where(Robot.name == "cell1")).thresholds = {
+            session.scalar(select(RobotRow).where(RobotRow.name == "cell1")).thresholds = {
                 "calibration": {"contacts": 24}
             }
         robot_force(store, "cell1", reason="noise model corrected", who="ana")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 from datetime import UTC, datetime, timedelta, timezone
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +17,9 @@ from service.store.downsample import EstimateBucket, downsampled, parse_every
 from service.store.history import HistoryError, add_estimates, estimates, latest_estimate
 from service.store.models import AccuracyEstimate
 from service.store.records import UnknownRobot
+from tests.support.paths import ROOT
 
-CELL = Path(__file__).parents[3] / "examples" / "cell.toml"
+CELL = ROOT / "examples" / "cell.toml"
 T0 = datetime(2026, 3, 1, 12, 0, tzinfo=UTC)
 STATE = {"mean_rad": [0.001] * 6, "var_rad2": [1e-8] * 6}
 

@@ -18,7 +18,6 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from datetime import UTC, datetime, timedelta
-from pathlib import Path
 
 import pytest
 from sqlalchemy import insert, select, text
@@ -28,11 +27,12 @@ from sqlalchemy.orm import Session
 from service.store import registry
 from service.store.errors import LockLost, RobotBusy, RobotLockError, StoreError
 from service.store.locks import LOCK_NAMESPACE, hold_robot, holder_alive, lock_status
-from service.store.models import Robot, RobotLock, Run
+from service.store.models import RobotLock, RobotRow, Run
 from service.store.records import UnknownRobot
+from tests.support.paths import ROOT
 
-CELL = Path(__file__).parents[3] / "examples" / "cell.toml"
-HELPER = Path(__file__).with_name("lock_holder.py")
+CELL = ROOT / "examples" / "cell.toml"
+HELPER = ROOT / "tests" / "support" / "lock_holder.py"
 GUARD_S = 30.0  # only so that a broken build cannot hang the suite; never a speed check
 T0 = datetime(2026, 12, 15, 12, 0, tzinfo=UTC)
 HOST = socket.gethostname()
@@ -55,7 +55,7 @@ def robot_id(migrated: Engine) -> int:
             session, name="arm", setup_path_or_text=CELL, driver="sim", who="op", clock=Clock()
         )
         session.commit()
-        return session.scalars(select(Robot.id).where(Robot.name == "arm")).one()
+        return session.scalars(select(RobotRow.id).where(RobotRow.name == "arm")).one()
 
 
 def _run(engine: Engine, robot_id: int, kind: str = "calibration") -> int:

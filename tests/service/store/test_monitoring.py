@@ -25,7 +25,7 @@ from service.runs.journal import Request
 from service.runs.monitor import Monitor
 from service.store import history, registry
 from service.store.models import AccuracyEstimate, Requester
-from tests.cells import EXAMPLE
+from tests.support.cells import EXAMPLE
 
 OPERATOR = Request(Requester.OPERATOR, "ana", "monitor test")
 

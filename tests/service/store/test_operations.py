@@ -33,7 +33,7 @@ from service.runs.provenance import resolve_version
 from service.store import registry
 from service.store.models import Contact, OffsetVersion, Requester, Run, VersionState
 from sim.faults import PlateMissingFault
-from tests.cells import EXAMPLE, HORIZONTAL_AXIAL
+from tests.support.cells import EXAMPLE, HORIZONTAL_AXIAL
 
 T0 = datetime(2026, 12, 15, 8, 0, tzinfo=UTC)
 OPERATOR = Request(Requester.OPERATOR, "ana", "test calibration")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ from sqlalchemy.orm import Session
 
 from calibration.errors import SetupError
 from service.store import registry
-from service.store.models import EventKind, Robot, Run, VersionState
+from service.store.models import EventKind, RobotRow, Run, VersionState
 from service.store.records import (
     DuplicateRobot,
     RegistryError,
@@ -23,8 +22,9 @@ from service.store.records import (
     UnknownRobot,
     VersionRecord,
 )
+from tests.support.paths import ROOT
 
-CELL = Path(__file__).parents[3] / "examples" / "cell.toml"
+CELL = ROOT / "examples" / "cell.toml"
 
 
 class Ticks:
@@ -276,7 +276,7 @@ def test_a_move_the_caller_rolls_back_leaves_the_pointer_where_it_was(session: S
 
 def test_a_candidate_names_the_run_it_came_from(session: Session):
     _add(session)
-    arm_id = session.scalar(select(Robot.id).where(Robot.name == "arm"))
+    arm_id = session.scalar(select(RobotRow.id).where(RobotRow.name == "arm"))
     run = Run(
         robot_id=arm_id,
         kind="calibration",

@@ -34,7 +34,7 @@ from service.scheduling.plan import Job, Plan
 from service.scheduling.policy import decide
 from service.store import history, registry, schedule, traceability
 from service.store.models import AlertKind, Booking, BookingState, Requester, Run, RunState
-from tests.cells import EXAMPLE
+from tests.support.cells import EXAMPLE
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 CONFIG = SchedulerConfig()

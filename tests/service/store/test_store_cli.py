@@ -12,13 +12,13 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from hostile import EXE, GUARD_S, error_line, script, zerocal
 from sqlalchemy import text
 
 from calibration.errors import InputError
 from service.cli.main import run
 from service.store import migrate
 from service.store.engine import ENV_VAR, make_engine, resolve_database_url
+from tests.support.hostile import EXE, GUARD_S, error_line, script, zerocal
 
 # Services starting at once against one fresh database.
 N_STARTING = 3

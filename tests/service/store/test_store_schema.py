@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 from service.store import migrate
 from service.store.engine import make_engine
 from service.store.errors import StoreError
-from service.store.models import Base, OffsetVersion, Robot, Run, VersionEvent
+from service.store.models import Base, OffsetVersion, RobotRow, Run, VersionEvent
 
 T0 = datetime(2026, 12, 14, 6, 0, tzinfo=UTC)
 TABLES = {
@@ -39,9 +39,9 @@ TABLES = {
 }
 
 
-def _robot(name: str, created_at: datetime = T0) -> Robot:
+def _robot(name: str, created_at: datetime = T0) -> RobotRow:
     setup = f'[robot]\nmodel = "ur5"  # {name}\n'
-    return Robot(
+    return RobotRow(
         name=name,
         setup_toml=setup,
         setup_sha256=hashlib.sha256(setup.encode()).hexdigest(),
@@ -52,7 +52,7 @@ def _robot(name: str, created_at: datetime = T0) -> Robot:
     )
 
 
-def _version(robot: Robot, number: int, state: str) -> OffsetVersion:
+def _version(robot: RobotRow, number: int, state: str) -> OffsetVersion:
     return OffsetVersion(
         robot_id=robot.id,
         version=number,
@@ -97,7 +97,7 @@ def test_a_second_upgrade_is_a_no_op_and_keeps_the_rows(migrated: Engine):
     again = migrate.upgrade(migrated)
     assert again == migrate.Upgrade(before=migrate.head(), after=migrate.head())
     with Session(migrated) as session:
-        assert session.scalars(select(Robot.name)).all() == ["cell7-ur5"]
+        assert session.scalars(select(RobotRow.name)).all() == ["cell7-ur5"]
 
 
 def test_alembic_check_finds_the_models_and_migrations_equal(migrated: Engine):
@@ -179,7 +179,7 @@ def test_a_time_round_trips_as_the_same_instant_in_aware_utc(migrated: Engine):
     with Session(migrated) as session, session.begin():
         session.add(_robot("arm", created_at=written))
     with Session(migrated) as session:
-        read = session.scalars(select(Robot.created_at)).one()
+        read = session.scalars(select(RobotRow.created_at)).one()
     assert read == written
     assert read.tzinfo is UTC
     assert (read.hour, read.microsecond) == (6, 123456)
@@ -270,7 +270,7 @@ def test_the_history_is_append_only(migrated: Engine, change: str):
         elif change == "edit offsets":
             version.offsets = [0.1] * 6
         else:  # one with no event pointing at it: the trigger, not the foreign key, refuses
-            lone = _version(session.get_one(Robot, version.robot_id), 1, "superseded")
+            lone = _version(session.get_one(RobotRow, version.robot_id), 1, "superseded")
             session.add(lone)
             session.commit()
             session.delete(lone)
@@ -296,5 +296,5 @@ def test_an_upgrade_from_the_first_revision_keeps_the_rows(engine: Engine):
     with Session(engine) as session:
         assert session.scalars(select(OffsetVersion.id)).all() == [ids[0]]
         assert session.scalars(select(VersionEvent.id)).all() == [ids[1]]
-        assert session.scalars(select(Robot.name)).all() == ["arm"]
+        assert session.scalars(select(RobotRow.name)).all() == ["arm"]
     assert _triggers(engine) == GUARDS

@@ -26,7 +26,6 @@ from sqlalchemy import JSON, bindparam, inspect, text
 from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
-from test_store_schema import GUARDS, _triggers
 
 from service.store import migrate
 from service.store.models import (
@@ -34,12 +33,13 @@ from service.store.models import (
     Contact,
     EmulatedArm,
     OffsetVersion,
-    Robot,
     RobotLock,
+    RobotRow,
     Run,
     VersionEvent,
 )
 from service.store.types import UTCDateTime
+from tests.service.store.test_store_schema import GUARDS, _triggers
 
 REVISIONS = [
     s.revision
@@ -286,7 +286,7 @@ def _assert_new_columns_are_empty(engine: Engine, columns_then: dict[str, list[s
 
 
 MODELS = {
-    "robots": Robot,
+    "robots": RobotRow,
     "runs": Run,
     "contacts": Contact,
     "accuracy_estimates": AccuracyEstimate,

@@ -1,0 +1,45 @@
+"""``zerocal``'s parser loads none of the commands' heavy dependencies: a command loads its own."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from tests.support.paths import ROOT
+
+HEAVY = (
+    "scipy",
+    "pinocchio",
+    "mujoco",
+    "fastapi",
+    "asyncua",
+    "sqlalchemy",
+    "filterpy",
+    "cryptography",
+)
+GUARD_S = 120  # only so a broken build cannot hang the suite; never a speed check
+PROBE = f"""
+import json, sys
+import service.cli.main
+service.cli.main.build_parser()
+loaded = sorted({{name.partition(".")[0] for name in sys.modules}} & set({HEAVY!r}))
+print(json.dumps({{"cli": service.cli.main.__file__, "loaded": loaded}}))
+"""
+
+
+def test_building_the_parser_imports_no_heavy_module():
+    # A fresh interpreter: this one has imported everything already. From the
+    # checkout's root, so that it is this checkout's service.cli.main that loads.
+    ran = subprocess.run(
+        [sys.executable, "-c", PROBE],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=GUARD_S,
+        check=True,
+    )
+    seen = json.loads(ran.stdout)
+    assert Path(seen["cli"]).resolve() == ROOT / "service" / "cli" / "main.py"
+    assert seen["loaded"] == []

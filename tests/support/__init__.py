@@ -1,0 +1,1 @@
+"""Helpers shared by the tests: cells, clocks, scripts run as child processes."""
