@@ -4,7 +4,9 @@ Built by a factory, never at import time: the store, the service config and
 the monitor are given (``zerocal serve`` passes the daemon's, so the API and
 the scheduler share one cache of working-volume metrics) and nothing global
 is touched. The routes are sync functions, run by FastAPI in its thread
-pool, each in its own short session; "now" is the store's clock.
+pool, each in its own short session; "now" is the store's clock. The routes
+are one module per resource (:mod:`service.api.routes`), each router included
+under ``/api/v1``.
 
 Served by uvicorn with one worker (several would each start a scheduler),
 bound to 127.0.0.1 unless configured otherwise. For every write it
@@ -16,16 +18,14 @@ decided at once, not at the next interval tick).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
-from fastapi import APIRouter, FastAPI, Response
-from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from fastapi import FastAPI
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.api import routes_read, routes_write
-from service.api.auth import ApiContext, Context, Reader
+from service.api.auth import ApiContext
 from service.api.errors import BodyLimit, install_handlers
-from service.api.metrics import metrics_registry
+from service.api.routes import audit, health, robots, runs, schedule, versions
+from service.api.routes.metrics import metrics_router
 from service.config.settings import ServiceConfig
 from service.runs.context import Store
 from service.runs.monitor import Monitor
@@ -79,33 +79,10 @@ def create_app(
     app.add_middleware(BodyLimit, max_bytes=max_body_bytes)
     if on_write is not None:
         app.add_middleware(AfterWrite, on_write=on_write)
-    app.include_router(routes_read.health_router, prefix=PREFIX, tags=["health"])
-    app.include_router(routes_read.router, prefix=PREFIX, tags=["read"])
-    app.include_router(routes_write.router, prefix=PREFIX, tags=["write"])
-    app.include_router(_metrics_router(ctx), prefix=PREFIX, tags=["metrics"])
+    for resource in (health, robots, runs, versions, schedule, audit):
+        app.include_router(resource.router, prefix=PREFIX)
+    app.include_router(metrics_router(ctx), prefix=PREFIX)
     return app
-
-
-def _metrics_router(ctx: ApiContext) -> APIRouter:
-    registry = metrics_registry(ctx)
-    router = APIRouter(responses=routes_read.READ_ERRORS)
-
-    @router.get(
-        "/metrics",
-        response_class=Response,
-        responses={
-            200: {
-                "content": {CONTENT_TYPE_LATEST.split(";")[0]: {"schema": {"type": "string"}}},
-                "description": "the Prometheus text format",
-            }
-        },
-        summary="accuracy, runs and alerts of every robot (Prometheus text format)",
-    )
-    def metrics(_ctx: Context, _caller: Reader) -> Any:
-        """Return the store's metrics in the Prometheus text exposition format."""
-        return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
-
-    return router
 
 
 READS = frozenset({"GET", "HEAD", "OPTIONS"})

@@ -1,4 +1,4 @@
-"""Who calls: the bearer token, its role, and the audit entry each write leaves.
+"""Who calls: the bearer token, how long a live one is trusted, and the audit entry of a write.
 
 Every route but ``/health`` needs ``Authorization: Bearer <token>`` (a token
 of ``zerocal token add``; the store keeps only its sha256). A live token, once
@@ -6,16 +6,16 @@ looked up, is trusted for :data:`TOKEN_TRUST_S` (1 s) before it is looked up
 again (:class:`TokenCache`): the lookup (a session and a query) was about
 1 ms of CPU on every request. So a revoked token (``zerocal token revoke``,
 another process) stops working within 1 s; an unknown or revoked one is
-never kept, and is refused at once. No token, a malformed header, an
-unknown or revoked token: 401 with ``WWW-Authenticate: Bearer``. A role that
-may not do what is asked: 403. The roles (:data:`service.store.tokens.GRANTS`):
-``read`` every GET; ``controller`` also the plan, events and observations;
-``operator`` also forced calibrations, activations and rollbacks (an
-operator is not a controller).
+never kept, and is refused at once. The routes ask for a caller of a role
+through :mod:`service.api.deps` (401 without a live token, 403 for a role
+that may not).
 
 Each write names the token as its ``who`` and appends an audit entry
 (:func:`service.store.tokens.record_write`) in the write's own transaction,
-through the commands' ``audit`` hook.
+through the commands' ``audit`` hook (:func:`audit`).
+
+:class:`ApiContext`, what the routes work on, is kept here for now (its
+``tokens`` is the cache above).
 """
 
 from __future__ import annotations
@@ -23,15 +23,11 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Annotated, Any, TypeVar
+from typing import Any, TypeVar
 
-from fastapi import Depends, Request
-from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
-from starlette.concurrency import run_in_threadpool
-from starlette.exceptions import HTTPException
 
 from service.config.settings import ServiceConfig
 from service.runs.context import Store
@@ -41,7 +37,6 @@ from service.runs.status import AccuracyCache
 from service.store import tokens
 from service.store.downsample import BucketCache
 from service.store.engine import SQLITE_BEGIN
-from service.store.models import TokenRole
 from service.store.tokens import TokenRecord
 
 T = TypeVar("T")
@@ -137,67 +132,8 @@ class ApiContext:
         )
 
 
-# The dependencies below are async where they do no I/O: FastAPI runs a sync
-# dependency in its thread pool, and each hand-over to a worker thread and back
-# cost more CPU (the queue, the condition, the loop's wake-up) than the work.
-async def context(request: Request) -> ApiContext:
-    """Return the application's context (set by :func:`service.api.app.create_app`)."""
-    found: ApiContext = request.app.state.zerocal
-    return found
-
-
-Context = Annotated[ApiContext, Depends(context)]
-
-bearer = HTTPBearer(
-    auto_error=False,
-    scheme_name="bearer",
-    description="A token of `zerocal token add NAME --role read|controller|operator`.",
-)
-CHALLENGE = {"WWW-Authenticate": "Bearer"}
-
-
-async def authenticated(
-    ctx: Context,
-    credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
-) -> TokenRecord:
-    """Return the caller's live token; 401 when there is none.
-
-    A token trusted still is answered on the event loop; the store's lookup
-    runs in the thread pool (it is a query).
-    """
-    if credentials is None:
-        raise HTTPException(
-            401, "no token: send Authorization: Bearer <token> (zerocal token add)", CHALLENGE
-        )
-    record = ctx.tokens.kept(credentials.credentials)
-    if record is None:
-        record = await run_in_threadpool(ctx.tokens.lookup, ctx.reads, credentials.credentials)
-    if record is None:
-        raise HTTPException(401, "unknown or revoked token", CHALLENGE)
-    return record
-
-
-def _needs(role: TokenRole) -> Callable[[TokenRecord], Awaitable[TokenRecord]]:
-    async def check(caller: Annotated[TokenRecord, Depends(authenticated)]) -> TokenRecord:
-        if not caller.allows(role):
-            raise HTTPException(
-                403,
-                f"token {caller.name!r} has role {caller.role.value}; "
-                f"this needs the {role.value} role",
-            )
-        return caller
-
-    check.__name__ = f"needs_{role.value}"
-    return check
-
-
-Reader = Annotated[TokenRecord, Depends(_needs(TokenRole.READ))]
-Controller = Annotated[TokenRecord, Depends(_needs(TokenRole.CONTROLLER))]
-Operator = Annotated[TokenRecord, Depends(_needs(TokenRole.OPERATOR))]
-
-
 def audit(
-    ctx: ApiContext,
+    store: Store,
     caller: TokenRecord,
     action: str,
     robot: str,
@@ -210,7 +146,7 @@ def audit(
 
     def record(session: Session, result: T) -> None:
         tokens.record_write(
-            session, caller, action, robot=robot, detail=detail(result), clock=ctx.store.clock
+            session, caller, action, robot=robot, detail=detail(result), clock=store.clock
         )
 
     return record

@@ -35,9 +35,10 @@ from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from calibration.errors import InputError, ZerocalError
+from service.api.schemas import Problem, ValidationProblem
 from service.commands.robot import CalibrationWaiting
 from service.store.errors import RobotLockError, StoreError
-from service.store.records import UnknownRobot, UnknownRun, UnknownVersion, VersionMoveRefused
+from service.store.registry import UnknownRobot, UnknownRun, UnknownVersion, VersionMoveRefused
 
 log = logging.getLogger("zerocal.api")
 
@@ -50,6 +51,23 @@ STATUSES: dict[type[ZerocalError], int] = {
     CalibrationWaiting: 409,
     RobotLockError: 409,
     StoreError: 503,
+}
+
+
+# The statuses the OpenAPI document gives every read and every write (beside its 2xx).
+READ_ERRORS: dict[int | str, dict[str, Any]] = {
+    401: {"model": Problem, "description": "no token, or an unknown or revoked one"},
+    403: {"model": Problem, "description": "the token's role may not read"},
+    404: {"model": Problem, "description": "no such robot, version or run"},
+    422: {"model": ValidationProblem, "description": "a parameter is wrong (named)"},
+    503: {"model": Problem, "description": "the database cannot be reached"},
+}
+WRITE_ERRORS: dict[int | str, dict[str, Any]] = {
+    **READ_ERRORS,
+    400: {"model": ValidationProblem, "description": "the body is not JSON"},
+    403: {"model": Problem, "description": "the token's role may not do this"},
+    409: {"model": Problem, "description": "the store's state refuses it (named)"},
+    413: {"model": Problem, "description": "the body is over the size limit"},
 }
 
 
