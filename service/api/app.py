@@ -22,7 +22,7 @@ from collections.abc import Callable
 from fastapi import FastAPI
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.api.auth import ApiContext
+from service.api.context import ApiContext
 from service.api.errors import BodyLimit, install_handlers
 from service.api.routes import audit, health, robots, runs, schedule, versions
 from service.api.routes.metrics import metrics_router

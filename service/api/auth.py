@@ -13,9 +13,6 @@ that may not).
 Each write names the token as its ``who`` and appends an audit entry
 (:func:`service.store.tokens.record_write`) in the write's own transaction,
 through the commands' ``audit`` hook (:func:`audit`).
-
-:class:`ApiContext`, what the routes work on, is kept here for now (its
-``tokens`` is the cache above).
 """
 
 from __future__ import annotations
@@ -24,19 +21,12 @@ import math
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from sqlalchemy.orm import Session
 
-from service.config.settings import ServiceConfig
 from service.runs.context import Store
-from service.runs.monitor import Monitor
-from service.runs.operations import Operations
-from service.runs.status import AccuracyCache
 from service.store import tokens
-from service.store.downsample import BucketCache
-from service.store.engine import SQLITE_BEGIN
 from service.store.tokens import TokenRecord
 
 T = TypeVar("T")
@@ -90,46 +80,6 @@ class TokenCache:
                 self._live.clear()
             self._live[digest] = (now, record)
         return record
-
-
-@dataclass(frozen=True, kw_only=True)
-class ApiContext:
-    """What the routes work on: the open store (its clock is the API's), config, monitor.
-
-    ``reads`` is the same store for the routes that only read: on SQLite its
-    transactions begin deferred, so reads share the database instead of each
-    taking its write lock (the store's default, right for writers) and
-    queueing behind one another and behind every write. ``accuracy`` is the
-    reads' memory of each robot's newest estimate
-    (:class:`service.runs.status.AccuracyCache`: a write is seen by the next read);
-    ``buckets`` the whole intervals of recent downsampled history reads
-    (:class:`service.store.downsample.BucketCache`, checked by a count at
-    every read); ``tokens`` the live tokens looked up in the last second
-    (:class:`TokenCache`).
-    """
-
-    store: Store
-    reads: Store
-    config: ServiceConfig
-    monitor: Monitor
-    accuracy: AccuracyCache
-    buckets: BucketCache
-    tokens: TokenCache
-
-    @classmethod
-    def over(cls, store: Store, config: ServiceConfig, monitor: Monitor) -> ApiContext:
-        """Return the context of ``store``, its read view and accuracy cache made here."""
-        engine = store.engine.execution_options(**{SQLITE_BEGIN: "BEGIN"})
-        reads = Store(engine, store.clock, Operations(engine, clock=store.clock))
-        return cls(
-            store=store,
-            reads=reads,
-            config=config,
-            monitor=monitor,
-            accuracy=AccuracyCache(),
-            buckets=BucketCache(),
-            tokens=TokenCache(),
-        )
 
 
 def audit(

@@ -3,7 +3,7 @@
 As in the full-stack FastAPI template, each is an ``Annotated`` alias a route
 names as a parameter's type:
 
-- :data:`Context`: the application's :class:`~service.api.auth.ApiContext`.
+- :data:`Context`: the application's :class:`~service.api.context.ApiContext`.
 - :data:`Reader`, :data:`Controller`, :data:`Operator`: the caller's live token
   (:class:`service.store.tokens.TokenRecord`), of a role that may read, report
   (the plan, events, observations) or operate (forced calibrations,
@@ -27,7 +27,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 
-from service.api.auth import ApiContext
+from service.api.context import ApiContext
 from service.store import registry
 from service.store.models import NAME_LENGTH, TokenRole
 from service.store.registry import ROBOT_NAME

@@ -37,7 +37,7 @@ from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metri
 from prometheus_client.registry import Collector
 
 from service.api import queries
-from service.api.auth import ApiContext
+from service.api.context import ApiContext
 from service.runs.status import RobotActivity, RobotStatus, robot_status
 from service.store import registry
 from service.store.models import AlertKind, RunKind, RunState

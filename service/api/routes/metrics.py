@@ -12,7 +12,7 @@ from typing import Any
 from fastapi import APIRouter, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from service.api.auth import ApiContext
+from service.api.context import ApiContext
 from service.api.deps import Context, Reader
 from service.api.errors import READ_ERRORS
 from service.api.metrics import metrics_registry
