@@ -16,7 +16,6 @@ import json
 import re
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -24,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 from calibration.errors import InputError
 from service.cli.console import Console
+from service.cli.options import AddCommand
 from service.core.files import read_json
 
 if TYPE_CHECKING:
@@ -37,41 +37,42 @@ SHIFT_START_HOUR = 6  # the demo's shift starts at 06:00 UTC today
 RELATIVE = re.compile(r"^\+(\d+):([0-5]\d)(?::([0-5]\d(?:\.\d+)?))?$")
 
 
-def add_demo_command(command: Callable[..., argparse.ArgumentParser]) -> None:
+def add_demo_command(command: AddCommand) -> None:
     """Add ``zerocal demo``."""
-    demo = command(
+    parser = command(
         "demo",
         "run an emulated shift: the service watches, checks and calibrates between jobs",
+        handler=demo,
     )
-    demo.add_argument(
+    parser.add_argument(
         "--setup",
         type=Path,
         metavar="CELL",
         help="the cell (TOML; its [sim] and [sim.drift] tables set the arm and its drift); "
         "default: the embedded demo cell",
     )
-    demo.add_argument(
+    parser.add_argument(
         "--robot-config",
         type=Path,
         metavar="FILE",
         help="the robot's settings (TOML, as zerocal robot add --config); default: the "
         "embedded demo robot's (its noise model fits the demo cell's realistic arm)",
     )
-    demo.add_argument(
+    parser.add_argument(
         "--plan",
         type=Path,
         metavar="FILE",
         help='the production plan (JSON; times ISO 8601 or relative, "+H:MM"); '
         "default: a generated shift",
     )
-    demo.add_argument(
+    parser.add_argument(
         "--hours", type=float, help=f"the generated shift's length (default {DEFAULT_HOURS:g})"
     )
-    demo.add_argument(
+    parser.add_argument(
         "--seed", type=int, default=0, help="the generated shift, the walk and the sensor noise"
     )
-    demo.add_argument("--json", action="store_true", help="print the report as one JSON object")
-    demo.add_argument(
+    parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    parser.add_argument(
         "-o",
         "--output",
         type=Path,
@@ -81,7 +82,7 @@ def add_demo_command(command: Callable[..., argparse.ArgumentParser]) -> None:
     )
 
 
-def demo(args: argparse.Namespace, console: Console) -> int:
+def demo(args: argparse.Namespace, console: Console) -> bool:
     """Run ``zerocal demo``: the report on stdout, progress on stderr, files in ``-o DIR``."""
     from service.demo.report import plot, report_json, report_text
     from service.demo.shift import run_shift
@@ -103,7 +104,7 @@ def demo(args: argparse.Namespace, console: Console) -> int:
     figure = plot(result, args.output / "accuracy.png")
     files = f"files in {args.output}: zerocal.db, plan.json, report.txt, report.json, {figure.name}"
     console.show(args.json, doc, text + files)
-    return 0
+    return True
 
 
 def demo_spec(

@@ -1,12 +1,15 @@
 """The ``zerocal`` command: parse the command line, run one command, print, decide the exit code.
 
 The work is in :mod:`service.commands`: typed functions that return values and
-raise domain errors. This module only dispatches to them, prints their
-results (a table, or with ``--json`` one JSON object on stdout and nothing
-else there) and maps the errors to exit codes in one table,
-:data:`EXIT_CODES`, keyed on the error categories of
-:mod:`calibration.errors` (so an error defined beside the emulator or a
-driver gets its category's code):
+raise domain errors. Each command group's module here (:mod:`~service.cli.files`,
+:mod:`~service.cli.cell`, :mod:`~service.cli.study`, :mod:`~service.cli.db`,
+:mod:`~service.cli.robot`, :mod:`~service.cli.serve`, :mod:`~service.cli.demo`,
+:mod:`~service.cli.token`) holds its options, its handler and its output
+(a table, or with ``--json`` one JSON object on stdout and nothing else
+there). This module builds the parser from them, dispatches, and maps the
+errors to exit codes in one table, :data:`EXIT_CODES`, keyed on the error
+categories of :mod:`calibration.errors` (so an error defined beside the
+emulator or a driver gets its category's code):
 
 ===  ==========================================================================
   0  success
@@ -25,9 +28,10 @@ driver gets its category's code):
 130  interrupted (Ctrl-C); nothing written
 ===  ==========================================================================
 
-Progress goes to stderr, and only when stderr is a terminal. Each command's
-modules are imported when it runs, so that ``zerocal --help`` starts in well
-under a second.
+A handler returns whether its result can be trusted; only this module turns
+that, an error or an interrupt into a number. Progress goes to stderr, and
+only when stderr is a terminal. Each command's modules are imported when it
+runs, so that ``zerocal --help`` starts in well under a second.
 """
 
 from __future__ import annotations
@@ -37,10 +41,9 @@ import os
 import sys
 import traceback
 from collections.abc import Callable, Sequence
-from datetime import UTC, datetime
 from enum import IntEnum
 from importlib import metadata
-from typing import TYPE_CHECKING
+from typing import Any
 
 from calibration.errors import (
     IKFailed,
@@ -51,17 +54,11 @@ from calibration.errors import (
     RobotError,
     ZerocalError,
 )
+from service.cli import cell, db, demo, files, robot, serve, study, token
 from service.cli.console import Console
-from service.cli.demo import add_demo_command, demo
-from service.cli.options import add_commands
-from service.cli.robot import add_robot_command, robot
-from service.cli.serve import add_serve_command, serve
-from service.cli.token import add_token_command, token
+from service.cli.options import AddCommand, Formatter
 from service.drivers.errors import DriverUnavailable
 from service.store.errors import RobotLockError, StoreError
-
-if TYPE_CHECKING:
-    from calibration.identify.solver import CalibrationResult
 
 
 class Exit(IntEnum):
@@ -128,188 +125,22 @@ def _epilog() -> str:
     return "exit codes:\n" + "\n".join(rows)
 
 
-def _untrustworthy(console: Console, result: CalibrationResult, exported: bool) -> Exit:
-    """Return 9 after saying why ``result`` cannot be trusted; 0 when it can."""
-    if result.verdict.ok:
-        return Exit.OK
-    note = "exported anyway (--export-anyway)" if exported else "nothing exported"
-    console.error("result not trustworthy", "; ".join(result.verdict.reasons) + f"; {note}")
-    return Exit.NOT_TRUSTWORTHY
-
-
-# Each command: the parsed options in, the exit code out. The work is in service.commands.
-
-
-def _solve(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import files
-
-    outcome = files.solve_files(
-        args.setup,
-        args.samples,
-        q_noise=args.q_noise,
-        p_noise=args.p_noise,
-        noise=args.noise,
-        prior_offsets=args.prior_offsets,
-        loss=args.loss,
-        export_urdf=args.export_urdf,
-        export_json=args.export_json,
-        export_anyway=args.export_anyway,
-    )
-    if args.json:
-        console.json(outcome.result.to_json())
-    else:
-        console.result(cli_format.format_result(outcome.result, len(outcome.samples)))
-    return _untrustworthy(console, outcome.result, bool(outcome.exported))
-
-
-def _synth(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import files
-
-    outcome = files.synth_file(
-        args.setup,
-        args.output,
-        n=args.count,
-        true_offsets=args.true_offsets,
-        q_noise=args.q_noise,
-        p_noise=args.p_noise,
-        noise=args.noise,
-        seed=args.seed,
-        cone_deg=args.cone,
-    )
-    console.show(args.json, outcome.to_json(), cli_format.format_synth(outcome))
-    return Exit.OK
-
-
-def _plan(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import files
-
-    outcome = files.plan_file(
-        args.setup,
-        args.output,
-        n=args.count,
-        criterion=args.criterion,
-        seed=args.seed,
-        pool=args.pool,
-        q_noise=args.q_noise,
-        p_noise=args.p_noise,
-        noise=args.noise,
-        budget_s=args.budget_s,
-    )
-    console.show(args.json, outcome.to_json(), cli_format.format_plan(outcome))
-    return Exit.OK
-
-
-def _probe(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import cell
-
-    outcome = cell.probe_sim(
-        args.setup,
-        n=args.count,
-        seed=args.seed,
-        poses_path=args.poses,
-        design=not args.random,
-        true_offsets=args.true_offsets,
-        output=args.output,
-        started_at=datetime.now(UTC),  # the CLI is the clock's edge
-        progress=console.progress.probing,
-    )
-    console.show(args.json, outcome.to_json(), cli_format.format_probe(outcome))
-    return Exit.OK
-
-
-def _calibrate(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import cell
-
-    outcome = cell.calibrate_sim(
-        args.setup,
-        n=args.count,
-        seed=args.seed,
-        poses_path=args.poses,
-        design=not args.random,
-        true_offsets=args.true_offsets,
-        progress=console.progress.probing,
-    )
-    console.show(args.json, outcome.to_json(), cli_format.format_calibration(outcome))
-    return _untrustworthy(console, outcome.calibration, exported=False)
-
-
-def _study(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import study
-
-    outcome = study.run(
-        args.setup,
-        args.output_dir,
-        seed=args.seed,
-        quick=args.quick,
-        progress=console.progress.steps,
-        probe_progress=console.progress.probing,
-    )
-    console.show(args.json, outcome.to_json(), cli_format.format_study(outcome))
-    return Exit.OK
-
-
-def _advise(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import files
-
-    advice = files.advise_file(
-        args.setup,
-        seed=args.seed,
-        q_noise=args.q_noise,
-        p_noise=args.p_noise,
-        noise=args.noise,
-    )
-    console.show(args.json, advice.to_json(), cli_format.format_advice(advice))
-    return Exit.OK
-
-
-def _ur_model(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import files
-
-    outcome = files.ur_model_file(
-        args.host, args.family, args.output, port=args.port, timeout=args.timeout
-    )
-    console.show(args.json, outcome.to_json(), cli_format.format_ur_model(outcome))
-    return Exit.OK
-
-
-def _db(args: argparse.Namespace, console: Console) -> Exit:
-    from service.cli import format as cli_format
-    from service.commands import store
-
-    # No service config file yet: the option and the environment choose the database.
-    do = store.db_upgrade if args.db_command == "upgrade" else store.db_current
-    status = do(args.database_url, environ=os.environ, config={})
-    console.show(args.json, status.to_json(), cli_format.format_schema(status))
-    return Exit.OK
-
-
-def _robot(args: argparse.Namespace, console: Console) -> Exit:
-    return Exit(robot(args, console))
-
-
-COMMANDS: dict[str, Callable[[argparse.Namespace, Console], Exit]] = {
-    "solve": _solve,
-    "synth": _synth,
-    "plan": _plan,
-    "probe": _probe,
-    "calibrate": _calibrate,
-    "study": _study,
-    "advise": _advise,
-    "ur-model": _ur_model,
-    "db": _db,
-    "robot": _robot,
-    "serve": lambda args, console: Exit(serve(args, console)),
-    "demo": lambda args, console: Exit(demo(args, console)),
-    "token": lambda args, console: Exit(token(args, console)),
-}
+# Each adds one command, set to its handler, in the order ``zerocal --help`` lists them.
+_COMMANDS: tuple[Callable[[AddCommand], None], ...] = (
+    files.add_solve_command,
+    files.add_synth_command,
+    files.add_plan_command,
+    cell.add_probe_command,
+    cell.add_calibrate_command,
+    study.add_study_command,
+    files.add_advise_command,
+    files.add_ur_model_command,
+    db.add_db_command,
+    robot.add_robot_command,
+    serve.add_serve_command,
+    demo.add_demo_command,
+    token.add_token_command,
+)
 
 
 def _version() -> str:
@@ -336,11 +167,28 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the traceback of an error (also: environment ZEROCAL_DEBUG=1)",
     )
-    add_commands(
-        parser,
-        COMMANDS,
-        extras=(add_robot_command, add_serve_command, add_demo_command, add_token_command),
-    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(
+        name: str,
+        summary: str,
+        *parents: argparse.ArgumentParser,
+        handler: Callable[[argparse.Namespace, Console], bool],
+        **kw: Any,
+    ) -> argparse.ArgumentParser:
+        cmd = sub.add_parser(
+            name,
+            help=summary,
+            description=kw.pop("description", summary[0].upper() + summary[1:] + "."),
+            parents=list(parents),
+            formatter_class=Formatter,
+            **kw,
+        )
+        cmd.set_defaults(func=handler)
+        return cmd
+
+    for add in _COMMANDS:
+        add(command)
     return parser
 
 
@@ -354,7 +202,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     console = Console(args.command)
     debug = _debug(args)
     try:
-        return int(args.func(args, console))
+        return int(Exit.OK if args.func(args, console) else Exit.NOT_TRUSTWORTHY)
     except KeyboardInterrupt as exc:
         # A retract that failed after the interrupt rides on it as a note: say it.
         notes = "".join(f"; {note}" for note in getattr(exc, "__notes__", ()))

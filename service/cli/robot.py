@@ -24,7 +24,14 @@ from typing import TYPE_CHECKING, Any
 
 from calibration.errors import InputError
 from service.cli.console import Console
-from service.cli.options import Formatter, count, database_url_option, in_range, six_offsets
+from service.cli.options import (
+    AddCommand,
+    Formatter,
+    count,
+    database_url_option,
+    in_range,
+    six_offsets,
+)
 from service.config.defaults import DEFAULT_THRESHOLD_MM
 from service.store.intervals import parse_every
 
@@ -121,9 +128,11 @@ def _reason(required: bool) -> argparse.ArgumentParser:
     return parent
 
 
-def add_robot_command(command: Callable[..., argparse.ArgumentParser]) -> None:
+def add_robot_command(command: AddCommand) -> None:
     """Add ``zerocal robot`` and its subcommands."""
-    robot = command("robot", "the store's robots: add, check, calibrate, versions, history")
+    robot = command(
+        "robot", "the store's robots: add, check, calibrate, versions, history", handler=_robot
+    )
     sub = robot.add_subparsers(
         dest="robot_command",
         required=True,
@@ -318,7 +327,7 @@ def _schedule_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
 # The handlers: one per subcommand, in a store opened for the command
 
 
-def robot(args: argparse.Namespace, console: Console) -> int:
+def _robot(args: argparse.Namespace, console: Console) -> bool:
     """Run ``zerocal robot SUBCOMMAND``."""
     from service.runs import context
 
@@ -326,7 +335,7 @@ def robot(args: argparse.Namespace, console: Console) -> int:
         return _HANDLERS[args.robot_command](store, args, console)
 
 
-def _add(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _add(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
     from service.commands.robot_versions import robot_json
 
@@ -342,35 +351,35 @@ def _add(store: context.Store, args: argparse.Namespace, console: Console) -> in
         true_offsets=args.true_offsets,
     )
     console.show(args.json, robot_json(record), robot_added(record))
-    return 0
+    return True
 
 
-def _list(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _list(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
     from service.commands.robot_versions import robot_json
 
     records = commands.robot_list(store)
     console.show(args.json, {"robots": [robot_json(r) for r in records]}, robot_table(records))
-    return 0
+    return True
 
 
-def _show(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _show(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
 
     detail = commands.robot_show(store, args.name)
     console.show(args.json, detail_json(detail), detail_text(detail))
-    return 0
+    return True
 
 
-def _check(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _check(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
 
     outcome = commands.robot_check(store, args.name, n=args.count, who=args.who)
     console.show(args.json, outcome.to_json(), check_text(outcome))
-    return 0
+    return True
 
 
-def _calibrate(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _calibrate(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
 
     outcome = commands.robot_calibrate(
@@ -378,12 +387,12 @@ def _calibrate(store: context.Store, args: argparse.Namespace, console: Console)
     )
     console.show(args.json, outcome.to_json(), calibration_text(outcome))
     if outcome.activated:
-        return 0
+        return True
     console.error("not activated", not_activated(outcome))
-    return 9  # Exit.NOT_TRUSTWORTHY: parked or rejected, see the gates
+    return False  # exit 9: parked or rejected, see the gates
 
 
-def _force(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _force(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
 
     run = commands.robot_force(store, args.name, reason=args.reason, who=args.who)
@@ -393,43 +402,43 @@ def _force(store: context.Store, args: argparse.Namespace, console: Console) -> 
         f"run {run.id}: calibration of {run.robot} planned; the scheduler serves it "
         "in the next idle window that fits",
     )
-    return 0
+    return True
 
 
-def _history(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _history(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
 
     listing = commands.robot_history(
         store, args.name, since=args.since, until=args.until, every=args.every
     )
     show_table(console, args, listing.to_json(), listing.rows(), listing.columns())
-    return 0
+    return True
 
 
-def _runs(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _runs(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
 
     runs = commands.robot_runs(store, args.name, limit=args.limit)
     docs = [r.to_json() for r in runs]
     show_table(console, args, {"robot": args.name, "runs": docs}, docs, RUN_COLUMNS)
-    return 0
+    return True
 
 
-def _versions(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _versions(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot_versions as versions
 
     listing = versions.robot_versions(store, args.name)
     if args.json:  # a list of versions, each with its events
         console.json(versions.versions_json(listing))
-        return 0
+        return True
     if args.csv:
         show_table(console, args, {}, [version_row(v) for v in listing.versions], VERSION_COLUMNS)
-        return 0
+        return True
     console.result(versions_text(listing.versions) + "\n" + events_text(listing.events))
-    return 0
+    return True
 
 
-def _activate(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _activate(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot_versions as versions
 
     record = versions.robot_activate(
@@ -440,10 +449,10 @@ def _activate(store: context.Store, args: argparse.Namespace, console: Console) 
         versions.version_json(record),
         f"{record.robot}: version {record.version} active (hash {record.hash[:12]})",
     )
-    return 0
+    return True
 
 
-def _rollback(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _rollback(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot_versions as versions
 
     record = versions.robot_rollback(store, args.name, reason=args.reason, who=args.who)
@@ -452,10 +461,10 @@ def _rollback(store: context.Store, args: argparse.Namespace, console: Console) 
         versions.version_json(record),
         f"{record.robot}: rolled back to version {record.version} (hash {record.hash[:12]})",
     )
-    return 0
+    return True
 
 
-def _export(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _export(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot_versions as versions
 
     outcome = versions.robot_export(
@@ -465,10 +474,10 @@ def _export(store: context.Store, args: argparse.Namespace, console: Console) ->
         str(p) for p in outcome.written
     )
     console.show(args.json_file is not None, outcome.to_json(), text)
-    return 0
+    return True
 
 
-def _knock(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _knock(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import robot as commands
 
     state = commands.robot_knock(store, args.name, args.delta)
@@ -477,10 +486,10 @@ def _knock(store: context.Store, args: argparse.Namespace, console: Console) -> 
         arm_json(state),
         f"{args.name}: emulated arm knocked at t = {state.emulated_time_s:.0f} s",
     )
-    return 0
+    return True
 
 
-def _plan(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _plan(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import schedule as schedule_commands
 
     stored = schedule_commands.robot_plan(store, args.name, args.path)
@@ -491,10 +500,10 @@ def _plan(store: context.Store, args: argparse.Namespace, console: Console) -> i
         f"{args.name}: plan {stored.plan_id} stored, {len(stored.plan.jobs)} jobs, "
         f"{windows} idle windows",
     )
-    return 0
+    return True
 
 
-def _jobs(store: context.Store, args: argparse.Namespace, console: Console) -> int:
+def _jobs(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
     from service.commands import schedule as schedule_commands
 
     found = schedule_commands.robot_jobs(
@@ -503,10 +512,10 @@ def _jobs(store: context.Store, args: argparse.Namespace, console: Console) -> i
     docs = [j.to_json() for j in found]
     columns = ("job", "start", "end", "version", "error_bound_m", "suspect")
     show_table(console, args, {"robot": args.name, "jobs": docs}, docs, columns)
-    return 0
+    return True
 
 
-_HANDLERS: dict[str, Callable[[context.Store, argparse.Namespace, Console], int]] = {
+_HANDLERS: dict[str, Callable[[context.Store, argparse.Namespace, Console], bool]] = {
     "add": _add,
     "list": _list,
     "show": _show,

@@ -10,42 +10,42 @@ from __future__ import annotations
 
 import argparse
 import os
-from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from calibration.errors import InputError
 from service.cli.console import Console
-from service.cli.options import database_url_option
+from service.cli.options import AddCommand, database_url_option
 
 if TYPE_CHECKING:
     from service.config.settings import ServiceConfig
 
 
-def add_serve_command(command: Callable[..., argparse.ArgumentParser]) -> None:
+def add_serve_command(command: AddCommand) -> None:
     """Add ``zerocal serve``."""
-    serve = command(
+    parser = command(
         "serve",
         "run the service: watch every robot's accuracy, calibrate in the plan's idle windows",
         database_url_option(),
+        handler=serve,
     )
-    serve.add_argument(
+    parser.add_argument(
         "--config",
         type=Path,
         metavar="FILE",
         help="the service config (TOML; examples/zerocal.toml)",
     )
-    serve.add_argument(
+    parser.add_argument(
         "--host", metavar="H", help="the address the HTTP API and OPC UA listen on [127.0.0.1]"
     )
-    serve.add_argument(
+    parser.add_argument(
         "--port", type=_port, metavar="P", help="the HTTP API's port (0: any free one) [8470]"
     )
-    serve.add_argument(
+    parser.add_argument(
         "--opcua-port", type=_port, metavar="P", help="the OPC UA server's port [4840]"
     )
-    serve.add_argument(
+    parser.add_argument(
         "--once",
         action="store_true",
         help="judge every robot once, run what is due, and exit (no API, no OPC UA)",
@@ -76,7 +76,7 @@ def overridden(config: ServiceConfig, args: argparse.Namespace) -> ServiceConfig
     return replace(config, api=api, opcua=opcua)
 
 
-def serve(args: argparse.Namespace, console: Console) -> int:
+def serve(args: argparse.Namespace, console: Console) -> bool:
     """Run ``zerocal serve``: JSON logs on stderr, the decisions of ``--once`` on stdout."""
     from service.config.settings import ServiceConfig
     from service.core import logs
@@ -97,6 +97,6 @@ def serve(args: argparse.Namespace, console: Console) -> int:
         if args.once:
             decisions = Daemon(store, config, clock=utc_now).tick()
             console.json({"decisions": [d.to_json() for d in decisions]})
-            return 0
+            return True
         Service(store, config, clock=utc_now).run()
-    return 0
+    return True

@@ -4,20 +4,19 @@ from __future__ import annotations
 
 import argparse
 import os
-from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from service.cli.console import Console
-from service.cli.options import database_url_option
+from service.cli.options import AddCommand, database_url_option
 from service.store.roles import TokenRole
 
 if TYPE_CHECKING:
     from service.store.tokens import TokenRecord
 
 
-def add_token_command(command: Callable[..., argparse.ArgumentParser]) -> None:
+def add_token_command(command: AddCommand) -> None:
     """Add ``zerocal token``."""
-    token = command(
+    parser = command(
         "token",
         "manage the API's tokens (also the OPC UA users): add, list, revoke",
         description=(
@@ -26,8 +25,9 @@ def add_token_command(command: Callable[..., argparse.ArgumentParser]) -> None:
             "events, observations; and read), operator (force a calibration, activate, "
             "roll back; and read). The store keeps only a token's sha256: it is shown once."
         ),
+        handler=token,
     )
-    sub = token.add_subparsers(
+    sub = parser.add_subparsers(
         dest="token_command",
         required=True,
         metavar="SUBCOMMAND",
@@ -66,7 +66,7 @@ def add_token_command(command: Callable[..., argparse.ArgumentParser]) -> None:
     revoke.add_argument("--json", action="store_true", help="print the revoked token as JSON")
 
 
-def token(args: argparse.Namespace, console: Console) -> int:
+def token(args: argparse.Namespace, console: Console) -> bool:
     """Run ``zerocal token SUBCOMMAND``."""
     from service.core.clock import utc_now
     from service.runs.context import open_store
@@ -101,7 +101,7 @@ def token(args: argparse.Namespace, console: Console) -> int:
                     record.to_json(),
                     f"token {record.name!r} revoked at {record.to_json()['revoked_at']}",
                 )
-    return 0
+    return True
 
 
 def _listing(records: list[TokenRecord]) -> str:
