@@ -36,7 +36,7 @@ from service.store.downsample import EstimateBucket
 from service.store.history import EstimateRecord
 from service.store.locks import LockInfo, lock_status
 from service.store.models import Contact, Driver, Requester, Run, RunKind, RunState
-from service.store.records import RobotRecord, UnknownRun
+from service.store.registry import RobotRecord, UnknownRun
 from service.store.wake import announce
 
 

@@ -22,7 +22,7 @@ from calibration.io.export import calibrated_urdf, offsets_json
 from service.drivers.connect import load_stored_setup
 from service.runs.context import Store
 from service.store import registry
-from service.store.records import EventRecord, RobotRecord, UnknownVersion, VersionRecord
+from service.store.registry import EventRecord, RobotRecord, UnknownVersion, VersionRecord
 from service.store.wake import announce
 
 Audit = Callable[[Session, VersionRecord], None]

@@ -37,7 +37,7 @@ from service.runs.journal import stored_samples
 from service.runs.provenance import version_planes
 from service.store import history, registry
 from service.store.models import ContactRole, RobotRow, Run
-from service.store.records import VersionRecord
+from service.store.registry import VersionRecord
 
 log = logging.getLogger("zerocal.monitor")
 POOL = 400  # candidate poses that tell which offsets a setup identifies

@@ -67,7 +67,7 @@ from service.scheduling.deadline import DeadlineReached
 from service.store import registry
 from service.store.locks import RobotHold, hold_robot
 from service.store.models import ContactRole, RobotRow, RunKind, RunState
-from service.store.records import VersionRecord
+from service.store.registry import VersionRecord
 
 PhaseHook = Callable[[str], None]
 POOL = 2000  # candidate poses the designs choose from

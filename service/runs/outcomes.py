@@ -10,7 +10,7 @@ from calibration.identify.result import CalibrationResult
 from service.runs.gates import GateReport
 from service.runs.monitor import MonitorUpdate
 from service.store.models import RunState
-from service.store.records import VersionRecord
+from service.store.registry import VersionRecord
 
 
 @dataclass(frozen=True, kw_only=True)

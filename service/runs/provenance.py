@@ -24,7 +24,7 @@ from service.runs.gates import GateReport
 from service.runs.journal import stored_samples
 from service.store.identity import software_version
 from service.store.models import ContactRole, Run
-from service.store.records import RegistryError, VersionRecord
+from service.store.registry import RegistryError, VersionRecord
 
 SOLVE_CONFIG_VERSION = 1
 

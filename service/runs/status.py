@@ -33,7 +33,7 @@ from service.drivers.connect import load_stored_setup
 from service.runs.monitor import Monitor
 from service.store import history, registry, schedule
 from service.store.models import PlannedJob, RobotRow, Run, RunState
-from service.store.records import VersionRecord
+from service.store.registry import VersionRecord
 from service.store.schedule import AlertRecord, BookingRecord
 
 

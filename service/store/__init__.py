@@ -8,7 +8,7 @@
 - :mod:`service.store.migrate`: ``upgrade``, ``current``, ``check``.
 - :mod:`service.store.errors`: :class:`~service.store.errors.StoreError`.
 - :mod:`service.store.registry`: the offset-version registry (robots, versions,
-  the active pointer, events); its records and errors in :mod:`service.store.records`,
+  the active pointer, events), with the records it hands out and its errors;
   the identity hash in :mod:`service.store.identity`.
 - :mod:`service.store.locks`: one run per robot across processes (PostgreSQL
   advisory lock, SQLite lease row); ``RobotBusy``/``LockLost`` in errors.

@@ -28,7 +28,7 @@ from sqlalchemy.orm import Session
 
 from service.store.errors import HistoryError
 from service.store.models import AccuracyEstimate, RobotRow
-from service.store.records import UnknownRobot
+from service.store.registry import UnknownRobot
 
 __all__ = [
     "CHUNK_ROWS",

@@ -44,8 +44,7 @@ from service.store.engine import SQLITE_BEGIN, unavailable_as_store_error
 from service.store.errors import LockLost, RobotBusy
 from service.store.models import RobotLock, RobotRow, Run
 from service.store.processes import HOLDER, host_name, pid_gone
-from service.store.records import UnknownRobot
-from service.store.registry import Clock
+from service.store.registry import Clock, UnknownRobot
 
 __all__ = ["LOCK_NAMESPACE", "LockInfo", "RobotHold", "hold_robot", "holder_alive", "lock_status"]
 
@@ -129,7 +128,7 @@ def hold_robot(
     advisory lock unlocked); a block that ends normally after a loss that
     :meth:`RobotHold.check` never raised gets :class:`~service.store.errors.LockLost`
     then, so that no loss goes unnoticed. Raises
-    :class:`~service.store.errors.RobotBusy`, :class:`~service.store.records.UnknownRobot`,
+    :class:`~service.store.errors.RobotBusy`, :class:`~service.store.registry.UnknownRobot`,
     or :class:`~service.store.errors.StoreError` when the database is unusable.
     """
     if not lease_s > 0:

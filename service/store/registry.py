@@ -21,13 +21,17 @@ States and moves (anything else is a :class:`RegistryError` naming the version):
 - ``rejected`` is final: it failed a gate or an operator refused it; to use
   its offsets, store them again as a new candidate, so the audit shows that.
 
-Times come from the injected ``clock`` (aware UTC), never from the wall clock here.
+What it hands out are plain frozen records and its errors, never ORM objects:
+a record is a snapshot that outlives its session and cannot write back to the
+database by accident. Offsets are in rad, covariances in rad^2, times aware UTC,
+from the injected ``clock``, never from the wall clock here.
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -36,6 +40,7 @@ import numpy as np
 from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
+from calibration.errors import InputError
 from service.core.clock import Clock
 from service.store.identity import (
     N_JOINTS,
@@ -54,20 +59,18 @@ from service.store.models import (
     VersionEvent,
     VersionState,
 )
-from service.store.records import (
-    DuplicateRobot,
-    EventRecord,
-    RegistryError,
-    RobotRecord,
-    UnknownRobot,
-    UnknownVersion,
-    VersionMoveRefused,
-    VersionRecord,
-    version_record,
-)
 
 __all__ = [
     "Clock",
+    "DuplicateRobot",
+    "EventRecord",
+    "RegistryError",
+    "RobotRecord",
+    "UnknownRobot",
+    "UnknownRun",
+    "UnknownVersion",
+    "VersionMoveRefused",
+    "VersionRecord",
     "activate",
     "active_version",
     "add_candidate",
@@ -95,6 +98,118 @@ _MOVES: dict[tuple[VersionState, EventKind], VersionState] = {
     (VersionState.CANDIDATE, EventKind.REJECT): VersionState.REJECTED,
     (VersionState.PARKED, EventKind.REJECT): VersionState.REJECTED,
 }
+
+
+# -- its errors ------------------------------------------------------------------
+class RegistryError(InputError):
+    """A registry request that cannot be served as asked: names the robot and the problem.
+
+    Bad input in the CLI's sense (exit 2): a duplicate name, an unknown robot or
+    version, an empty reason, a state change that is not allowed.
+    """
+
+
+class UnknownRobot(RegistryError):
+    """No robot of that name is in the store."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        super().__init__(f"robot {name!r}", "no robot of this name in the store")
+
+
+class DuplicateRobot(RegistryError):
+    """A robot of that name is already in the store."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        super().__init__(f"robot {name!r}", "a robot of this name is already in the store")
+
+
+class UnknownVersion(RegistryError):
+    """The robot has no offset version of that number."""
+
+    def __init__(self, robot: str, version: int | None) -> None:
+        self.robot, self.version = robot, version
+        super().__init__(f"robot {robot!r}", f"no version {version}")
+
+
+class UnknownRun(RegistryError):
+    """The robot has no run of that id."""
+
+    def __init__(self, robot: str, run_id: int) -> None:
+        self.robot, self.run_id = robot, run_id
+        super().__init__(f"robot {robot!r}", f"no run {run_id}")
+
+
+class VersionMoveRefused(RegistryError):
+    """The active pointer cannot move as asked: the version's state forbids it, or no earlier one.
+
+    A conflict with the registry's state, not a malformed request (the HTTP
+    API answers 409); the CLI's bad input like every RegistryError.
+    """
+
+
+# -- what the registry hands out ---------------------------------------------------
+@dataclass(frozen=True, kw_only=True, eq=False)
+class VersionRecord:
+    """One offset version of a robot, as stored.
+
+    Attributes
+    ----------
+    offsets : ndarray, shape (6,)
+        Joint offsets [rad] (q_model = q_read + offsets); read-only.
+    covariance : ndarray, shape (6, 6), or None
+        Their covariance [rad^2] (NaN where unknown); None for version 0.
+    std : ndarray, shape (6,), or None
+        Square roots of the covariance diagonal [rad].
+    hash : str
+        :func:`service.store.registry.identity_hash` of (model, setup, offsets).
+    """
+
+    robot: str
+    version: int
+    state: VersionState
+    active: bool
+    offsets: np.ndarray
+    covariance: np.ndarray | None
+    std: np.ndarray | None
+    observability: dict[str, Any] | None
+    verdict: dict[str, Any] | None
+    residuals: dict[str, Any] | None
+    run: int | None
+    software_version: str
+    setup_sha256: str
+    hash: str
+    created_at: datetime
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RobotRecord:
+    """A robot as stored, with its active version."""
+
+    name: str
+    driver: str
+    address: str | None
+    setup_toml: str
+    setup_sha256: str
+    thresholds: dict[str, Any]
+    created_at: datetime
+    active: VersionRecord
+
+
+@dataclass(frozen=True, kw_only=True)
+class EventRecord:
+    """Something that happened to a version of a robot: what, to which, who, why, when."""
+
+    robot: str
+    version: int
+    kind: EventKind
+    who: str
+    reason: str
+    at: datetime
+
+
+# -- robots and their versions ---------------------------------------------------
 
 
 def add_robot(
@@ -215,7 +330,7 @@ def add_candidate(
     session.add(candidate)
     session.flush()
     _event(session, candidate, EventKind.CREATE, who, "candidate from a solve", now)
-    return version_record(row.name, candidate)
+    return _version_record(row.name, candidate)
 
 
 def activate(
@@ -247,7 +362,7 @@ def activate(
     target.state = VersionState.ACTIVE.value
     session.flush()
     _event(session, target, kind, who, reason, clock())
-    return version_record(row.name, target)
+    return _version_record(row.name, target)
 
 
 def rollback(session: Session, robot: str, *, who: str, reason: str, clock: Clock) -> VersionRecord:
@@ -308,7 +423,7 @@ def robots(session: Session) -> list[RobotRecord]:
 def active_version(session: Session, robot: str) -> VersionRecord:
     """Return the active version of ``robot``."""
     row = robot_row(session, robot)
-    return version_record(row.name, _active_row(session, row))
+    return _version_record(row.name, _active_row(session, row))
 
 
 def versions(session: Session, robot: str) -> list[VersionRecord]:
@@ -319,7 +434,7 @@ def versions(session: Session, robot: str) -> list[VersionRecord]:
         .where(OffsetVersion.robot_id == row.id)
         .order_by(OffsetVersion.version)
     )
-    return [version_record(row.name, v) for v in rows]
+    return [_version_record(row.name, v) for v in rows]
 
 
 def events(session: Session, robot: str) -> list[EventRecord]:
@@ -359,7 +474,7 @@ def _change(
     target.state = _check_move(robot, target, kind).value
     session.flush()
     _event(session, target, kind, who, reason, clock())
-    return version_record(row.name, target)
+    return _version_record(row.name, target)
 
 
 def _check_move(robot: str, target: OffsetVersion, kind: EventKind) -> VersionState:
@@ -429,8 +544,43 @@ def _robot_record(session: Session, robot: RobotRow) -> RobotRecord:
         setup_sha256=robot.setup_sha256,
         thresholds=dict(robot.thresholds),
         created_at=robot.created_at,
-        active=version_record(robot.name, _active_row(session, robot)),
+        active=_version_record(robot.name, _active_row(session, robot)),
     )
+
+
+def _version_record(robot: str, row: OffsetVersion) -> VersionRecord:
+    """Return the record of the stored version ``row`` of ``robot`` (arrays read-only)."""
+    offsets = _frozen(np.array(row.offsets, dtype=float))
+    covariance = std = None
+    if row.covariance is not None:
+        covariance = np.array(
+            [[np.nan if v is None else v for v in r] for r in row.covariance], dtype=float
+        )
+        std = _frozen(np.sqrt(np.diag(covariance)))
+        covariance = _frozen(covariance)
+    return VersionRecord(
+        robot=robot,
+        version=row.version,
+        state=VersionState(row.state),
+        active=row.state == VersionState.ACTIVE,
+        offsets=offsets,
+        covariance=covariance,
+        std=std,
+        observability=row.observability,
+        verdict=row.verdict,
+        residuals=row.residuals,
+        run=row.run_id,
+        software_version=row.software_version,
+        setup_sha256=row.setup_sha256,
+        hash=row.identity_sha256,
+        created_at=row.created_at,
+    )
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    """Return ``array``, made read-only (a record's arrays are as frozen as the record)."""
+    array.setflags(write=False)
+    return array
 
 
 def _text(value: str, what: str, source: str) -> str:

@@ -28,7 +28,7 @@ from service.store.models import (
     RunKind,
     RunState,
 )
-from service.store.records import RegistryError
+from service.store.registry import RegistryError
 from service.store.schedule import AlertRecord, alerts
 
 BOUND_STDS = 2.0  # the error's upper bound: mean + 2 std

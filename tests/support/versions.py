@@ -9,7 +9,7 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from service.store import registry
-from service.store.records import VersionRecord
+from service.store.registry import VersionRecord
 
 
 def candidate(

@@ -16,7 +16,7 @@ from service.store import downsample, history, registry
 from service.store.downsample import EstimateBucket, downsampled, parse_every
 from service.store.history import HistoryError, add_estimates, estimates, latest_estimate
 from service.store.models import AccuracyEstimate
-from service.store.records import UnknownRobot
+from service.store.registry import UnknownRobot
 from tests.support.paths import ROOT
 
 CELL = ROOT / "examples" / "cell.toml"

@@ -28,7 +28,7 @@ from service.store import registry
 from service.store.errors import LockLost, RobotBusy, RobotLockError, StoreError
 from service.store.locks import LOCK_NAMESPACE, hold_robot, holder_alive, lock_status
 from service.store.models import RobotLock, RobotRow, Run
-from service.store.records import UnknownRobot
+from service.store.registry import UnknownRobot
 from tests.support.paths import ROOT
 
 CELL = ROOT / "examples" / "cell.toml"

@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 from calibration.errors import SetupError
 from service.store import registry
 from service.store.models import EventKind, RobotRow, Run, VersionState
-from service.store.records import (
+from service.store.registry import (
     DuplicateRobot,
     RegistryError,
     RobotRecord,
