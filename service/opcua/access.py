@@ -43,7 +43,6 @@ import contextvars
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +57,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from calibration.errors import InputError
 from service.config.certificates import read_certificate, thumbprint
+from service.core.clock import Clock, utc_now
 from service.store.models import TokenRole
 from service.store.tokens import TokenRecord, authenticate_user, tokens
 
@@ -114,11 +114,6 @@ def certificate_logins(paths: Mapping[str, Path]) -> dict[bytes, CertificateLogi
     return logins
 
 
-def _wall_clock() -> datetime:
-    # A certificate's validity is wall time, as asyncua checks the application's.
-    return datetime.now(UTC)
-
-
 class AccessDenied(Exception):
     """A call the calling user may not make (mapped to BadUserAccessDenied)."""
 
@@ -133,7 +128,7 @@ class TokenUserManager(UserManager):
         certificate_users: Mapping[bytes, CertificateLogin] | None = None,
         *,
         channel_check: Callable[[bytes | None], str | None] | None = None,
-        wall_clock: Callable[[], datetime] = _wall_clock,
+        wall_clock: Clock = utc_now,  # a certificate's validity is wall time, as asyncua checks it
     ) -> None:
         """``certificate_users``: the X509 logins, by certificate (:func:`certificate_logins`).
 

@@ -1,5 +1,9 @@
 """How a run is written to the store, one short transaction a step, so a crash loses nothing.
 
+A run starts from its robot resolved once (:func:`run_robot`: the stored
+record, its setup and its config), which every step is handed: none looks the
+robot up again.
+
 A run's life in the store: it is created ``running`` (phase ``planning``); each
 phase it enters is committed before the work of that phase starts; each
 contact is committed as it is measured; its end (state, reason, cell time) is
@@ -24,9 +28,14 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from calibration.io.samples import ContactSamples
+from calibration.io.setup import CellSetup
+from service.config.robot import RobotConfig
 from service.core.clock import Clock
+from service.drivers.connect import load_stored_setup
+from service.store import registry
 from service.store.locks import holder_alive, lock_status
 from service.store.models import Contact, ContactRole, Requester, Run, RunKind, RunState
+from service.store.registry import StoredRobot
 
 REASON_LENGTH = 2000  # a failure's reason is kept to this many characters
 
@@ -49,6 +58,44 @@ class Request:
         for name in ("who", "reason"):
             if not getattr(self, name).strip():
                 raise ValueError(f"Request.{name} must not be empty")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class RunRobot:
+    """The robot a run works on, resolved once at the run's start and handed to every step.
+
+    ``stored`` is its record as the registry keeps it (id, name, setup text
+    and sha256, driver, thresholds), ``setup`` the cell setup parsed from it,
+    ``config`` its settings read from its thresholds.
+    """
+
+    stored: StoredRobot
+    setup: CellSetup
+    config: RobotConfig
+
+    @property
+    def id(self) -> int:
+        """Return the robot's id in the store."""
+        return self.stored.id
+
+    @property
+    def name(self) -> str:
+        """Return the robot's name."""
+        return self.stored.name
+
+
+def run_robot(session: Session, name: str) -> RunRobot:
+    """Return the robot called ``name`` as a run needs it, looked up once.
+
+    Raises :class:`~service.store.registry.UnknownRobot`, or the setup's or
+    the config's error naming the robot.
+    """
+    row = registry.robot_row(session, name)
+    return RunRobot(
+        stored=registry.stored_robot(row),
+        setup=load_stored_setup(row),
+        config=RobotConfig.from_thresholds(row.thresholds, f"robot {row.name!r} config"),
+    )
 
 
 def begin_run(

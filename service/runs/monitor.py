@@ -31,13 +31,12 @@ from calibration.io.setup import CellSetup
 from monitors.accuracy import TcpError, cell_metric, current_error
 from monitors.drift import FORMAT, READABLE, DriftFilter, UpdateResult
 from monitors.measurement import check_measurement
-from service.config.robot import RobotConfig
 from service.drivers.connect import load_stored_setup
-from service.runs.journal import stored_samples
+from service.runs.journal import RunRobot, stored_samples
 from service.runs.provenance import version_planes
 from service.store import history, registry
 from service.store.models import ContactRole, RobotRow, Run
-from service.store.registry import VersionRecord
+from service.store.registry import StoredRobot, UnknownRobot, VersionRecord
 
 log = logging.getLogger("zerocal.monitor")
 POOL = 400  # candidate poses that tell which offsets a setup identifies
@@ -76,16 +75,19 @@ class Monitor:
         self.sessions = sessions
         self._metrics: dict[str, np.ndarray] = {}  # per setup sha256
 
-    def after_run(self, robot: str, run_id: int) -> MonitorUpdate:
-        """Update ``robot``'s filter with run ``run_id``'s contacts; store the new estimate."""
+    def after_run(self, robot: RunRobot, run_id: int) -> MonitorUpdate:
+        """Update ``robot``'s filter with run ``run_id``'s contacts; store the new estimate.
+
+        ``robot`` is the run's own record (its setup and config as the run read
+        them): the robot is not looked up again, only its row locked.
+        """
         with self.sessions.begin() as session:
-            row = locked_robot(session, robot)
-            setup = load_stored_setup(row)
-            config = RobotConfig.from_thresholds(row.thresholds, f"robot {robot!r} config")
-            active = registry.active_version(session, robot)
+            lock_robot(session, robot.stored)
+            setup, config = robot.setup, robot.config
+            active = registry.active_version(session, robot.stored)
             run = session.get_one(Run, run_id)
             t = run.ended_at or run.started_at or run.created_at
-            filt, restarted = self._filter(session, row.id, setup, active, t)
+            filt, restarted = self._filter(session, robot.id, setup, active, t)
             roles = [ContactRole.CHECK, ContactRole.FIT, ContactRole.HELD_OUT]
             samples, _ = stored_samples(session, run_id, [p.name for p in setup.plates], roles)
             # A calibration whose version is now active is in that version's
@@ -99,10 +101,10 @@ class Monitor:
                 update = filt.update_contacts(t, measurement)
             else:
                 update = UpdateResult(kind="restart" if fitted else "none")
-            error = current_error(filt, self.metric(row.setup_sha256, setup))
-            history.add_estimates(session, row.id, [_estimate(filt, error)], FORMAT)
+            error = current_error(filt, self.metric(robot.stored.setup_sha256, setup))
+            history.add_estimates(session, robot.id, [_estimate(filt, error)], FORMAT)
         return MonitorUpdate(
-            robot=robot,
+            robot=robot.name,
             t=filt.time,
             tcp_error_m=error.rms_m,
             tcp_error_std_m=error.std_m,
@@ -126,7 +128,7 @@ class Monitor:
         """
         row = locked_robot(session, robot)
         setup = load_stored_setup(row)
-        active = registry.active_version(session, robot)
+        active = registry.active_version(session, registry.stored_robot(row))
         filt, restarted = self._filter(session, row.id, setup, active, t)
         metric = self.metric(row.setup_sha256, setup)
         result = update(filt, metric, max(t, filt.time))
@@ -190,7 +192,19 @@ def locked_robot(session: Session, name: str) -> RobotRow:
     emitted there.
     """
     row = session.scalar(select(RobotRow).where(RobotRow.name == name).with_for_update())
-    return row if row is not None else registry.robot_row(session, name)  # raises UnknownRobot
+    if row is None:
+        raise UnknownRobot(name)
+    return row
+
+
+def lock_robot(session: Session, robot: StoredRobot) -> None:
+    """Lock ``robot``'s row for this transaction on PostgreSQL, by its id (as :func:`locked_robot`).
+
+    For a caller that has the robot's record already: the row is locked, not read.
+    """
+    locked = session.scalar(select(RobotRow.id).where(RobotRow.id == robot.id).with_for_update())
+    if locked is None:
+        raise UnknownRobot(robot.name)
 
 
 def _identified(version: VersionRecord) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 :class:`Operations` binds an engine and a clock. Each run:
 
+0. resolves its robot once (:func:`service.runs.journal.run_robot`: its
+   record, setup and config), handed to every step down to the monitor;
 1. takes the robot's lock (:func:`service.store.locks.hold_robot`): a second
    run of the same robot, in this process or another, is refused naming the
    run that holds it;
@@ -45,19 +47,20 @@ from calibration.io.setup import CellSetup
 from calibration.probing.procedure import probe_contacts
 from calibration.probing.result import ProbingProgress, ProbingResult
 from calibration.probing.robot import Robot
-from service.config.robot import RobotConfig
 from service.core.clock import Clock
-from service.drivers.connect import UrFactory, connect, load_stored_setup
+from service.drivers.connect import UrFactory, connect
 from service.drivers.ur import UrRobot
 from service.runs.gates import GateReport, evaluate_gates, held_out_mask
 from service.runs.journal import (
     ContactWriter,
     Request,
+    RunRobot,
     abort_interrupted,
     begin_run,
     end_run,
     end_run_now,
     enter_phase,
+    run_robot,
     stored_samples,
 )
 from service.runs.monitor import Monitor, MonitorUpdate
@@ -67,7 +70,7 @@ from service.scheduling.deadline import DeadlineReached
 from service.store import registry
 from service.store.locks import RobotHold, hold_robot
 from service.store.models import ContactRole, RobotRow, RunKind, RunState
-from service.store.registry import VersionRecord
+from service.store.registry import StoredRobot, VersionRecord
 
 PhaseHook = Callable[[str], None]
 POOL = 2000  # candidate poses the designs choose from
@@ -122,33 +125,25 @@ class Operations:
     # -- check ------------------------------------------------------------------
     def run_check(self, robot: str, n: int | None = None, *, request: Request) -> CheckOutcome:
         """Touch the robot's check poses (``n``, default from its config); store the contacts."""
-        robot_id, setup, config = self._robot(robot)
-        n = config.check_contacts if n is None else n
+        resolved = self._resolve(robot)
+        n = resolved.config.check_contacts if n is None else n
         with hold_robot(
-            self.engine, robot_id, robot=robot, clock=self.clock, lease_s=self.lease_s
+            self.engine, resolved.id, robot=resolved.name, clock=self.clock, lease_s=self.lease_s
         ) as hold:
-            run_id = begin_run(self.sessions, robot_id, RunKind.CHECK, request, clock=self.clock)
+            run_id = begin_run(self.sessions, resolved.id, RunKind.CHECK, request, clock=self.clock)
             try:
                 hold.attach(run_id)
-                checked = self._check(hold, robot, robot_id, setup, config, n, run_id)
+                checked = self._check(hold, resolved, n, run_id)
             except BaseException as exc:
                 self._fail(run_id, exc)
                 raise
-        return replace(checked, accuracy=self._monitored(robot, run_id))
+        return replace(checked, accuracy=self._monitored(resolved, run_id))
 
-    def _check(
-        self,
-        hold: RobotHold,
-        robot: str,
-        robot_id: int,
-        setup: CellSetup,
-        config: RobotConfig,
-        n: int,
-        run_id: int,
-    ) -> CheckOutcome:
+    def _check(self, hold: RobotHold, robot: RunRobot, n: int, run_id: int) -> CheckOutcome:
+        setup = robot.setup
         with self.sessions() as session:
-            active = registry.active_version(session, robot)
-        poses = self._check_poses(robot_id, setup, config, n)
+            active = registry.active_version(session, robot.stored)
+        poses = self._check_poses(robot, n)
         planes = version_planes(setup, active)
         residuals: list[float] = []
 
@@ -158,14 +153,7 @@ class Operations:
             return value
 
         result = self._probe(
-            hold,
-            run_id,
-            robot_id,
-            setup,
-            poses,
-            active.offsets,
-            lambda _k: ContactRole.CHECK,
-            residual_of,
+            hold, run_id, robot, poses, active.offsets, lambda _k: ContactRole.CHECK, residual_of
         )
         cell_time = float(np.nansum(result.cell_time))
         failed = len(result.failures)
@@ -178,7 +166,7 @@ class Operations:
             cell_time_s=cell_time,
         )
         return CheckOutcome(
-            robot=robot,
+            robot=robot.name,
             run=run_id,
             version=active.version,
             residuals_m=np.array(residuals),
@@ -186,17 +174,16 @@ class Operations:
             failed_poses=failed,
         )
 
-    def _check_poses(
-        self, robot_id: int, setup: CellSetup, config: RobotConfig, n: int
-    ) -> ContactPoses:
+    def _check_poses(self, robot: RunRobot, n: int) -> ContactPoses:
         """Return the robot's first ``n`` check poses, designed once and stored with the robot."""
+        setup = robot.setup
         with self.sessions.begin() as session:
-            row = session.get_one(RobotRow, robot_id)
+            row = session.get_one(RobotRow, robot.id)  # the poses' column, which a check writes
             stored = row.check_poses
             if stored is None or len(stored["plate"]) < n:
-                rng = np.random.default_rng([robot_id, 0xC4EC])
+                rng = np.random.default_rng([robot.id, 0xC4EC])
                 pool = candidate_pool(setup, POOL, rng)
-                chosen = choose_check_poses(setup, pool, n, sigma_m=config.contact_sigma_m)
+                chosen = choose_check_poses(setup, pool, n, sigma_m=robot.config.contact_sigma_m)
                 stored = {
                     "plate": [int(p) for p in pool.plate_index[chosen]],
                     "q": [[float(v) for v in q] for q in pool.q[chosen]],
@@ -221,18 +208,19 @@ class Operations:
         ``budget_s``: the cell time the run may take [s]; ``contacts``: the most
         contacts to plan; both default to the robot's config.
         """
-        robot_id, setup, config = self._robot(robot)
+        resolved = self._resolve(robot)
+        config = resolved.config
         budget_s = config.calibration_budget_s if budget_s is None else budget_s
         contacts = config.calibration_contacts if contacts is None else contacts
         with hold_robot(
-            self.engine, robot_id, robot=robot, clock=self.clock, lease_s=self.lease_s
+            self.engine, resolved.id, robot=resolved.name, clock=self.clock, lease_s=self.lease_s
         ) as hold:
             with self.sessions() as session:
-                active = registry.active_version(session, robot)
+                active = registry.active_version(session, resolved.stored)
             settings = solve_config(config.noise, active.offsets)
             run_id = begin_run(
                 self.sessions,
-                robot_id,
+                resolved.id,
                 RunKind.CALIBRATION,
                 request,
                 clock=self.clock,
@@ -241,31 +229,27 @@ class Operations:
             try:
                 hold.attach(run_id)
                 self._hook("planning")
-                calibrated = self._calibrate(
-                    hold, robot, robot_id, setup, config, active, run_id, budget_s, contacts
-                )
+                calibrated = self._calibrate(hold, resolved, active, run_id, budget_s, contacts)
             except BaseException as exc:
                 self._fail(run_id, exc)
                 raise
-        return replace(calibrated, accuracy=self._monitored(robot, run_id))
+        return replace(calibrated, accuracy=self._monitored(resolved, run_id))
 
-    def _monitored(self, robot: str, run_id: int) -> MonitorUpdate | None:
+    def _monitored(self, robot: RunRobot, run_id: int) -> MonitorUpdate | None:
         """Feed the ended run to the drift monitor, if there is one; return its estimate."""
         return None if self.monitor is None else self.monitor.after_run(robot, run_id)
 
     def _calibrate(
         self,
         hold: RobotHold,
-        robot: str,
-        robot_id: int,
-        setup: CellSetup,
-        config: RobotConfig,
+        robot: RunRobot,
         active: VersionRecord,
         run_id: int,
         budget_s: float,
         contacts: int,
     ) -> CalibrationOutcome:
-        rng = np.random.default_rng([robot_id, run_id])
+        setup, config = robot.setup, robot.config
+        rng = np.random.default_rng([robot.id, run_id])
         pool = candidate_pool(setup, max(POOL, contacts), rng)
         design = select(
             setup,
@@ -277,9 +261,7 @@ class Operations:
         )
         held = held_out_mask(len(design.poses), config.gates.held_out_every)
         roles = lambda k: ContactRole.HELD_OUT if k < len(held) and held[k] else ContactRole.FIT  # noqa: E731
-        result = self._probe(
-            hold, run_id, robot_id, setup, design.poses, active.offsets, roles, None
-        )
+        result = self._probe(hold, run_id, robot, design.poses, active.offsets, roles, None)
         result.raise_for_failure()
         enter_phase(self.sessions, run_id, "solving")
         self._hook("solving")
@@ -306,11 +288,13 @@ class Operations:
         hold.check()  # a run that lost the robot writes no version
         cell_time = float(np.nansum(result.cell_time))
         with self.sessions.begin() as session:
-            candidate, state, reason = self._store_version(session, robot, run_id, solved, report)
+            candidate, state, reason = self._store_version(
+                session, robot.stored, run_id, solved, report
+            )
             end_run(session, run_id, state, reason, clock=self.clock, cell_time_s=cell_time)
             self._hook("writing version: in transaction")
         return CalibrationOutcome(
-            robot=robot,
+            robot=robot.name,
             run=run_id,
             state=state,
             reason=reason,
@@ -325,7 +309,7 @@ class Operations:
     def _store_version(
         self,
         session: Session,
-        robot: str,
+        robot: StoredRobot,
         run_id: int,
         solved: CalibrationResult,
         report: GateReport,
@@ -361,27 +345,23 @@ class Operations:
         return moved, RunState.REJECTED, f"version {candidate.version} rejected: {summary}"
 
     # -- shared steps -------------------------------------------------------------
-    def _robot(self, robot: str) -> tuple[int, CellSetup, RobotConfig]:
+    def _resolve(self, robot: str) -> RunRobot:
+        """Return the robot called ``robot``, looked up once for the whole run."""
         with self.sessions() as session:
-            row = registry.robot_row(session, robot)
-            return (
-                row.id,
-                load_stored_setup(row),
-                RobotConfig.from_thresholds(row.thresholds, f"robot {row.name!r} config"),
-            )
+            return run_robot(session, robot)
 
     def _probe(
         self,
         hold: RobotHold,
         run_id: int,
-        robot_id: int,
-        setup: CellSetup,
+        robot: RunRobot,
         poses: ContactPoses,
         offsets: np.ndarray,
         role_of: Callable[[int], ContactRole],
         residual_of: Callable[[int, np.ndarray], float | None] | None,
     ) -> ProbingResult:
         """Drive the poses with ``offsets``, committing each contact as it comes."""
+        setup = robot.setup
         enter_phase(self.sessions, run_id, "probing")
         self._hook("probing")
         names = _plate_names(setup)
@@ -404,7 +384,7 @@ class Operations:
             self._hook(f"probing: contact {writer.count}")
 
         with connect(
-            self.sessions, robot_id, setup, clock=self.clock, ur_factory=self._ur_factory
+            self.sessions, robot.id, setup, clock=self.clock, ur_factory=self._ur_factory
         ) as arm:
             if self._arm_hook is not None:
                 self._arm_hook(arm)

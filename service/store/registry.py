@@ -21,6 +21,10 @@ States and moves (anything else is a :class:`RegistryError` naming the version):
 - ``rejected`` is final: it failed a gate or an operator refused it; to use
   its offsets, store them again as a new candidate, so the audit shows that.
 
+Every function that takes ``robot`` takes its name, or the :class:`StoredRobot`
+that the caller resolved once: a run resolves its robot at its start and hands
+the record down, so that no step looks the robot up again.
+
 What it hands out are plain frozen records and its errors, never ORM objects:
 a record is a snapshot that outlives its session and cannot write back to the
 database by accident. Offsets are in rad, covariances in rad^2, times aware UTC,
@@ -66,6 +70,7 @@ __all__ = [
     "EventRecord",
     "RegistryError",
     "RobotRecord",
+    "StoredRobot",
     "UnknownRobot",
     "UnknownRun",
     "UnknownVersion",
@@ -83,6 +88,7 @@ __all__ = [
     "robot_row",
     "robots",
     "rollback",
+    "stored_robot",
     "versions",
 ]
 
@@ -197,6 +203,23 @@ class RobotRecord:
     active: VersionRecord
 
 
+@dataclass(frozen=True, kw_only=True, eq=False)
+class StoredRobot:
+    """A robot's own row as stored, without its versions: resolved once, then handed down.
+
+    A robot is never changed once added, so the record does not go stale while
+    a run holds it.
+    """
+
+    id: int
+    name: str
+    driver: str
+    address: str | None
+    setup_toml: str
+    setup_sha256: str
+    thresholds: dict[str, Any]
+
+
 @dataclass(frozen=True, kw_only=True)
 class EventRecord:
     """Something that happened to a version of a robot: what, to which, who, why, when."""
@@ -285,7 +308,7 @@ def add_robot(
 
 def add_candidate(
     session: Session,
-    robot: str,
+    robot: str | StoredRobot,
     *,
     offsets: Sequence[float] | np.ndarray,
     covariance: np.ndarray | None,
@@ -302,40 +325,42 @@ def add_candidate(
     ``offsets``: shape (6,) [rad]; ``covariance``: shape (6, 6) [rad^2], NaN
     where unknown (kept as JSON null); ``verdict``: ``{"ok": bool, "reasons": [...]}``.
     """
-    row = robot_row(session, robot)
-    who = _text(who, "who", f"robot {robot!r}")
-    values = _offsets(offsets, f"robot {robot!r}")
+    stored = _resolved(session, robot)
+    who = _text(who, "who", f"robot {stored.name!r}")
+    values = _offsets(offsets, f"robot {stored.name!r}")
     last = session.scalar(
         select(OffsetVersion.version)
-        .where(OffsetVersion.robot_id == row.id)
+        .where(OffsetVersion.robot_id == stored.id)
         .order_by(OffsetVersion.version.desc())
         .limit(1)
     )
     now = clock()
     candidate = OffsetVersion(
-        robot_id=row.id,
+        robot_id=stored.id,
         version=(last if last is not None else -1) + 1,
         state=VersionState.CANDIDATE.value,
         offsets=[float(v) for v in values],
-        covariance=_covariance_json(covariance, robot),
+        covariance=_covariance_json(covariance, stored.name),
         observability=_json_dict(observability),
         verdict=_json_dict(verdict),
         residuals=_json_dict(residuals),
         run_id=run_id,
         software_version=software_version,
-        setup_sha256=row.setup_sha256,
-        identity_sha256=identity_hash(model_identity(row.setup_toml), row.setup_sha256, values),
+        setup_sha256=stored.setup_sha256,
+        identity_sha256=identity_hash(
+            model_identity(stored.setup_toml), stored.setup_sha256, values
+        ),
         created_at=now,
     )
     session.add(candidate)
     session.flush()
     _event(session, candidate, EventKind.CREATE, who, "candidate from a solve", now)
-    return _version_record(row.name, candidate)
+    return _version_record(stored.name, candidate)
 
 
 def activate(
     session: Session,
-    robot: str,
+    robot: str | StoredRobot,
     version: int,
     *,
     who: str,
@@ -350,35 +375,39 @@ def activate(
     """
     if kind not in (EventKind.ACTIVATE, EventKind.ROLLBACK):
         raise ValueError(f"activate moves the pointer by activate or rollback, not {kind}")
-    row = robot_row(session, robot)
-    who, reason = _who_and_reason(who, reason, robot)
-    target = _version_row(session, row, version)
+    stored = _resolved(session, robot)
+    who, reason = _who_and_reason(who, reason, stored.name)
+    target = _version_row(session, stored, version)
     if target.state == VersionState.ACTIVE:
-        raise VersionMoveRefused(f"robot {robot!r}", f"version {version} is already the active one")
-    _check_move(robot, target, kind)
-    current = _active_row(session, row)
+        raise VersionMoveRefused(
+            f"robot {stored.name!r}", f"version {version} is already the active one"
+        )
+    _check_move(stored.name, target, kind)
+    current = _active_row(session, stored)
     current.state = VersionState.SUPERSEDED.value
     session.flush()  # the index must never see two active versions of one robot
     target.state = VersionState.ACTIVE.value
     session.flush()
     _event(session, target, kind, who, reason, clock())
-    return _version_record(row.name, target)
+    return _version_record(stored.name, target)
 
 
-def rollback(session: Session, robot: str, *, who: str, reason: str, clock: Clock) -> VersionRecord:
+def rollback(
+    session: Session, robot: str | StoredRobot, *, who: str, reason: str, clock: Clock
+) -> VersionRecord:
     """Make the previously active version active again (a ``rollback`` event).
 
     The activations (``activate`` and ``rollback`` events) are replayed as a
     stack: an activation pushes, a rollback pops, so repeated rollbacks walk
     back through the history. Refused when no earlier version was active.
     """
-    row = robot_row(session, robot)
-    who, reason = _who_and_reason(who, reason, robot)
+    stored = _resolved(session, robot)
+    who, reason = _who_and_reason(who, reason, stored.name)
     stack: list[int] = []
     for event_kind, number in session.execute(
         select(VersionEvent.kind, OffsetVersion.version)
         .join(OffsetVersion, VersionEvent.version_id == OffsetVersion.id)
-        .where(OffsetVersion.robot_id == row.id)
+        .where(OffsetVersion.robot_id == stored.id)
         .where(VersionEvent.kind.in_([EventKind.ACTIVATE.value, EventKind.ROLLBACK.value]))
         .order_by(VersionEvent.id)
     ):
@@ -388,22 +417,23 @@ def rollback(session: Session, robot: str, *, who: str, reason: str, clock: Cloc
             stack.append(number)
     if len(stack) < 2:
         raise VersionMoveRefused(
-            f"robot {robot!r}", "no earlier active version to roll back to (only one was active)"
+            f"robot {stored.name!r}",
+            "no earlier active version to roll back to (only one was active)",
         )
     return activate(
-        session, robot, stack[-2], who=who, reason=reason, clock=clock, kind=EventKind.ROLLBACK
+        session, stored, stack[-2], who=who, reason=reason, clock=clock, kind=EventKind.ROLLBACK
     )
 
 
 def park(
-    session: Session, robot: str, version: int, *, who: str, reason: str, clock: Clock
+    session: Session, robot: str | StoredRobot, version: int, *, who: str, reason: str, clock: Clock
 ) -> VersionRecord:
     """Park a candidate for an operator (an implausible jump, say); a ``park`` event."""
     return _change(session, robot, version, EventKind.PARK, who, reason, clock)
 
 
 def reject(
-    session: Session, robot: str, version: int, *, who: str, reason: str, clock: Clock
+    session: Session, robot: str | StoredRobot, version: int, *, who: str, reason: str, clock: Clock
 ) -> VersionRecord:
     """Reject a candidate or parked version, for good; a ``reject`` event."""
     return _change(session, robot, version, EventKind.REJECT, who, reason, clock)
@@ -420,35 +450,35 @@ def robots(session: Session) -> list[RobotRecord]:
     return [_robot_record(session, row) for row in rows]
 
 
-def active_version(session: Session, robot: str) -> VersionRecord:
+def active_version(session: Session, robot: str | StoredRobot) -> VersionRecord:
     """Return the active version of ``robot``."""
-    row = robot_row(session, robot)
-    return _version_record(row.name, _active_row(session, row))
+    stored = _resolved(session, robot)
+    return _version_record(stored.name, _active_row(session, stored))
 
 
-def versions(session: Session, robot: str) -> list[VersionRecord]:
+def versions(session: Session, robot: str | StoredRobot) -> list[VersionRecord]:
     """Return every version of ``robot``, by version number."""
-    row = robot_row(session, robot)
+    stored = _resolved(session, robot)
     rows = session.scalars(
         select(OffsetVersion)
-        .where(OffsetVersion.robot_id == row.id)
+        .where(OffsetVersion.robot_id == stored.id)
         .order_by(OffsetVersion.version)
     )
-    return [_version_record(row.name, v) for v in rows]
+    return [_version_record(stored.name, v) for v in rows]
 
 
-def events(session: Session, robot: str) -> list[EventRecord]:
+def events(session: Session, robot: str | StoredRobot) -> list[EventRecord]:
     """Return the events of every version of ``robot``, oldest first (in writing order)."""
-    row = robot_row(session, robot)
+    stored = _resolved(session, robot)
     found = session.execute(
         select(VersionEvent, OffsetVersion.version)
         .join(OffsetVersion, VersionEvent.version_id == OffsetVersion.id)
-        .where(OffsetVersion.robot_id == row.id)
+        .where(OffsetVersion.robot_id == stored.id)
         .order_by(VersionEvent.id)
     )
     return [
         EventRecord(
-            robot=row.name,
+            robot=stored.name,
             version=number,
             kind=EventKind(event.kind),
             who=event.who,
@@ -461,20 +491,20 @@ def events(session: Session, robot: str) -> list[EventRecord]:
 
 def _change(
     session: Session,
-    robot: str,
+    robot: str | StoredRobot,
     version: int,
     kind: EventKind,
     who: str,
     reason: str,
     clock: Clock,
 ) -> VersionRecord:
-    row = robot_row(session, robot)
-    who, reason = _who_and_reason(who, reason, robot)
-    target = _version_row(session, row, version)
-    target.state = _check_move(robot, target, kind).value
+    stored = _resolved(session, robot)
+    who, reason = _who_and_reason(who, reason, stored.name)
+    target = _version_row(session, stored, version)
+    target.state = _check_move(stored.name, target, kind).value
     session.flush()
     _event(session, target, kind, who, reason, clock())
-    return _version_record(row.name, target)
+    return _version_record(stored.name, target)
 
 
 def _check_move(robot: str, target: OffsetVersion, kind: EventKind) -> VersionState:
@@ -513,7 +543,25 @@ def robot_row(session: Session, name: str) -> RobotRow:
     return row
 
 
-def _version_row(session: Session, robot: RobotRow, version: int) -> OffsetVersion:
+def stored_robot(row: RobotRow) -> StoredRobot:
+    """Return the record of the robot's row ``row`` (from :func:`robot_row`, or a locked read)."""
+    return StoredRobot(
+        id=row.id,
+        name=row.name,
+        driver=row.driver,
+        address=row.address,
+        setup_toml=row.setup_toml,
+        setup_sha256=row.setup_sha256,
+        thresholds=dict(row.thresholds),
+    )
+
+
+def _resolved(session: Session, robot: str | StoredRobot) -> StoredRobot:
+    """Return ``robot`` if it is the record already, else the record of the robot of that name."""
+    return robot if isinstance(robot, StoredRobot) else stored_robot(robot_row(session, robot))
+
+
+def _version_row(session: Session, robot: StoredRobot | RobotRow, version: int) -> OffsetVersion:
     row = session.scalar(
         select(OffsetVersion).where(
             OffsetVersion.robot_id == robot.id, OffsetVersion.version == version
@@ -524,7 +572,7 @@ def _version_row(session: Session, robot: RobotRow, version: int) -> OffsetVersi
     return row
 
 
-def _active_row(session: Session, robot: RobotRow) -> OffsetVersion:
+def _active_row(session: Session, robot: StoredRobot | RobotRow) -> OffsetVersion:
     row = session.scalar(
         select(OffsetVersion).where(
             OffsetVersion.robot_id == robot.id, OffsetVersion.state == VersionState.ACTIVE.value

@@ -10,6 +10,7 @@ demand otherwise.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import event, func, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
@@ -136,6 +137,44 @@ def test_a_calibration_from_good_contacts_is_activated_and_a_check_sees_the_cali
             .group_by(Contact.role)
         ).all()
     assert roles == [("check", len(after.residuals_m))]
+
+
+ON_ROBOTS = re.compile(r"\b(FROM|JOIN) robots\b")
+
+
+@pytest.mark.parametrize("kind", ["check", "calibration"])
+def test_a_run_looks_its_robot_up_by_name_once_and_the_monitor_locks_it_by_id(
+    store: Store, tmp_path: Path, kind: str
+):
+    """The robot resolved at the run's start is handed down: the registry and the monitor reuse it.
+
+    Every statement the run sends to the real database is seen: a lookup by
+    name is a statement on ``robots`` that compares ``robots.name``. On
+    PostgreSQL the monitor's update still locks the robot's row, by its id.
+    """
+    _add(store, tmp_path)
+    sent: list[str] = []
+
+    def seen(_connection, _cursor, statement: str, *_rest) -> None:
+        sent.append(statement)
+
+    event.listen(store.engine, "before_cursor_execute", seen)
+    try:
+        if kind == "check":
+            outcome = store.operations.run_check("arm", request=OPERATOR)
+        else:
+            outcome = store.operations.run_calibration("arm", request=OPERATOR)
+    finally:
+        event.remove(store.engine, "before_cursor_execute", seen)
+    assert outcome.accuracy is not None  # every step ran, the monitor's update too
+    on_robots = [s for s in sent if ON_ROBOTS.search(s)]
+    by_name = [s for s in on_robots if "robots.name =" in s]
+    assert len(by_name) == 1, by_name
+    locked = [s for s in on_robots if "FOR UPDATE" in s]
+    if store.engine.dialect.name == "postgresql":
+        assert len(locked) == 1 and "robots.id =" in locked[0], locked
+    else:
+        assert locked == []  # SQLite's transactions are serial already (BEGIN IMMEDIATE)
 
 
 def test_the_check_poses_are_chosen_once_and_reused(sqlite_store: Store, tmp_path: Path):
