@@ -118,6 +118,24 @@ class NoSafeTransit(ProbingError):
         super().__init__(pose_index, "no collision-free transit to this pose (direct or via)")
 
 
+class OutsideJointLimits(ProbingError):
+    """A joint move of the pose would command a joint outside its limits; nothing moved."""
+
+    def __init__(
+        self, pose_index: int, joint: str, value: float, lower: float, upper: float, move: str
+    ) -> None:
+        self.joint = joint
+        self.value = value
+        self.lower = lower
+        self.upper = upper
+        self.move = move
+        super().__init__(
+            pose_index,
+            f"the {move} would command {joint} to {value:.4f} rad, outside its limits "
+            f"[{lower:.4f}, {upper:.4f}] rad",
+        )
+
+
 class RobotError(ZerocalError):
     """The robot (real or emulated) cannot go on; the probing run is aborted."""
 

@@ -51,6 +51,7 @@ from calibration.errors import (
     EarlyContact,
     IKFailed,
     NoSafeTransit,
+    OutsideJointLimits,
     ProbingError,
     RobotConnectionLost,
     RobotError,
@@ -176,8 +177,9 @@ class _Run:
             )
             q_here = robot.read_joints() + self.offsets
             lowest = lowest_height(self.setup, q_here, self.q_clear, self.plate)
+            q_read = self.q_clear - self.offsets  # the transit's end: inside the limits
             if lowest >= self.height(q_here - self.offsets, self.plate) - NEAR_TOLERANCE:
-                robot.move_joints(self.q_clear - self.offsets, **self.joint_move)
+                robot.move_joints(q_read, **self.joint_move)
         self.retract_to_clearance()
 
     def retract_after_interrupt(self, interrupt: KeyboardInterrupt) -> None:
@@ -202,7 +204,12 @@ class _Run:
     def probe(
         self, k: int, q_clear: np.ndarray, q_stand: np.ndarray
     ) -> tuple[ContactReading, float]:
-        """Touch planned pose ``k``; return the contact reading and its height [m]."""
+        """Touch planned pose ``k``; return the contact reading and its height [m].
+
+        Every joint target of the pose (the transit's waypoints and the move
+        down from clearance) is checked against the joint limits before the
+        arm moves: one outside them is an :class:`OutsideJointLimits`.
+        """
         robot, cfg = self.robot, self.config
         plate = int(self.plan.plate_index[k])
         direction = np.asarray(self.plan.approach[k], dtype=float)
@@ -212,12 +219,22 @@ class _Run:
         waypoints = transit(self.setup, robot.read_joints() + self.offsets, q_clear)
         if waypoints is None:
             raise NoSafeTransit(k)
-        for q_model in waypoints:
-            robot.move_joints(q_model - self.offsets, **self.joint_move)
+        path = [self.command(k, q_model, "transit") for q_model in waypoints]
+        # Whole turns the transit chose carry on to the poses below the clearance
+        # one. Where that carries a joint out of its limits the pose is skipped:
+        # the other values of the same pose are a whole turn from where the arm
+        # is, and reaching one would wind that joint a full turn beside the plate.
+        q_stand = q_stand + (waypoints[-1] - q_clear)
+        near, slow_from = self.descent(k, plate, waypoints[-1])
+        if near is None:
+            down = self.command(k, q_stand, "move down to the stand-off")
+        else:
+            down = self.command(k, near, "move down to just above the predicted surface")
+        for q_read in path:
+            robot.move_joints(q_read, **self.joint_move)
         self.plate, self.q_clear = plate, waypoints[-1]
         self.phases.lap("transit")
-        # whole turns the transit chose carry on to the poses below the clearance one
-        touch = self.first_touch(k, plate, waypoints[-1], q_stand + (waypoints[-1] - q_clear))
+        touch = self.first_touch(k, plate, down, near is not None, slow_from)
         # Touch again slowly from just above: a surface is met where it was, a
         # spike of the force signal is not. The second touch is the sample.
         first = self.height(touch.q_read, plate)
@@ -231,6 +248,25 @@ class _Run:
         self.check(k, again, normal, second)
         return again, second
 
+    def command(self, k: int, q_model: np.ndarray, move: str) -> np.ndarray:
+        """Return the readings (6,) [rad] that put the arm at model angles ``q_model`` (6,).
+
+        Raises
+        ------
+        OutsideJointLimits
+            When a reading is outside the robot's joint limits (the limits
+            hold for what the controller is commanded, the readings).
+        """
+        robot = self.setup.robot
+        q_read = q_model - self.offsets
+        outside = np.flatnonzero((q_read < robot.lower) | (q_read > robot.upper))
+        if outside.size:
+            j = int(outside[0])
+            raise OutsideJointLimits(
+                k, robot.joint_names[j], float(q_read[j]), robot.lower[j], robot.upper[j], move
+            )
+        return q_read
+
     @property
     def joint_move(self) -> dict[str, float]:
         """Return the speed and acceleration of joint moves."""
@@ -239,18 +275,17 @@ class _Run:
             "acceleration": self.config.transit_acceleration,
         }
 
-    def first_touch(
-        self, k: int, plate: int, q_clear: np.ndarray, q_stand: np.ndarray
-    ) -> ContactReading:
-        """Approach fast to above the predicted surface, then slowly to the first touch.
+    def descent(self, k: int, plate: int, q_clear: np.ndarray) -> tuple[np.ndarray | None, float]:
+        """Return where the move down from clearance ends, and the slow window's top [m].
 
-        ``q_clear``, ``q_stand``: model angles (6,) at clearance (where the
-        arm is) and at the stand-off. A confident prediction (std at most
-        ``confident_spread``) is approached by one joint move to just above
-        the predicted surface; else by a joint move to the stand-off and a
-        fast guarded approach.
+        The first is model angles (6,) just above the predicted surface when
+        the prediction is confident (std at most ``confident_spread``) and
+        one joint move from ``q_clear`` (6,) reaches them without dipping
+        below or turning a joint by more than half a turn (a wind, not a
+        descent of a few centimetres), else None: the move goes to the
+        stand-off, followed by a fast guarded approach.
         """
-        robot, cfg = self.robot, self.config
+        cfg = self.config
         direction = np.asarray(self.plan.approach[k], dtype=float)
         slow_from, spread = self.predictor.slow_from(
             self.plan.q[k],
@@ -262,11 +297,25 @@ class _Run:
         near = None
         if spread <= cfg.confident_spread and 0 < slow_from < cfg.standoff:
             near = near_surface(self.setup, self.plan.q[k], direction, q_clear, plate, slow_from)
+        if near is not None and np.max(np.abs(near - q_clear)) > np.pi:
+            near = None
+        return near, slow_from
+
+    def first_touch(
+        self, k: int, plate: int, q_down: np.ndarray, near: bool, slow_from: float
+    ) -> ContactReading:
+        """Move down from clearance, approach fast to the slow window, then slowly to a touch.
+
+        ``q_down``: the readings (6,) the move down goes to (:meth:`descent`):
+        just above the predicted surface when ``near``, the stand-off else,
+        followed by a fast guarded approach to ``slow_from`` [m] above the
+        expected surface.
+        """
+        robot, cfg = self.robot, self.config
+        direction = np.asarray(self.plan.approach[k], dtype=float)
         touch = None
-        if near is not None:
-            robot.move_joints(near - self.offsets, **self.joint_move)
-        else:
-            robot.move_joints(q_stand - self.offsets, **self.joint_move)
+        robot.move_joints(q_down, **self.joint_move)
+        if not near:
             self.phases.lap("transit")
             start = self.height(robot.read_joints(), plate)
             if start - slow_from > 1e-4:
@@ -345,9 +394,11 @@ def probe_contacts(
     progress : callable, optional
         Called with a :class:`ProbingProgress` after every pose.
 
-    A pose whose touch is missing, early, off the normal or unconfirmed, or
-    that has no stand-off or clearance configuration (an ``IKFailed``), is
-    skipped (a :class:`PoseFailure`); a robot error (protective stop,
+    A pose whose touch is missing, early, off the normal or unconfirmed,
+    that has no stand-off or clearance configuration (an ``IKFailed``), or
+    one of whose joint moves would command a joint outside its limits (an
+    ``OutsideJointLimits``, raised before the arm moves), is skipped (a
+    :class:`PoseFailure`); a robot error (protective stop,
     connection loss, unstable emulation) ends the run after clearing it and
     retracting where possible, reported in ``aborted``. Neither yields a
     sample. :meth:`ProbingResult.raise_for_failure` turns an aborted or empty
