@@ -6,7 +6,11 @@ unknown key, a wrong type or a value out of range is a ``SetupError`` naming
 the file and the key's line) and turns it into an :class:`EmulatorConfig` and
 a :class:`DriftConfig`. Without a ``[sim]`` table the cell is
 :data:`DEFAULT`: an e-Series controller with realistic encoders and force
-noise, stiff contacts, no compliance, no link errors, no drift.
+noise, stiff contacts, no compliance, no link or frame errors, every plate
+where the setup says, no drift.
+
+Everything here is the emulated cell's hidden truth: the identification reads
+the setup's robot, probe, plates and distances, never ``[sim]``.
 
 Keys of ``[sim]`` (all optional; units SI)::
 
@@ -21,8 +25,22 @@ Keys of ``[sim]`` (all optional; units SI)::
                                    # probe contacts; 0.002 ~ 8,600 N/mm (0.6 um at 5 N),
                                    # 0.02 ~ 90 N/mm (53 um at 5 N); stiffness ~ 1/t^2
     joint_compliance = false       # a torsion spring behind each encoder (sim.mjcf)
+    joint_stiffness = [2e5, 2e5, 1e5, 2e4, 2e4, 2e4]  # N m/rad, each in [1e3, 1e7]:
+                                   # the springs' stiffness; needs joint_compliance = true
     link_errors = [0, 0, 0, 0, 0, 0]  # m, each in [-0.005, 0.005]: unmodelled change
                                    # of each link's length (joint i to i+1, flange last)
+    frame_errors = [[0, 0, 0, 0, 0, 0], ...]  # 7 rows [dx, dy, dz, rx, ry, rz]: the error
+                                   # of each fixed placement (base to joint 1, joint i to
+                                   # i+1, joint 6 to flange), m each in [-0.005, 0.005],
+                                   # rad each in [-0.01, 0.01], in the placement's own
+                                   # frame: T = T_nominal exp(row), after link_errors
+                                   # (calibration.models.frames)
+
+    [sim.plates.plate0]            # where a plate really is (a plate left out is where
+                                   # the setup says); the key is the setup's plate name
+    shift = 0.0                    # m, [-0.05, 0.05]: along the setup's normal
+    tilt = [0.0, 0.0]              # rad, each in [-0.05, 0.05]: about the plate's
+                                   # in-plane axes u and v (calibration.io.setup)
 
     [sim.drift]                    # the hidden offsets moving with emulated time
     thermal_plateau = [0, 0, 0, 0, 0, 0]  # rad, each in [-0.05, 0.05]: change when warm
@@ -49,10 +67,10 @@ from typing import Any
 import numpy as np
 
 from calibration.errors import SetupError
-from calibration.io.setup import CellSetup
+from calibration.io.setup import CellSetup, plate_name
 from sim.arm import EmulatorConfig
 from sim.drift import N_JOINTS, DriftConfig, Knock, constant
-from sim.mjcf import SceneOptions
+from sim.mjcf import COMPLIANCE_STIFFNESS, PlateError, SceneOptions
 
 # An e-Series controller: 500 Hz, encoder noise ~1e-5 rad and 20-bit
 # quantisation, 0.05 N force noise; stiff contact, rigid joints, exact links.
@@ -75,12 +93,27 @@ class _Number:
 
 @dataclass(frozen=True)
 class _Vector:
-    """Six numbers, each in [-bound, bound]."""
+    """``size`` numbers, each in [-bound, bound], or in [low, bound] when ``low`` is given."""
 
     bound: float
+    size: int = N_JOINTS
+    low: float | None = None
 
 
-_Kind = _Number | _Vector | type[bool] | type[int]
+@dataclass(frozen=True)
+class _Rows:
+    """``rows`` lists of numbers, column j in [-bounds[j], bounds[j]]."""
+
+    rows: int
+    bounds: tuple[float, ...]
+    what: str
+
+
+_Kind = _Number | _Vector | _Rows | type[bool] | type[int]
+
+# A frame error row: translations [m] then a rotation vector [rad]. The bounds
+# are ten times a UR arm's factory corrections (0.03-0.5 mm, fractions of a mrad).
+FRAME_ERROR_BOUNDS = (0.005, 0.005, 0.005, 0.01, 0.01, 0.01)
 
 SIM_KEYS: dict[str, _Kind] = {
     "sensing_rate": _Number(0.0, MAX_RATE, open_low=True),
@@ -89,8 +122,11 @@ SIM_KEYS: dict[str, _Kind] = {
     "force_noise": _Number(0.0, 10.0),
     "contact_time_constant": _Number(MIN_CONTACT_TIME_CONSTANT, 0.1),
     "joint_compliance": bool,
+    "joint_stiffness": _Vector(1e7, low=1e3),
     "link_errors": _Vector(0.005),
+    "frame_errors": _Rows(7, FRAME_ERROR_BOUNDS, "[dx, dy, dz, rx, ry, rz] (m, rad)"),
 }
+PLATE_KEYS: dict[str, _Kind] = {"shift": _Number(-0.05, 0.05), "tilt": _Vector(0.05, size=2)}
 DRIFT_KEYS: dict[str, _Kind] = {
     "thermal_plateau": _Vector(0.05),
     "thermal_time_constant": _Number(1.0, 1e6),
@@ -142,11 +178,28 @@ class _Checker:
                 raise self.fail(path, f"{name} must be a non-negative integer")
             return value
         if isinstance(kind, _Vector):
-            if not isinstance(value, list) or len(value) != N_JOINTS:
-                raise self.fail(path, f"{name} must be a list of {N_JOINTS} numbers [m or rad]")
+            if not isinstance(value, list) or len(value) != kind.size:
+                raise self.fail(path, f"{name} must be a list of {kind.size} numbers")
+            low = -kind.bound if kind.low is None else kind.low
             return tuple(
-                self.number(path, f"{name}[{i}]", v, _Number(-kind.bound, kind.bound))
+                self.number(path, f"{name}[{i}]", v, _Number(low, kind.bound))
                 for i, v in enumerate(value)
+            )
+        if isinstance(kind, _Rows):
+            width = len(kind.bounds)
+            if not (
+                isinstance(value, list)
+                and len(value) == kind.rows
+                and all(isinstance(row, list) and len(row) == width for row in value)
+            ):
+                shape = f"{kind.rows} rows of {width} numbers {kind.what}"
+                raise self.fail(path, f"{name} must be a list of {shape}")
+            return tuple(
+                tuple(
+                    self.number(path, f"{name}[{i}][{j}]", v, _Number(-bound, bound))
+                    for j, (v, bound) in enumerate(zip(row, kind.bounds, strict=True))
+                )
+                for i, row in enumerate(value)
             )
         assert isinstance(kind, _Number)  # the tables above hold nothing else
         return self.number(path, name, value, kind)
@@ -165,8 +218,8 @@ class _Checker:
 
 
 def _sim_values(setup: CellSetup) -> dict[str, Any]:
-    """Return the checked top-level [sim] values (without the drift sub-table)."""
-    return _Checker(setup).table(setup.sim_table, SIM_KEYS, "sim", tables=("drift",))
+    """Return the checked top-level [sim] values (without the drift and plates sub-tables)."""
+    return _Checker(setup).table(setup.sim_table, SIM_KEYS, "sim", tables=("drift", "plates"))
 
 
 def emulator_config(setup: CellSetup) -> EmulatorConfig:
@@ -179,16 +232,27 @@ def emulator_config(setup: CellSetup) -> EmulatorConfig:
     ------
     SetupError
         An unknown key, a wrong type, or a value out of range, naming the
-        setup file and the key's line.
+        setup file and the key's line; ``joint_stiffness`` without
+        ``joint_compliance = true``; a ``[sim.plates]`` entry for a plate the
+        setup does not have.
     """
+    checker = _Checker(setup)
     values = _sim_values(setup)
+    compliance = values.get("joint_compliance", DEFAULT.scene.compliance)
+    if "joint_stiffness" in values and not compliance:
+        raise checker.fail(
+            "joint_stiffness", "sim.joint_stiffness needs joint_compliance = true (no springs)"
+        )
     scene = SceneOptions(
         contact_solref=(
             values.get("contact_time_constant", DEFAULT.scene.contact_solref[0]),
             DEFAULT.scene.contact_solref[1],
         ),
-        compliance=values.get("joint_compliance", DEFAULT.scene.compliance),
+        compliance=compliance,
+        joint_stiffness=values.get("joint_stiffness", COMPLIANCE_STIFFNESS),
         link_errors=values.get("link_errors", DEFAULT.scene.link_errors),
+        frame_errors=values.get("frame_errors", DEFAULT.scene.frame_errors),
+        plate_errors=_plate_errors(checker, setup),
     )
     direct = {
         key: values[key]
@@ -196,6 +260,29 @@ def emulator_config(setup: CellSetup) -> EmulatorConfig:
         if key in values
     }
     return replace(DEFAULT, scene=scene, **direct)
+
+
+def _plate_errors(checker: _Checker, setup: CellSetup) -> tuple[PlateError, ...]:
+    """Return the checked ``[sim.plates.<name>]`` tables, in the setup's plate order."""
+    tables = setup.sim_table.get("plates", {})
+    if not isinstance(tables, Mapping):
+        raise checker.fail("plates", "[sim.plates] must be a table of [sim.plates.<plate name>]")
+    by_name = {}
+    for key, table in tables.items():
+        name = plate_name(key)
+        if name not in setup.plate_indices:
+            raise checker.fail(
+                f"plates.{key}",
+                f"unknown plate {key!r} in [sim.plates] (the setup's plates: "
+                f"{', '.join(setup.plate_names)})",
+            )
+        if name in by_name:
+            raise checker.fail(f"plates.{key}", f"plate {name!r} is given twice in [sim.plates]")
+        values = checker.table(table, PLATE_KEYS, f"sim.plates.{key}")
+        by_name[name] = PlateError(
+            name=name, shift=values.get("shift", 0.0), tilt=values.get("tilt", (0.0, 0.0))
+        )
+    return tuple(by_name[p] for p in setup.plate_names if p in by_name)
 
 
 def drift_config(setup: CellSetup, true_offsets: np.ndarray) -> DriftConfig:

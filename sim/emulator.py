@@ -8,7 +8,7 @@ set-points, one per tick: the blocking Robot methods run them to the end, a
 controller front end (the RTDE server) steps them with :meth:`Emulator.step`.
 
 Verification only (a real cell cannot do this): :meth:`Emulator.true_offsets`,
-:meth:`Emulator.true_tcp`, :meth:`Emulator.true_tcp_error`,
+:meth:`Emulator.true_tcp`, :meth:`Emulator.true_tcp_error`, :meth:`Emulator.true_plates`,
 :meth:`Emulator.probe_in_contact`, :meth:`Emulator.true_joint_angles`,
 :meth:`Emulator.live_tcp`.
 
@@ -23,12 +23,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from calibration.errors import ProtectiveStop, RobotConnectionLost
-from calibration.io.setup import CellSetup
+from calibration.io.setup import CellSetup, Plate
 from calibration.probing.robot import ContactReading, ControllerState
 from sim import mjcf
 from sim.arm import Arm, EmulatorConfig, read_only
@@ -160,9 +160,21 @@ class Emulator:
     def true_tcp(self, q_read: np.ndarray) -> np.ndarray:
         """Return the real probe centre (n, 3) [m] at readings ``q_read`` (n, 6) [rad].
 
-        Unloaded (no compliance deflection); link errors included. Verification only.
+        Unloaded (no compliance deflection); link and frame errors included.
+        Verification only.
         """
         return read_only(self._arm.true_tcp(q_read))
+
+    def true_plates(self) -> tuple[Plate, ...]:
+        """Return the plates where they really are (the setup's with ``[sim.plates]`` applied).
+
+        Frozen values with read-only arrays; verification only (a real cell
+        knows only the setup's).
+        """
+        return tuple(
+            replace(plate, point=read_only(plate.point), normal=read_only(plate.normal))
+            for plate in mjcf.true_plates(self._setup, self._config.scene)
+        )
 
     def true_tcp_error(self, offsets_estimate: np.ndarray, q_read: np.ndarray) -> float:
         """Return the RMS TCP error [m] of the nominal model at ``q_read + offsets_estimate``.

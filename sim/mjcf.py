@@ -2,9 +2,10 @@
 
 One source of truth: the arm's bodies are the chain frames of
 :class:`calibration.models.robots.RobotModel`, a body per joint placed by
-``joint_in_parent`` with a hinge about ``joint_axes``, so that at zero link
-errors the site ``tcp`` sits exactly where :func:`calibration.models.kinematics.tcp_positions`
-puts the probe centre for the same angles.
+``joint_in_parent`` with a hinge about ``joint_axes``, so that without link
+or frame errors the site ``tcp`` sits exactly where
+:func:`calibration.models.kinematics.tcp_positions` puts the probe centre for
+the same angles.
 
 Where the hidden joint offsets live: *not* in the placements. A motor hinge's
 ``qpos`` is the model angle of the real arm, ``q_true = q_read + offsets``; the
@@ -12,7 +13,11 @@ emulator reports ``q_read = qpos - offsets``. This keeps the MJCF free of the
 truth (it can be shown to anyone), lets the offsets drift with time without
 recompiling, and makes the tip test direct: at ``qpos = q_true`` the tip equals
 the nominal model at ``q_true``. Unmodelled link-length errors, when asked for,
-are baked into the placements: they are part of the physical arm.
+and the errors of the seven fixed placements (``frame_errors``, as
+:func:`calibration.models.frames.with_frame_errors` applies them) are baked
+into the placements: they are part of the physical arm. So are the plates'
+true poses (:class:`PlateError`): each plate's geom is where the plate really
+is, which may differ from where the setup says it is.
 
 The model is built with ``mujoco.MjSpec``, not by writing MJCF text: names
 from the user's files (plates, robot, obstacles) are values, never markup, so
@@ -28,12 +33,13 @@ the MJCF to look at.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
 
 from calibration.io.setup import CellSetup, Plate, Probe
+from calibration.models.frames import placements, twist_transform, with_frame_errors
 from calibration.models.robots import N_JOINTS, RobotModel
 
 FT_SITE = "ft_sensor"
@@ -60,8 +66,10 @@ SERVO_KP = (3.0e4, 3.0e4, 1.5e4, 3.0e3, 3.0e3, 3.0e3)
 SERVO_KV = (500.0, 600.0, 250.0, 20.0, 20.0, 20.0)
 ARMATURE = (0.1, 0.1, 0.05, 0.01, 0.01, 0.01)
 # Joint compliance behind the encoders: torsional stiffness of the gear and
-# bearing [N m/rad] (harmonic drives of this size) and heavy damping that keeps
-# the 1 ms explicit spring stable.
+# bearing [N m/rad] (harmonic drives of this size; the default of
+# SceneOptions.joint_stiffness) and heavy damping that keeps the 1 ms explicit
+# spring stable. Damping is kept proportional to the stiffness (the same time
+# constant, 5-10 ms), so that another stiffness is as stable as these.
 COMPLIANCE_STIFFNESS = (2.0e5, 2.0e5, 1.0e5, 2.0e4, 2.0e4, 2.0e4)
 COMPLIANCE_DAMPING = (2.0e3, 2.0e3, 1.0e3, 100.0, 100.0, 100.0)
 COMPLIANCE_SUFFIX = "_compliance"
@@ -87,6 +95,27 @@ class Obstacle:
 
 
 @dataclass(frozen=True)
+class PlateError:
+    """Where a plate really is, against where the setup says: a shift and a tilt.
+
+    Attributes
+    ----------
+    name : str
+        The setup's name of the plate.
+    shift : float
+        Displacement of the surface along the setup's normal [m].
+    tilt : tuple of 2 floats
+        Rotation [rad] about the plate's in-plane axes ``u`` and ``v``
+        (:meth:`calibration.io.setup.Plate.axes`), a rotation vector
+        ``tilt[0] u + tilt[1] v`` about the shifted point.
+    """
+
+    name: str
+    shift: float = 0.0
+    tilt: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class SceneOptions:
     """Physics choices of the scene.
 
@@ -102,8 +131,18 @@ class SceneOptions:
     link_errors : tuple of 6 floats, or None
         Unmodelled change of each link's length [m]: joint i+1's placement in
         joint i's frame (the flange for i = 5) is lengthened along itself.
+    frame_errors : tuple of 7 tuples of 6 floats, or None
+        Unmodelled error of each fixed placement (base to joint 1, joint i to
+        joint i+1, joint 6 to the flange), rows ``[dx, dy, dz, rx, ry, rz]``
+        [m, rad] post-multiplied onto the placement after ``link_errors``:
+        ``T = T_nominal * exp(row)`` (:mod:`calibration.models.frames`).
     compliance : bool
         A spring hinge after each motor hinge, invisible to the encoder.
+    joint_stiffness : tuple of 6 floats
+        Torsional stiffness of each compliance spring [N m/rad], used when
+        ``compliance`` is on.
+    plate_errors : tuple of PlateError
+        Plates that are not where the setup says; the others are.
     obstacles : tuple of Obstacle
     table_height : float
         Height of the table top below the base [m] (the base stands on it).
@@ -112,7 +151,10 @@ class SceneOptions:
     timestep: float = 0.001
     contact_solref: tuple[float, float] = (0.002, 1.0)
     link_errors: tuple[float, ...] | None = None
+    frame_errors: tuple[tuple[float, ...], ...] | None = None
     compliance: bool = False
+    joint_stiffness: tuple[float, ...] = COMPLIANCE_STIFFNESS
+    plate_errors: tuple[PlateError, ...] = field(default=())
     obstacles: tuple[Obstacle, ...] = field(default=())
     table_height: float = 0.0
 
@@ -124,25 +166,49 @@ def _quat(rotation: np.ndarray) -> np.ndarray:
     return quat
 
 
-def true_placements(model: RobotModel, link_errors: tuple[float, ...] | None) -> np.ndarray:
-    """Return the physical arm's placements, shape (7, 4, 4): 6 joints then the flange.
+def true_model(
+    model: RobotModel,
+    link_errors: tuple[float, ...] | None,
+    frame_errors: tuple[tuple[float, ...], ...] | None = None,
+) -> RobotModel:
+    """Return the physical arm's kinematic model: ``model`` with its hidden errors.
 
     ``link_errors`` [m], shape (6,): link i (from joint i to joint i+1, the
-    flange for the last) grows by that length along its own direction.
+    flange for the last) grows by that length along its own direction. Then
+    ``frame_errors`` [m, rad], shape (7, 6): each placement is post-multiplied
+    by the exp of its row (:func:`calibration.models.frames.with_frame_errors`).
     """
-    placements = np.concatenate([model.joint_in_parent, model.flange_in_last[None]], axis=0)
-    placements = placements.copy()
-    if link_errors is None:
-        return placements
-    errors = np.asarray(link_errors, dtype=float)
-    if errors.shape != (N_JOINTS,):
-        raise ValueError(f"link_errors must have shape (6,), got {errors.shape}")
-    for i in range(N_JOINTS):
-        offset = placements[i + 1][:3, 3]
-        length = float(np.linalg.norm(offset))
-        if length > 1e-9:
-            placements[i + 1][:3, 3] = offset * (1.0 + errors[i] / length)
-    return placements
+    if link_errors is not None:
+        errors = np.asarray(link_errors, dtype=float)
+        if errors.shape != (N_JOINTS,):
+            raise ValueError(f"link_errors must have shape (6,), got {errors.shape}")
+        lengthened = placements(model).copy()
+        for i in range(N_JOINTS):
+            offset = lengthened[i + 1][:3, 3]
+            length = float(np.linalg.norm(offset))
+            if length > 1e-9:
+                lengthened[i + 1][:3, 3] = offset * (1.0 + errors[i] / length)
+        model = replace(
+            model,
+            joint_in_parent=lengthened[:N_JOINTS],
+            flange_in_last=lengthened[N_JOINTS],
+            dh=None,
+        )
+    if frame_errors is not None:
+        model = with_frame_errors(model, np.asarray(frame_errors, dtype=float))
+    return model
+
+
+def true_placements(
+    model: RobotModel,
+    link_errors: tuple[float, ...] | None,
+    frame_errors: tuple[tuple[float, ...], ...] | None = None,
+) -> np.ndarray:
+    """Return the physical arm's placements, shape (7, 4, 4): 6 joints then the flange.
+
+    See :func:`true_model` for the errors.
+    """
+    return placements(true_model(model, link_errors, frame_errors))
 
 
 def _collides(geom: mujoco.MjsGeom, solref: tuple[float, float]) -> None:
@@ -173,7 +239,7 @@ def robot_spec(model: RobotModel, probe: Probe, options: SceneOptions) -> mujoco
 
 def _add_robot(spec: mujoco.MjSpec, model: RobotModel, probe: Probe, options: SceneOptions) -> None:
     """Add the arm on its base at the world origin, its servos and its wrist sensor."""
-    placements = true_placements(model, options.link_errors)
+    chain = true_placements(model, options.link_errors, options.frame_errors)
     base = spec.worldbody.add_body(name="base")
     geom = base.add_geom(
         name="base_geom",
@@ -186,8 +252,8 @@ def _add_robot(spec: mujoco.MjSpec, model: RobotModel, probe: Probe, options: Sc
     _visual_only(geom)
     parent = base
     for i in range(N_JOINTS):
-        parent = _add_link(parent, model, i, placements, options.compliance)
-    flange = placements[N_JOINTS]
+        parent = _add_link(parent, model, i, chain, options)
+    flange = chain[N_JOINTS]
     parent.add_site(
         name=FLANGE_SITE, pos=flange[:3, 3], quat=_quat(flange[:3, :3]), size=[0.005, 0, 0]
     )
@@ -209,10 +275,10 @@ def _add_robot(spec: mujoco.MjSpec, model: RobotModel, probe: Probe, options: Sc
 
 
 def _add_link(
-    parent: mujoco.MjsBody, model: RobotModel, i: int, placements: np.ndarray, compliance: bool
+    parent: mujoco.MjsBody, model: RobotModel, i: int, chain: np.ndarray, options: SceneOptions
 ) -> mujoco.MjsBody:
     """Add link ``i + 1``: its body, motor hinge, optional compliance hinge and capsule."""
-    placement = placements[i]
+    placement = chain[i]
     body = parent.add_body(
         name=f"link{i + 1}", pos=placement[:3, 3], quat=_quat(placement[:3, :3]), gravcomp=1.0
     )
@@ -225,15 +291,16 @@ def _add_link(
         range=[model.lower[i], model.upper[i]],
         armature=ARMATURE[i],
     )
-    if compliance:
+    if options.compliance:
+        stiffness = float(options.joint_stiffness[i])
         body.add_joint(
             name=name + COMPLIANCE_SUFFIX,
             type=mujoco.mjtJoint.mjJNT_HINGE,
             axis=axis,
-            stiffness=COMPLIANCE_STIFFNESS[i],
-            damping=COMPLIANCE_DAMPING[i],
+            stiffness=stiffness,
+            damping=COMPLIANCE_DAMPING[i] * stiffness / COMPLIANCE_STIFFNESS[i],
         )
-    tip = placements[i + 1][:3, 3]
+    tip = chain[i + 1][:3, 3]
     geom = body.add_geom(name=f"link{i + 1}_geom", mass=LINK_MASSES[i], rgba=[0.6, 0.65, 0.7, 1.0])
     _visual_only(geom)
     if np.linalg.norm(tip) < 1e-3:  # the next joint sits here: a sphere, not a capsule
@@ -280,14 +347,49 @@ def plate_geom_name(name: str) -> str:
     return PLATE_PREFIX + name
 
 
-def _add_plate(world: mujoco.MjsBody, plate: Plate, solref: tuple[float, float]) -> None:
-    """Add a plate as a thin box whose top face is the plate surface."""
+def _plate_frame(plate: Plate, error: PlateError | None) -> tuple[np.ndarray, np.ndarray]:
+    """Return the plate's true rotation (3, 3) (columns u, v, normal) and surface point (3,)."""
     u, v = plate.axes()
     rotation = np.column_stack([u, v, plate.normal])
+    if error is None:
+        return rotation, plate.point
+    tilt = twist_transform(np.array([0.0, 0.0, 0.0, *error.tilt, 0.0]))[:3, :3]
+    return rotation @ tilt, plate.point + error.shift * plate.normal
+
+
+def true_plates(setup: CellSetup, options: SceneOptions) -> tuple[Plate, ...]:
+    """Return the setup's plates where they really are (``options.plate_errors`` applied).
+
+    Raises
+    ------
+    ValueError
+        When a plate error names a plate the setup does not have.
+    """
+    errors = _plate_errors(setup, options)
+    out = []
+    for plate in setup.plates:
+        rotation, point = _plate_frame(plate, errors.get(plate.name))
+        out.append(replace(plate, point=point, normal=rotation[:, 2]))
+    return tuple(out)
+
+
+def _plate_errors(setup: CellSetup, options: SceneOptions) -> dict[str, PlateError]:
+    errors = {error.name: error for error in options.plate_errors}
+    unknown = sorted(set(errors) - set(setup.plate_names))
+    if unknown:
+        raise ValueError(f"plate errors name plates the setup does not have: {unknown}")
+    return errors
+
+
+def _add_plate(
+    world: mujoco.MjsBody, plate: Plate, error: PlateError | None, solref: tuple[float, float]
+) -> None:
+    """Add a plate as a thin box whose top face is the plate's true surface."""
+    rotation, point = _plate_frame(plate, error)
     geom = world.add_geom(
         name=plate_geom_name(plate.name),
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        pos=plate.point - plate.normal * (PLATE_THICKNESS / 2),
+        pos=point - rotation[:, 2] * (PLATE_THICKNESS / 2),
         quat=_quat(rotation),
         size=[plate.size[0] / 2, plate.size[1] / 2, PLATE_THICKNESS / 2],
         rgba=[0.2, 0.5, 0.8, 1.0],
@@ -296,7 +398,11 @@ def _add_plate(world: mujoco.MjsBody, plate: Plate, solref: tuple[float, float])
 
 
 def cell_spec(setup: CellSetup, options: SceneOptions) -> mujoco.MjSpec:
-    """Return the spec of the cell: table, plates, obstacles, a parked fault obstacle, the arm."""
+    """Return the spec of the cell: table, plates, obstacles, a parked fault obstacle, the arm.
+
+    The plates are where they really are (``options.plate_errors``), which is
+    where the setup says unless an error is given for them.
+    """
     spec = _new_spec("zerocal_cell")
     spec.option.timestep = options.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
@@ -313,8 +419,9 @@ def cell_spec(setup: CellSetup, options: SceneOptions) -> mujoco.MjSpec:
         rgba=[0.5, 0.45, 0.4, 1.0],
     )
     _collides(table, solref)
+    plate_errors = _plate_errors(setup, options)
     for plate in setup.plates:
-        _add_plate(world, plate, solref)
+        _add_plate(world, plate, plate_errors.get(plate.name), solref)
     for obstacle in options.obstacles:
         geom = world.add_geom(
             name=obstacle.name,

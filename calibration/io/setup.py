@@ -188,6 +188,13 @@ class _Reader:
                 return number
         return start if table != "" else None
 
+    def header_line(self, dotted: str) -> int | None:
+        """Return the line of the table header ``[dotted]`` (quotes and spacing aside), or None."""
+        for name, (start, _) in self.ranges.items():
+            if isinstance(name, str) and _dotted(name) == dotted:
+                return start
+        return None
+
     def fail(self, problem: str, table: object = "", key: str | None = None) -> SetupError:
         return SetupError(self.path, problem, self.line(table, key))
 
@@ -224,6 +231,11 @@ class _Reader:
         if not math.isfinite(value):
             raise self.fail(f"{where}.{key} is NaN or infinite", at, key)
         return float(value)
+
+
+def _dotted(header: str) -> str:
+    """Return a table header's name with its parts unquoted: ``sim . "a b"`` -> ``sim.a b``."""
+    return ".".join(part.strip().strip("\"'") for part in header.split("."))
 
 
 def load_setup(path: str | Path) -> CellSetup:
@@ -285,15 +297,28 @@ def parse_setup(
 
 
 def _raw_sim(reader: _Reader, value: Any) -> tuple[Mapping[str, Any], Mapping[str, int | None]]:
-    """Return the [sim] table unchecked (sim.config checks it) and the line of each key."""
+    """Return the [sim] table unchecked (sim.config checks it) and the line of each key.
+
+    Keys of sub-tables at any depth are named by their dotted path below
+    [sim] (``"drift.seed"``, ``"plates.plate0.shift"``); a sub-table's own
+    line is its header's when it has one.
+    """
     table = reader.table(value, "sim", "[sim]")
     lines: dict[str, int | None] = {}
-    for key, item in table.items():
-        lines[key] = reader.line("sim", key)
-        if isinstance(item, dict):
-            for sub in item:
-                lines[f"{key}.{sub}"] = reader.line(f"sim.{key}", sub)
+    _key_lines(reader, "sim", table, "", lines)
     return dict(table), lines  # plain dicts: a setup stays picklable and copyable
+
+
+def _key_lines(
+    reader: _Reader, where: str, table: dict[str, Any], prefix: str, lines: dict[str, int | None]
+) -> None:
+    """Add the line of every key of ``table`` (the TOML table ``where``) to ``lines``."""
+    for key, item in table.items():
+        inner = f"{where}.{key}"
+        header = reader.header_line(inner) if isinstance(item, dict) else None
+        lines[prefix + key] = header if header is not None else reader.line(where, key)
+        if isinstance(item, dict):
+            _key_lines(reader, inner, item, f"{prefix}{key}.", lines)
 
 
 def _parse_probe(reader: _Reader, table: dict[str, Any]) -> Probe:

@@ -13,6 +13,7 @@ from calibration.io.setup import load_setup
 from sim.config import DEFAULT, drift_config, emulator_config
 from sim.drift import constant, offsets_at
 from sim.emulator import Emulator
+from sim.mjcf import COMPLIANCE_STIFFNESS, PlateError
 from tests.support.cells import EXAMPLE, EXAMPLES, OFFSETS
 
 REALISTIC = EXAMPLES / "cell_realistic.toml"
@@ -34,6 +35,20 @@ walk_std = 1e-7
 walk_interval = 30
 seed = 4
 """
+
+
+def _frame_rows(**changes: float) -> str:
+    """Return a TOML frame_errors value of zeros with ``r<i>c<j>=value`` changed."""
+    rows = [[0.0] * 6 for _ in range(7)]
+    for name, value in changes.items():
+        row, column = name[1:].split("c")
+        rows[int(row)][int(column)] = value
+    return str(rows)
+
+
+_ROWS_BAD_ROTATION = _frame_rows(r3c4=0.02)
+_ROWS_BAD_SHIFT = _frame_rows(r0c1=-0.006)
+_ROWS_SHORT = str([[0.0] * 6] * 6 + [[0.0] * 5])
 
 
 def _setup(tmp_path: Path, extra: str):
@@ -101,6 +116,30 @@ def test_keys_left_out_keep_their_defaults(tmp_path):
         ("[sim.drift]\nknock = 1\n", 2, r"unknown key 'knock' in \[sim.drift\]"),
         ("[sim]\ndrift = {walk_std = true}\n", 2, "walk_std must be a number"),
         ("[sim]\ndrift = 5\n", 2, r"\[sim.drift\] must be a table"),
+        (
+            "[sim]\nframe_errors = [[0, 0, 0, 0, 0, 0]]\n",
+            2,
+            r"must be a list of 7 rows of 6 numbers",
+        ),
+        (f"[sim]\nframe_errors = {_ROWS_BAD_ROTATION}\n", 2, r"frame_errors\[3\]\[4\] must be in"),
+        (
+            f"[sim]\nframe_errors = {_ROWS_BAD_SHIFT}\n",
+            2,
+            r"frame_errors\[0\]\[1\] must be in \[-0.005",
+        ),
+        (f"[sim]\nframe_errors = {_ROWS_SHORT}\n", 2, r"list of 7 rows of 6 numbers \[dx, dy"),
+        (
+            "[sim]\njoint_compliance = true\njoint_stiffness = [2e5, 2e5, 1e5, 2e4, 2e4, 10]\n",
+            3,
+            r"joint_stiffness\[5\] must be in \[1000, 1e\+07\], got 10",
+        ),
+        ("[sim]\njoint_stiffness = [1e5, 1e5, 1e5, 1e4, 1e4, 1e4]\n", 2, "needs joint_compliance"),
+        ("[sim.plates.plate0]\nshift = 0.1\n", 2, r"sim.plates.plate0.shift must be in \[-0.05"),
+        ("[sim.plates.plate0]\nshift = 0.0\ntilt = [0.01]\n", 3, "tilt must be a list of 2"),
+        ("[sim.plates.plate0]\ntilt = [0.01, 0.06]\n", 2, r"tilt\[1\] must be in \[-0.05, 0.05\]"),
+        ("[sim.plates.wall]\nshift = 0.01\n", 1, r"unknown plate 'wall' in \[sim.plates\] \(the"),
+        ("[sim.plates.plate0]\nturn = 0.01\n", 2, r"unknown key 'turn' in \[sim.plates.plate0\]"),
+        ("[sim]\nplates = 3\n", 2, r"\[sim.plates\] must be a table of \[sim.plates.<plate"),
     ],
 )
 def test_a_bad_key_names_the_file_and_its_line(tmp_path, extra, key_line, message):
@@ -162,3 +201,31 @@ def test_a_bad_knock_is_refused_naming_it(tmp_path, knocks, message):
     _, setup = _setup(tmp_path, f"\n[sim.drift]\nknocks = {knocks}\n")
     with pytest.raises(SetupError, match=message):
         drift_config(setup, OFFSETS)
+
+
+def test_frame_errors_stiffness_and_plate_errors_reach_the_scene(tmp_path):
+    extra = (
+        f"\n[sim]\njoint_compliance = true\njoint_stiffness = [3e5, 2e5, 1e5, 1e4, 1e4, 5e3]\n"
+        f"frame_errors = {_frame_rows(r0c0=1e-4, r6c5=-4e-4)}\n"
+        '\n[sim.plates."plate0"]\nshift = -0.003\ntilt = [0.001, 0]\n'
+    )
+    _, setup = _setup(tmp_path, extra)
+    scene = emulator_config(setup).scene
+    assert scene.joint_stiffness == (3e5, 2e5, 1e5, 1e4, 1e4, 5e3)
+    assert scene.frame_errors is not None and len(scene.frame_errors) == 7
+    assert scene.frame_errors[0] == (1e-4, 0, 0, 0, 0, 0)
+    assert scene.frame_errors[6] == (0, 0, 0, 0, 0, -4e-4)
+    assert scene.plate_errors == (PlateError(name="plate0", shift=-0.003, tilt=(0.001, 0.0)),)
+    # none of it is the setup's: the plates, robot and probe are as written
+    assert np.array_equal(setup.plates[0].point, load_setup(EXAMPLE).plates[0].point)
+    assert DEFAULT.scene.frame_errors is None and DEFAULT.scene.plate_errors == ()
+    assert DEFAULT.scene.joint_stiffness == COMPLIANCE_STIFFNESS
+
+
+def test_a_bad_plate_table_names_its_own_header_line(tmp_path):
+    extra = "[sim]\nforce_noise = 0.1\n\n[sim.plates.plate0]\nshift = 0.001\ntilt = 3\n"
+    path, setup = _setup(tmp_path, extra)
+    first = len(EXAMPLE.read_text(encoding="utf-8").splitlines())
+    with pytest.raises(SetupError, match="tilt must be a list of 2 numbers") as caught:
+        emulator_config(setup)
+    assert (caught.value.source, caught.value.line) == (str(path), first + 6)

@@ -27,6 +27,12 @@ SCENES = {
     "obstacle": SceneOptions(
         obstacles=(Obstacle("fixture", (0.3, 0.3, 0.05), (0.05, 0.05, 0.05)),)
     ),
+    # every placement off by a small rigid motion, on softer springs
+    "frame-errors": SceneOptions(
+        frame_errors=tuple((2e-4, -1e-4, 1e-4, 4e-4, -3e-4, 3e-4) for _ in range(7)),
+        compliance=True,
+        joint_stiffness=(5e4, 5e4, 3e4, 5e3, 5e3, 5e3),
+    ),
     # examples/cell_realistic.toml's: compliance and link errors together.
     "realistic": emulator_config(load_setup(EXAMPLES / "cell_realistic.toml")).scene,
 }
