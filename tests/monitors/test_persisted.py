@@ -17,6 +17,7 @@ from monitors.drift import FORMAT, DriftFilter
 from service.store import registry
 from service.store.engine import make_engine
 from service.store.history import add_estimates, latest_estimate, learning_window
+from service.store.models import RobotRow
 from sim.drift import DriftConfig
 from tests.service.store.conftest import (  # the store's real-database fixtures
     database_url,
@@ -49,7 +50,7 @@ def _robot(engine) -> int:
             who="t",
             clock=lambda: T0,
         )
-        return session.scalars(select(registry.Robot.id).filter_by(name="r1")).one()
+        return session.scalars(select(RobotRow.id).filter_by(name="r1")).one()
 
 
 def test_a_restarted_service_continues_from_the_stored_state(

@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 from service.store import downsample, history, registry
 from service.store.downsample import EstimateBucket, downsampled, parse_every
 from service.store.history import HistoryError, add_estimates, estimates, latest_estimate
-from service.store.models import AccuracyEstimate
+from service.store.models import AccuracyEstimate, RobotRow
 from service.store.registry import UnknownRobot
 from tests.support.paths import ROOT
 
@@ -29,7 +29,7 @@ def _robot(engine: Engine, name: str = "r1") -> int:
         registry.add_robot(
             session, name=name, setup_path_or_text=CELL, driver="sim", who="t", clock=lambda: T0
         )
-        return session.scalars(select(registry.Robot.id).filter_by(name=name)).one()
+        return session.scalars(select(RobotRow.id).filter_by(name=name)).one()
 
 
 def _add(engine: Engine, robot_id: int, rows, state_version: int = 1) -> int:
