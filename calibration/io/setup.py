@@ -13,11 +13,28 @@ Format (ARCHITECTURE.md)::
     normal = [0.0, -0.479, 0.878]  # outward (towards the probe); normalised on load
     size = [0.30, 0.30]            # optional usable extent, m
     estimate = false               # true: the plate pose is only a starting guess
+    [[distances]]                  # optional, any number: a known length
+    plates = ["gauge_low", "gauge_high"]  # two plates of this setup, parallel
+    distance = 0.15                # m, (0, 5]: the second's surface above the first's
+    std = 2e-6                     # m, > 0: how well that distance is known
     [sim]                          # optional: the emulated cell's realism (sim.config)
 
 The extent ``size = [su, sv]`` is centred on ``point`` along the plate's in-plane
 axes: ``u`` is the base x axis projected onto the plate (the base y axis when
 the normal is nearly along x), ``v = normal x u``.
+
+A known distance is a length artefact the probe touches: the two faces of a
+step gauge or a gauge block standing on a plate, two plates fixed at a
+calibrated separation. Their normals must agree to :data:`PARALLEL` rad and
+point the same way; ``distance`` is how far the second plate's surface lies
+above the first's along that common normal, so the setup's own points must
+put the second above the first by about as much (:data:`DISTANCE_AGREEMENT`:
+a guess of the pose, not the other plate or the wrong order). Plates and
+probe fix where things are; only a known length fixes the scale of the arm
+(ARCHITECTURE.md): two plates that are both ``estimate = true`` and a
+distance between them are how a gauge whose pose in the base frame is not
+known to micrometres gives that length. A gauge of 100-300 mm known to 1-2 um
+resolves 1e-5 of scale; a plate's thickness (about 10 mm) only 1e-3.
 """
 
 from __future__ import annotations
@@ -50,6 +67,11 @@ PROBE_RADIUS = (1e-4, 0.1)  # [m] the smallest styli have a 0.3 mm ball
 # A normal is a direction, normalised on load: written as a unit vector or as
 # small integers. A length outside this range is not a direction someone meant.
 NORMAL_LENGTH = (1e-2, 1e2)
+MAX_KNOWN_DISTANCE = 5.0  # [m] a known length: the largest arms reach about 4 m
+PARALLEL = 1e-3  # [rad] the normals of two plates at a known distance agree this well
+# [m] the setup's plate points must put the second plate this near the known
+# distance above the first: the pose of an estimated plate is a guess, not its order.
+DISTANCE_AGREEMENT = 0.01
 
 
 def plate_name(text: str) -> str:
@@ -102,6 +124,28 @@ class Plate:
         return float(self.normal @ self.point) + radius
 
 
+@dataclass(frozen=True, kw_only=True)
+class KnownDistance:
+    """A known length: the second plate's surface lies ``distance`` above the first's.
+
+    Attributes
+    ----------
+    first, second : int
+        Indices of two parallel plates in ``CellSetup.plates``.
+    distance : float
+        Separation of the two surfaces along their common normal [m], > 0:
+        the second is that far above the first, on the side its normal
+        points to.
+    std : float
+        Standard deviation of ``distance`` [m], > 0.
+    """
+
+    first: int
+    second: int
+    distance: float
+    std: float
+
+
 @dataclass(frozen=True, eq=False)
 class CellSetup:
     """Everything about the cell the solver and the sampler need."""
@@ -109,6 +153,7 @@ class CellSetup:
     robot: RobotModel
     probe: Probe
     plates: tuple[Plate, ...]
+    distances: tuple[KnownDistance, ...] = ()
     source: str = "<memory>"
     # The optional [sim] table, raw: the emulator's options, read and checked by
     # sim.config (calibration knows nothing of them), with the line of each key
@@ -270,7 +315,7 @@ def parse_setup(
 ) -> CellSetup:
     """Return the cell setup from an already parsed TOML document."""
     reader = _Reader(source, text)
-    reader.keys(doc, {"robot", "probe", "planes", "sim"}, "the setup", "")
+    reader.keys(doc, {"robot", "probe", "planes", "distances", "sim"}, "the setup", "")
     for section in ("robot", "probe", "planes"):
         if section not in doc:
             raise reader.fail(f"missing [{section}] section")
@@ -285,15 +330,96 @@ def parse_setup(
         if plate.name in seen:
             raise reader.fail(f"plate name {plate.name!r} is used twice", ("planes", i), "name")
         seen.add(plate.name)
+    distances = _parse_distances(reader, doc.get("distances", []), plates)
     sim_table, sim_lines = _raw_sim(reader, doc.get("sim", {}))
     return CellSetup(
         robot=robot,
         probe=probe,
         plates=plates,
+        distances=distances,
         source=source,
         sim_table=sim_table,
         sim_lines=sim_lines,
     )
+
+
+def _parse_distances(
+    reader: _Reader, items: Any, plates: tuple[Plate, ...]
+) -> tuple[KnownDistance, ...]:
+    """Return the checked ``[[distances]]``, in file order."""
+    if not isinstance(items, list):
+        raise reader.fail("[[distances]] must be an array of tables", "", "distances")
+    distances = [_parse_distance(reader, item, i, plates) for i, item in enumerate(items)]
+    seen: set[frozenset[int]] = set()
+    for i, known in enumerate(distances):
+        pair = frozenset((known.first, known.second))
+        if pair in seen:
+            names = " and ".join(repr(plates[k].name) for k in (known.first, known.second))
+            raise reader.fail(
+                f"distances[{i}]: the distance between {names} is given twice",
+                ("distances", i),
+                "plates",
+            )
+        seen.add(pair)
+    return tuple(distances)
+
+
+def _parse_distance(
+    reader: _Reader, table: Any, index: int, plates: tuple[Plate, ...]
+) -> KnownDistance:
+    where = f"distances[{index}]"
+    at = ("distances", index)
+    table = reader.table(table, at, where)
+    reader.keys(table, {"plates", "distance", "std"}, where, at)
+    for key in ("plates", "distance", "std"):
+        if key not in table:
+            raise reader.fail(f"{where} needs {key!r}", at)
+    names = table["plates"]
+    if not (isinstance(names, list) and len(names) == 2 and all(isinstance(n, str) for n in names)):
+        raise reader.fail(f"{where}.plates must be a list of two plate names", at, "plates")
+    indices = {p.name: i for i, p in enumerate(plates)}
+    first, second = (plate_name(n) for n in names)
+    for name in (first, second):
+        if name not in indices:
+            raise reader.fail(
+                f"{where}.plates names {name!r}, not a plate of this setup "
+                f"(plates: {', '.join(indices)})",
+                at,
+                "plates",
+            )
+    if first == second:
+        raise reader.fail(f"{where}.plates names {first!r} twice: give two plates", at, "plates")
+    low, high = plates[indices[first]], plates[indices[second]]
+    angle = float(np.arccos(np.clip(low.normal @ high.normal, -1.0, 1.0)))
+    if angle > PARALLEL:
+        raise reader.fail(
+            f"{where}: plates {first!r} and {second!r} are not parallel, their normals are "
+            f"{angle:.3g} rad apart (at most {PARALLEL:g}; both must point the same way)",
+            at,
+            "plates",
+        )
+    distance = reader.number(table, "distance", where, at)
+    if not 0 < distance <= MAX_KNOWN_DISTANCE:
+        raise reader.fail(
+            f"{where}.distance must be in (0, {MAX_KNOWN_DISTANCE:g}] m, got {distance:g} "
+            "(metres; the second plate is the upper one)",
+            at,
+            "distance",
+        )
+    std = reader.number(table, "std", where, at)
+    if std <= 0:
+        raise reader.fail(f"{where}.std must be positive [m], got {std:g}", at, "std")
+    normal = low.normal + high.normal
+    said = float(normal @ (high.point - low.point) / np.linalg.norm(normal))
+    if abs(said - distance) > DISTANCE_AGREEMENT:
+        raise reader.fail(
+            f"{where}: the setup puts {second!r} {said:.4f} m above {first!r} along their "
+            f"normal, but distance says {distance:g} m (they must agree to "
+            f"{DISTANCE_AGREEMENT * 1e3:g} mm: the second plate is the upper one)",
+            at,
+            "distance",
+        )
+    return KnownDistance(first=indices[first], second=indices[second], distance=distance, std=std)
 
 
 def _raw_sim(reader: _Reader, value: Any) -> tuple[Mapping[str, Any], Mapping[str, int | None]]:

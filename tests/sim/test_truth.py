@@ -18,6 +18,7 @@ from sim.config import emulator_config
 from sim.emulator import Emulator, EmulatorConfig
 from sim.mjcf import PlateError, SceneOptions
 from tests.support.cells import OFFSETS, TILTED_OFF_AXIS, setup_from_text, true_height
+from tests.support.paths import ROOT
 
 # Of the size the example cells use: 0.1-0.25 mm and 0.3-0.45 mrad, mixed signs.
 FRAME_ERRORS = np.array(
@@ -170,3 +171,16 @@ def test_a_contact_on_a_shifted_plate_lands_on_the_true_plane(cell):
     on_said = true_height(setup, tcp)
     assert np.max(np.abs(on_true)) < 20e-6
     assert np.min(np.abs(on_said)) > 9e-4  # see SHIFTED
+
+
+def test_nothing_outside_the_emulator_reads_the_hidden_truth():
+    # The identification, the monitors and the service see the setup's robot,
+    # probe, plates and distances; [sim] is read by sim.config alone (and the
+    # setup loader keeps it raw for it).
+    readers = sorted(
+        str(path.relative_to(ROOT))
+        for package in ("calibration", "monitors", "service")
+        for path in (ROOT / package).rglob("*.py")
+        if "sim_table" in path.read_text(encoding="utf-8")
+    )
+    assert readers == ["calibration/io/setup.py"]
