@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.identify.observability import Observability
+from calibration.identify.selection import LevelScore
 from calibration.identify.verdict import Verdict
 
 
@@ -41,6 +42,46 @@ class PlaneEstimate:
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
+class ModelEstimate:
+    """The kinematic model a solve chose and identified, beyond the offsets.
+
+    ``frame_errors`` (7, 6) [m, rad] are the placement errors
+    (``calibration.models.frames``), zero at level ``offsets``; ``covariance``
+    (48, 48) is that of ``[offsets, frame_errors row-major]``, the prior's
+    share included; ``prior_std`` (48,) the prior it was solved with (the
+    offsets' entry is used only where the contacts cannot see an offset).
+    ``tcp_error_predicted_m`` is the predicted TCP error RMS over the working
+    volume from that covariance, ``..._max_m`` its worst configuration.
+    """
+
+    level: str
+    frame_errors: np.ndarray
+    covariance: np.ndarray
+    prior_std: np.ndarray
+    identified: tuple[str, ...]  # parameters the contacts know better than the prior
+    held_by_prior: tuple[str, ...]
+    tcp_error_predicted_m: float
+    tcp_error_predicted_max_m: float
+    scores: tuple[LevelScore, ...] = ()  # the cross-validation that chose the level
+    chosen_by: str = "auto"  # "auto" (held-out contacts) or "requested"
+
+    def to_json(self) -> dict[str, object]:
+        """Return the model as a JSON-ready dict (covariance as nested lists)."""
+        return {
+            "level": self.level,
+            "chosen_by": self.chosen_by,
+            "frame_errors": self.frame_errors.tolist(),
+            "covariance": self.covariance.tolist(),
+            "prior_std": self.prior_std.tolist(),
+            "identified": list(self.identified),
+            "held_by_prior": list(self.held_by_prior),
+            "tcp_error_predicted_mm": self.tcp_error_predicted_m * 1e3,
+            "tcp_error_predicted_max_mm": self.tcp_error_predicted_max_m * 1e3,
+            "scores": [score.to_json() for score in self.scores],
+        }
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
 class CalibrationResult:
     """The identified offsets with every diagnostic of the solve."""
 
@@ -61,6 +102,7 @@ class CalibrationResult:
     distinct_poses: int  # among all rows (readings equal within the encoder resolution)
     planes: tuple[PlaneEstimate, ...]
     verdict: Verdict
+    model: ModelEstimate | None = None  # the level and everything beyond the offsets
 
     @property
     def outliers(self) -> np.ndarray:
@@ -87,4 +129,13 @@ class CalibrationResult:
             "reasons": list(self.reasons),
             "converged": self.converged,
             "verdict": self.verdict.to_json(),
+            **(
+                {}
+                if self.model is None
+                else {
+                    "level": self.model.level,
+                    "tcp_error_predicted_mm": self.model.tcp_error_predicted_m * 1e3,
+                    "model": self.model.to_json(),
+                }
+            ),
         }

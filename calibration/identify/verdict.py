@@ -63,6 +63,12 @@ MAX_OUTLIER_FRACTION = 0.25
 
 # How many copied rows a reason lists before it summarises.
 LISTED_COPIES = 5
+LISTED_HELD = 6  # parameters held by the prior a reason names before it summarises
+
+# The predicted TCP error over the working volume a result may have [m]: the
+# service's default threshold (service.config.robot), which a caller that knows
+# its robot's replaces.
+MAX_TCP_ERROR_M = 5e-4
 
 
 @dataclass(frozen=True)
@@ -97,6 +103,9 @@ def judge(
     sigma_scale: float,
     residual_rms_m: float,
     copies: tuple[tuple[int, int], ...],
+    tcp_error_predicted_m: float | None = None,
+    max_tcp_error_m: float | None = None,
+    held_by_prior: tuple[str, ...] = (),
 ) -> Verdict:
     """Return the verdict on a solve from its diagnostics.
 
@@ -112,6 +121,11 @@ def judge(
         Offset std [rad], NaN where not identifiable.
     sigma_scale : float
         sqrt of the weighted residual sum over its degrees of freedom.
+    tcp_error_predicted_m, max_tcp_error_m : float, optional
+        The predicted TCP error RMS over the working volume [m] and the
+        largest acceptable; judged when both are given.
+    held_by_prior : tuple of str
+        The parameters the prior holds, named when the TCP bound is missed.
     """
     reasons = []
     if not converged:
@@ -159,4 +173,28 @@ def judge(
             f"{len(copies)} rows repeat earlier rows bit for bit ({listed}{more}; 0-based "
             "rows): copies are not new contacts, so the std is too small"
         )
+    if tcp_error_predicted_m is not None and max_tcp_error_m is not None:
+        coverage = tcp_coverage_reason(tcp_error_predicted_m, max_tcp_error_m, held_by_prior)
+        if coverage:
+            reasons.append(coverage)
     return Verdict(ok=not reasons, reasons=tuple(reasons))
+
+
+def tcp_coverage_reason(
+    predicted_m: float, bound_m: float, held_by_prior: tuple[str, ...] = ()
+) -> str | None:
+    """Return why a predicted TCP error RMS [m] over the working volume fails its bound, or None."""
+    if predicted_m <= bound_m:
+        return None
+    held = ""
+    if held_by_prior:
+        shown = ", ".join(held_by_prior[:LISTED_HELD])
+        extra = len(held_by_prior) - LISTED_HELD
+        held = f"; the prior, not the contacts, holds {shown}" + (
+            f" and {extra} more" if extra > 0 else ""
+        )
+    return (
+        f"the predicted TCP error over the working volume is {predicted_m * 1e3:.3g} mm RMS, "
+        f"above the bound {bound_m * 1e3:.3g} mm: these contacts do not cover the "
+        f"workspace{held} (`zerocal advise` says what would)"
+    )

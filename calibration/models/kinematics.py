@@ -168,3 +168,79 @@ def tcp_pose_jacobian(
     jac[:, :3] = point_jacobian(state, tcp)
     jac[:, 3:] = state.axes.transpose(0, 2, 1)
     return tcp, state.flange2base[:, :3, :3], jac
+
+
+def placement_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
+    """Return the frame after each of the seven fixed placements, shape (n, 7, 4, 4) [m].
+
+    Frame j (0-5) is joint j+1's own frame before it turns (the base
+    placement for j = 0, then each link's); frame 6 is the flange. These are
+    the frames in which the placement errors of :mod:`calibration.models.frames`
+    act. The physical chain is walked (not the z-chain), so the frames are
+    the model's own whatever its joint axes.
+
+    Parameters
+    ----------
+    q : ndarray, shape (n, 6)
+        Model joint angles [rad] (readings plus offsets).
+    """
+    q = check_joints(q)
+    n = q.shape[0]
+    frames = np.empty((n, N_JOINTS + 1, 4, 4))
+    current = np.broadcast_to(np.eye(4), (n, 4, 4))
+    axes = model.joint_axes / np.linalg.norm(model.joint_axes, axis=1)[:, None]
+    for j in range(N_JOINTS):
+        current = current @ model.joint_in_parent[j]
+        frames[:, j] = current
+        x, y, z = axes[j]
+        skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        sin, cos = np.sin(q[:, j])[:, None, None], np.cos(q[:, j])[:, None, None]
+        turn = np.zeros((n, 4, 4))
+        turn[:, :3, :3] = np.eye(3) + sin * skew + (1.0 - cos) * (skew @ skew)
+        turn[:, 3, 3] = 1.0
+        current = current @ turn
+    frames[:, N_JOINTS] = current @ model.flange_in_last
+    return frames
+
+
+def point_along_normals_twist_rows(
+    frames: np.ndarray, point: np.ndarray, normals: np.ndarray
+) -> np.ndarray:
+    """Return ``normal . d(point)/d(twist)`` per placement, shape (n, 7, 6) [m/m, m/rad].
+
+    The derivative of each row's point (fixed to the flange, base frame) along
+    its normal with respect to a twist ``[v, w]`` post-multiplied onto each
+    placement (:func:`placement_frames`), at zero twist: ``dp = R (v + w x p_j)``
+    with ``R`` the frame's rotation and ``p_j`` the point in that frame.
+
+    Parameters
+    ----------
+    frames : ndarray, shape (n, 7, 4, 4)
+    point : ndarray, shape (n, 3)
+        The point in the base frame [m].
+    normals : ndarray, shape (n, 3)
+        A unit direction per row (the plane's normal), base frame.
+    """
+    rotation = frames[:, :, :3, :3]
+    n_local = np.einsum("nkji,nj->nki", rotation, normals)  # R^T n
+    lever = point[:, None, :] - frames[:, :, :3, 3]
+    p_local = np.einsum("nkji,nkj->nki", rotation, lever)  # R^T (p - o)
+    rows = np.empty((*frames.shape[:2], 6))
+    rows[..., :3] = n_local
+    rows[..., 3:] = np.cross(p_local, n_local)
+    return rows
+
+
+def point_twist_jacobian(frames: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """Return d(point)/d(twist) per placement, shape (n, 3, 7, 6) (see the function above)."""
+    rotation = frames[:, :, :3, :3]
+    lever = point[:, None, :] - frames[:, :, :3, 3]
+    p_local = np.einsum("nkji,nkj->nki", rotation, lever)
+    jac = np.empty((frames.shape[0], 3, frames.shape[1], 6))
+    jac[..., :3] = rotation.transpose(0, 2, 1, 3)  # (n, 3 rows of R, k, 3 columns)
+    # R (w x p_j) = -R [p_j]x w: column c of -[p_j]x is e_c x p_j.
+    for c in range(3):
+        unit = np.zeros(3)
+        unit[c] = 1.0
+        jac[..., 3 + c] = np.einsum("nkij,nkj->nik", rotation, np.cross(unit, p_local))
+    return jac

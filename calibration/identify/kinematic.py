@@ -1,0 +1,280 @@
+"""Solve for the arm's kinematic model at a level, the level chosen by held-out contacts.
+
+:func:`solve_model` is what ``zerocal solve``, ``zerocal calibrate`` and the
+service call. It runs the offsets solve (``calibration.identify.solver``: the
+paper's method, with every diagnostic), then, with ``model="auto"``, scores
+every level by cross-validation (``calibration.identify.selection``) and, when
+a larger model predicts unseen contacts better by enough, solves that level
+by MAP Gauss-Newton (``calibration.identify.full_model``). Whatever the level,
+the result carries the predicted TCP error over the working volume from the
+full covariance, the directions the prior holds included, and the verdict
+judges it against the bound the caller gives.
+
+At level ``offsets`` the prediction takes the offsets' covariance, and for an
+offset the contacts cannot see its prior std: what the setup cannot see is
+never left out of the figure.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from calibration.errors import InputError
+from calibration.identify.full_model import ModelFit, fit_level, tcp_error_prediction
+from calibration.identify.levels import LEVELS, N_THETA, Prior, level
+from calibration.identify.noise import NoiseModel
+from calibration.identify.observability import indices
+from calibration.identify.problem import N_OFFSETS, PLANE_PARAMS, Problem
+from calibration.identify.repeats import find_repeats
+from calibration.identify.result import CalibrationResult, ModelEstimate, PlaneEstimate
+from calibration.identify.selection import chosen_level, score_levels
+from calibration.identify.solver import SolveOptions, solve
+from calibration.identify.verdict import MAX_TCP_ERROR_M, Verdict, judge, tcp_coverage_reason
+from calibration.io.samples import ContactSamples
+from calibration.io.setup import CellSetup
+from calibration.models.frames import N_PLACEMENTS, TWIST
+from calibration.models.kinematics import tcp_position_jacobian
+from calibration.models.robots import RobotModel
+
+MODEL_CHOICES = ("auto", *LEVELS)
+WORKING_VOLUME = 300  # configurations the predicted TCP error is averaged over
+WORKING_VOLUME_SEED = 0xB0D7  # the same configurations for every prediction of a robot
+
+
+def workspace_configurations(robot: RobotModel, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Return ``n`` random joint configurations (n, 6) within the limits (and +-pi)."""
+    return rng.uniform(np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi), (n, 6))
+
+
+def working_volume(robot: RobotModel) -> np.ndarray:
+    """Return the configurations (300, 6) a prediction averages over: fixed, within the limits."""
+    return workspace_configurations(
+        robot, WORKING_VOLUME, np.random.default_rng(WORKING_VOLUME_SEED)
+    )
+
+
+def solve_model(
+    setup: CellSetup,
+    samples: ContactSamples,
+    *,
+    model: str = "auto",
+    noise: NoiseModel | None = None,
+    prior_offsets: np.ndarray | None = None,
+    prior: Prior | None = None,
+    options: SolveOptions | None = None,
+    max_tcp_error_m: float = MAX_TCP_ERROR_M,
+    workspace: np.ndarray | None = None,
+) -> CalibrationResult:
+    """Return the kinematic model identified from ``samples`` at level ``model``.
+
+    Parameters
+    ----------
+    model : str
+        ``"auto"`` (the level chosen by held-out contacts) or one of
+        :data:`calibration.identify.levels.LEVELS`.
+    prior_offsets : ndarray, shape (6,), optional
+        The offsets in use [rad]: the start, and the centre of their prior.
+    prior : Prior, optional
+        The prior std per parameter class (default :class:`Prior`).
+    max_tcp_error_m : float
+        The predicted TCP error RMS over the working volume above which the
+        verdict says the contacts do not cover the workspace [m].
+    workspace : ndarray, shape (k, 6), optional
+        The configurations of the prediction (default :func:`working_volume`).
+
+    Raises
+    ------
+    InputError
+        An unknown ``model``; otherwise as :func:`calibration.identify.solver.solve`.
+    """
+    if model not in MODEL_CHOICES:
+        raise InputError("--model", f"{model!r} is not one of {', '.join(MODEL_CHOICES)}")
+    prior = prior or Prior()
+    workspace = working_volume(setup.robot) if workspace is None else workspace
+    base = solve(setup, samples, noise=noise, prior_offsets=prior_offsets, options=options)
+    start = np.zeros(N_OFFSETS) if prior_offsets is None else np.asarray(prior_offsets, float)
+    scores: tuple = ()
+    name = model
+    if model == "auto":
+        judged_by = noise or NoiseModel(q_std=0.0, p_std=max(base.sigma_scale, 1e-7))
+        offsets_fit = fit_level(
+            setup,
+            samples,
+            level(setup.robot, "offsets", prior),
+            noise=judged_by,
+            start_offsets=start,
+        )
+        scores = score_levels(
+            setup,
+            samples,
+            noise=judged_by,
+            start_offsets=start,
+            prior=prior,
+            inliers=offsets_fit.inliers,
+            variance=offsets_fit.variance,
+        )
+        name = chosen_level(scores)
+    chosen_by = "auto" if model == "auto" else "requested"
+    if name == "offsets":
+        return _offsets_result(base, setup, prior, workspace, max_tcp_error_m, scores, chosen_by)
+    fit = fit_level(
+        setup,
+        samples,
+        level(setup.robot, name, prior),
+        noise=noise,
+        start_offsets=start,
+        outlier_threshold=(options or SolveOptions()).outlier_threshold,
+    )
+    return _level_result(
+        fit, setup, samples, noise, prior, workspace, max_tcp_error_m, scores, chosen_by
+    )
+
+
+def _offsets_result(
+    base: CalibrationResult,
+    setup: CellSetup,
+    prior: Prior,
+    workspace: np.ndarray,
+    bound: float,
+    scores: tuple,
+    chosen_by: str,
+) -> CalibrationResult:
+    """Return the offsets solve with its model estimate and the coverage judged."""
+    covariance = np.zeros((N_THETA, N_THETA))
+    offsets_cov = base.covariance.copy()
+    unseen = np.flatnonzero(~base.identifiable)
+    offsets_cov[unseen, unseen] = prior.offset_rad**2
+    covariance[:N_OFFSETS, :N_OFFSETS] = offsets_cov
+    _, jac = tcp_position_jacobian(setup.robot, workspace + base.offsets, setup.probe.tcp_in_flange)
+    per_config = np.sqrt(np.einsum("nij,jk,nik->n", jac, offsets_cov, jac))
+    names = tuple(f"joint {j + 1} offset" for j in range(N_OFFSETS))
+    held = tuple(names[j] for j in unseen)
+    predicted = float(np.sqrt(np.mean(per_config**2)))
+    estimate = ModelEstimate(
+        level="offsets",
+        frame_errors=np.zeros((N_PLACEMENTS, TWIST)),
+        covariance=covariance,
+        prior_std=prior.theta_std(),
+        identified=tuple(names[j] for j in np.flatnonzero(base.identifiable)),
+        held_by_prior=held,
+        tcp_error_predicted_m=predicted,
+        tcp_error_predicted_max_m=float(per_config.max()),
+        scores=scores,
+        chosen_by=chosen_by,
+    )
+    reasons = base.verdict.reasons
+    coverage = tcp_coverage_reason(predicted, bound, held)
+    if coverage:
+        reasons = (*reasons, coverage)
+    return replace(base, model=estimate, verdict=Verdict(ok=not reasons, reasons=reasons))
+
+
+def _level_result(
+    fit: ModelFit,
+    setup: CellSetup,
+    samples: ContactSamples,
+    noise: NoiseModel | None,
+    prior: Prior,
+    workspace: np.ndarray,
+    bound: float,
+    scores: tuple,
+    chosen_by: str,
+) -> CalibrationResult:
+    """Return a MAP level's fit as a result, diagnosed and judged like the offsets solve."""
+    theta_cov = fit.theta_covariance()
+    offsets_cov = theta_cov[:N_OFFSETS, :N_OFFSETS]
+    names = fit.level.names
+    free = np.array([name in _identified_names(fit) for name in names[:N_OFFSETS]])
+    std = np.where(free, np.sqrt(np.maximum(np.diag(offsets_cov), 0.0)), np.nan)
+    inliers = fit.inliers
+    repeats = find_repeats(samples.plate_index, samples.q_read)
+    # Lind's O3 and the other indices on the offsets (and planes) at the identified model.
+    model_setup = replace(setup, robot=fit.model(setup.robot))
+    problem = Problem.build(model_setup, samples)
+    _, jac, _ = problem.evaluate(fit.offsets, fit.planes)
+    weights = 1.0 / fit.variance
+    observability = indices(jac[inliers], free, weights[inliers])
+    predicted, worst = tcp_error_prediction(fit, setup, workspace)
+    residual_rms = float(np.sqrt(np.mean(fit.residuals[inliers] ** 2)))
+    n_inliers = int(inliers.sum())
+    verdict = judge(
+        converged=fit.converged,
+        stop=fit.stop,
+        n_rows=len(samples),
+        n_inliers=n_inliers,
+        inlier_poses=repeats.n_poses_in(inliers),
+        n_free=int(np.ceil(n_inliers - fit.dof)),
+        o3=observability.o3,
+        std=std,
+        identifiable=free,
+        noise_known=noise is not None,
+        sigma_scale=fit.sigma_scale,
+        residual_rms_m=residual_rms,
+        copies=repeats.copies,
+        tcp_error_predicted_m=predicted,
+        max_tcp_error_m=bound,
+        held_by_prior=fit.held_by_prior,
+    )
+    reasons = tuple(
+        f"joint {j + 1}: the contacts do not see its offset; the prior holds it at "
+        f"{fit.offsets[j]:.4g} rad (std {prior.offset_rad:g} rad)"
+        for j in np.flatnonzero(~free)
+    )
+    estimate = ModelEstimate(
+        level=fit.level.name,
+        frame_errors=fit.frame_errors,
+        covariance=theta_cov,
+        prior_std=prior.theta_std(),
+        identified=_identified_names(fit),
+        held_by_prior=fit.held_by_prior,
+        tcp_error_predicted_m=predicted,
+        tcp_error_predicted_max_m=worst,
+        scores=scores,
+        chosen_by=chosen_by,
+    )
+    return CalibrationResult(
+        offsets=fit.offsets,
+        std=std,
+        covariance=np.where(np.outer(free, free), offsets_cov, 0.0),
+        identifiable=free,
+        reasons=reasons,
+        observability=observability,
+        residuals=fit.residuals,
+        inliers=inliers,
+        residual_rms_m=residual_rms,
+        sigma_scale=fit.sigma_scale,
+        iterations=fit.iterations,
+        converged=fit.converged,
+        distinct_poses=repeats.n_poses,
+        planes=_planes(fit, setup, samples),
+        verdict=verdict,
+        model=estimate,
+    )
+
+
+def _identified_names(fit: ModelFit) -> tuple[str, ...]:
+    return tuple(n for n, ok in zip(fit.level.names, fit.identified, strict=True) if ok)
+
+
+def _planes(fit: ModelFit, setup: CellSetup, samples: ContactSamples) -> tuple[PlaneEstimate, ...]:
+    out = []
+    for k, plate in enumerate(setup.plates):
+        on = (samples.plate_index == k) & fit.inliers
+        std = None
+        if k in fit.estimated_planes:
+            slot = PLANE_PARAMS * fit.estimated_planes.index(k)
+            std = fit.plane_std[slot : slot + PLANE_PARAMS]
+        out.append(
+            PlaneEstimate(
+                name=plate.name,
+                normal=fit.planes.normals[k],
+                height=float(fit.planes.heights[k]),
+                estimated=k in fit.estimated_planes,
+                contacts=int(on.sum()),
+                residual_rms_m=float(np.sqrt(np.mean(fit.residuals[on] ** 2))) if on.any() else 0.0,
+                std=std,
+            )
+        )
+    return tuple(out)

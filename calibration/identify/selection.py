@@ -1,0 +1,181 @@
+"""The model level chosen by the data: cross-validated prediction of contacts not seen.
+
+A larger model always fits the contacts it was fitted to at least as well;
+what it must do to be accepted is predict contacts it did not see. The
+distinct poses are split into :data:`FOLDS` folds (every copy of a pose in
+the same fold); each level is fitted without a fold and scored by the
+noise-normalised squared residuals of that fold's contacts, summed over the
+folds. A level is taken over the one below it only when its score is lower
+by at least :data:`MIN_IMPROVEMENT` and by more than :data:`SIGNIFICANCE`
+standard errors of the paired per-contact differences: a larger model has to
+earn its extra parameters, or the smaller one is kept (its prior holds less).
+With 40 contacts the score alone moves by about 20 % from one split of the
+noise to another, which without the paired test lets a larger model in on
+chance (seen on the ideal cell: lengths taken at 0.58 against 0.79, then
+0.1 mm off in the workspace where the offsets alone were 0.006 mm).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from calibration.errors import ZerocalError
+from calibration.identify.full_model import ModelFit, fit_level
+from calibration.identify.levels import LEVELS, Level, Prior, level
+from calibration.identify.noise import NoiseModel
+from calibration.identify.repeats import find_repeats
+from calibration.io.samples import ContactSamples
+from calibration.io.setup import CellSetup
+from calibration.models.kinematics import tcp_positions
+
+FOLDS = 5
+# A larger level must lower the held-out score by 10 %: below that the gain
+# is within what the fold split alone moves the score (seen on the ideal
+# cell, where no level beyond the offsets has anything to model).
+MIN_IMPROVEMENT = 0.10
+SIGNIFICANCE = 3.0  # standard errors (one-sided: 0.13 % of chance gains taken)
+MIN_POSES_PER_FOLD = 2  # fewer distinct poses than FOLDS x this: no cross-validation
+
+
+@dataclass(frozen=True, kw_only=True)
+class LevelScore:
+    """A level's cross-validated score: mean noise-normalised squared held-out residual."""
+
+    level: str
+    parameters: int
+    score: float  # 1 when the level predicts unseen contacts to their noise
+    held_out_rms_m: float
+    folds: int
+    error: str = ""  # why the level could not be scored ("" when it was)
+    terms: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)  # per row
+
+    def to_json(self) -> dict[str, object]:
+        """Return the score as a JSON-ready dict."""
+        return {
+            "level": self.level,
+            "parameters": self.parameters,
+            "score": None if not np.isfinite(self.score) else self.score,
+            "held_out_rms_m": None if not np.isfinite(self.held_out_rms_m) else self.held_out_rms_m,
+            "folds": self.folds,
+            "error": self.error or None,
+        }
+
+
+def fold_of_rows(plate_index: np.ndarray, q_read: np.ndarray, rng: np.random.Generator):
+    """Return the fold (0..FOLDS-1) of each row: distinct poses dealt at random."""
+    repeats = find_repeats(plate_index, q_read)
+    pose_of_row = repeats.pose
+    poses = rng.permutation(repeats.n_poses)
+    fold_of_pose = np.empty(repeats.n_poses, dtype=int)
+    fold_of_pose[poses] = np.arange(repeats.n_poses) % FOLDS
+    return fold_of_pose[pose_of_row], repeats.n_poses
+
+
+def held_out_residuals(
+    setup: CellSetup,
+    samples: ContactSamples,
+    chosen: Level,
+    *,
+    noise: NoiseModel,
+    start_offsets: np.ndarray,
+    folds: np.ndarray,
+) -> np.ndarray:
+    """Return each row's residual [m] predicted by the level fitted without its fold."""
+    predicted = np.full(len(samples), np.nan)
+    for fold in range(FOLDS):
+        out = folds == fold
+        if not out.any():
+            continue
+        fit = fit_level(
+            setup, samples.subset(~out), chosen, noise=noise, start_offsets=start_offsets
+        )
+        predicted[out] = predict_residuals(fit, setup, samples.subset(out))
+    return predicted
+
+
+def predict_residuals(fit: ModelFit, setup: CellSetup, samples: ContactSamples) -> np.ndarray:
+    """Return the residuals [m] of ``samples`` under a fitted model and its planes."""
+    model = fit.model(setup.robot)
+    tcp = tcp_positions(model, samples.q_read + fit.offsets, setup.probe.tcp_in_flange)
+    idx = samples.plate_index
+    return np.einsum("ij,ij->i", fit.planes.normals[idx], tcp) - fit.planes.heights[idx]
+
+
+def score_levels(
+    setup: CellSetup,
+    samples: ContactSamples,
+    *,
+    noise: NoiseModel,
+    start_offsets: np.ndarray,
+    prior: Prior,
+    inliers: np.ndarray,
+    variance: np.ndarray,
+    seed: int = 0,
+) -> tuple[LevelScore, ...]:
+    """Return every level's cross-validated score, over the rows marked ``inliers``.
+
+    ``inliers`` and ``variance`` come from a fit of all the contacts: an
+    outlier is no test of a model, and every level is scored in the same unit.
+    """
+    folds, n_poses = fold_of_rows(samples.plate_index, samples.q_read, np.random.default_rng(seed))
+    scores = []
+    for name in LEVELS:
+        chosen = level(setup.robot, name, prior)
+        if n_poses < FOLDS * MIN_POSES_PER_FOLD:
+            scores.append(_unscored(chosen, f"{n_poses} distinct poses: too few to cross-validate"))
+            continue
+        try:
+            res = held_out_residuals(
+                setup, samples, chosen, noise=noise, start_offsets=start_offsets, folds=folds
+            )
+        except ZerocalError as exc:
+            scores.append(_unscored(chosen, str(exc)))
+            continue
+        terms = np.where(inliers, res**2 / variance, np.nan)
+        used = np.isfinite(terms)
+        scores.append(
+            LevelScore(
+                level=name,
+                parameters=chosen.size,
+                score=float(np.mean(terms[used])),
+                held_out_rms_m=float(np.sqrt(np.mean(res[used] ** 2))),
+                folds=FOLDS,
+                terms=terms,
+            )
+        )
+    return tuple(scores)
+
+
+def _unscored(chosen: Level, why: str) -> LevelScore:
+    return LevelScore(
+        level=chosen.name,
+        parameters=chosen.size,
+        score=float("nan"),
+        held_out_rms_m=float("nan"),
+        folds=0,
+        error=why,
+    )
+
+
+def chosen_level(scores: tuple[LevelScore, ...]) -> str:
+    """Return the level the scores choose: the smallest that no larger one beats enough."""
+    best = scores[0]
+    for candidate in scores[1:]:
+        if not np.isfinite(candidate.score):
+            continue
+        if not np.isfinite(best.score) or _beats(candidate, best):
+            best = candidate
+    return best.level
+
+
+def _beats(candidate: LevelScore, best: LevelScore) -> bool:
+    """Return True when ``candidate`` predicts held-out contacts better than ``best``, for sure."""
+    both = np.isfinite(candidate.terms) & np.isfinite(best.terms)
+    gain = best.terms[both] - candidate.terms[both]
+    if len(gain) < 2:
+        return False
+    standard_error = float(np.std(gain, ddof=1)) / np.sqrt(len(gain))
+    mean = float(np.mean(gain))
+    return mean > MIN_IMPROVEMENT * best.score and mean > SIGNIFICANCE * standard_error
