@@ -14,12 +14,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from service.cli.console import Console
-from service.cli.files import format_verdict, trusted
+from service.cli.files import format_model, format_verdict, trusted
 from service.cli.options import (
     MAX_CELL_CONTACTS,
     AddCommand,
     count,
     json_option,
+    model_option,
     output_option,
     parent,
     seed_option,
@@ -130,6 +131,7 @@ def add_calibrate_command(command: AddCommand) -> None:
         setup_option(),
         _cell(40),
         _true_offsets(),
+        model_option(),
         seed_option(0),
         json_option(),
         handler=_calibrate,
@@ -146,6 +148,7 @@ def _calibrate(args: argparse.Namespace, console: Console) -> bool:
         poses_path=args.poses,
         design=not args.random,
         true_offsets=args.true_offsets,
+        model=args.model,
         progress=console.progress.probing,
     )
     console.show(args.json, outcome.to_json(), format_calibration(outcome))
@@ -176,6 +179,7 @@ def format_calibration(outcome: CalibrateOutcome) -> str:
         f"{result.outliers.tolist() or 'none'}",
         f"TCP error over the workspace: {outcome.tcp_error_before_m * 1e3:.3f} mm RMS before, "
         f"{outcome.tcp_error_after_m * 1e3:.4f} mm after",
+        *format_model(result),
     ]
     if outcome.probe.skipped_summary:
         lines.append(outcome.probe.skipped_summary)

@@ -175,6 +175,32 @@ def format_verdict(result: CalibrationResult) -> list[str]:
     return ["verdict: NOT trustworthy", *(f"  {reason}" for reason in verdict.reasons)]
 
 
+def format_model(result: CalibrationResult) -> list[str]:
+    """Return the lines on the model level: why it was chosen, what the prior holds, the bound."""
+    model = result.model
+    if model is None:
+        return []
+    if model.chosen_by == "auto":
+        scores = ", ".join(
+            f"{s.level} {s.score:.3g}" if s.folds else f"{s.level} (not scored: {s.error})"
+            for s in model.scores
+        )
+        why = f"chosen by held-out contacts (score, 1 = at the noise: {scores})"
+    else:
+        why = "as requested"
+    lines = [
+        f"model: {model.level}, {why}",
+        f"predicted TCP error over the working volume: {model.tcp_error_predicted_m * 1e3:.3f} "
+        f"mm RMS, {model.tcp_error_predicted_max_m * 1e3:.3f} mm at worst",
+    ]
+    if model.held_by_prior:
+        lines.append(
+            f"held by the prior, not seen by the contacts ({len(model.held_by_prior)}): "
+            + ", ".join(model.held_by_prior)
+        )
+    return lines
+
+
 def trusted(console: Console, result: CalibrationResult, exported: bool) -> bool:
     """Return whether ``result`` can be trusted, after saying why not when it cannot (exit 9)."""
     if result.verdict.ok:

@@ -126,6 +126,23 @@ def seed_option(default: int) -> argparse.ArgumentParser:
     return options
 
 
+def model_option() -> argparse.ArgumentParser:
+    """Return the parent parser of ``--model``: the kinematic model level to identify."""
+    from calibration.identify.kinematic import MODEL_CHOICES
+
+    options = parent()
+    options.add_argument(
+        "--model",
+        choices=MODEL_CHOICES,
+        default="auto",
+        help="what to identify: the joint offsets, the offsets and the link lengths, or the "
+        "whole geometric model (offsets and every fixed placement, a stated prior holding "
+        "what the contacts cannot see); auto takes the level that best predicts contacts "
+        "it did not see",
+    )
+    return options
+
+
 def json_option() -> argparse.ArgumentParser:
     """Return the parent parser of ``--json``: one JSON object on stdout."""
     options = parent()

@@ -25,10 +25,13 @@ from calibration.design.advise import workspace_configurations
 from calibration.design.design import Criterion, candidate_pool, select
 from calibration.design.sampler import ContactPoses, poses_from_joints, sample_contact_poses
 from calibration.errors import InputError
-from calibration.identify.solver import CalibrationResult, NoiseModel, solve
+from calibration.identify.kinematic import solve_model
+from calibration.identify.solver import CalibrationResult, NoiseModel
 from calibration.io.atomic import check_outputs
 from calibration.io.samples import load_poses, write_samples
 from calibration.io.setup import CellSetup, load_setup
+from calibration.models.frames import with_frame_errors
+from calibration.models.kinematics import tcp_positions
 from calibration.probing.procedure import probe_contacts
 from calibration.probing.result import ProbingProgress, ProbingResult
 from service.commands.cell_defaults import TRUE_OFFSETS_RAD
@@ -95,6 +98,21 @@ class CalibrateOutcome:
             cell_time_s=float(np.nansum(self.probe.result.cell_time)),
         )
         return out
+
+
+def model_tcp_error(emulator: Emulator, result: CalibrationResult, q_read: np.ndarray) -> float:
+    """Return the RMS distance [m] between the identified model and the truth at ``q_read``.
+
+    The identified model: the setup's nominal arm with the result's placement
+    errors (none at level offsets), at the readings plus its offsets.
+    """
+    setup = emulator.setup
+    robot = setup.robot
+    if result.model is not None:
+        robot = with_frame_errors(robot, result.model.frame_errors)
+    model = tcp_positions(robot, q_read + result.offsets, setup.probe.tcp_in_flange)
+    error = emulator.true_tcp(q_read) - model
+    return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
 
 
 def plan_poses(
@@ -197,9 +215,13 @@ def calibrate_sim(
     design: bool = True,
     true_offsets: np.ndarray = DEFAULT_TRUE_OFFSETS,
     config: EmulatorConfig | None = None,
+    model: str = "auto",
     progress: Callable[[ProbingProgress], None] | None = None,
 ) -> CalibrateOutcome:
-    """Plan, probe and solve on the emulated cell; compare with the hidden truth."""
+    """Plan, probe and solve on the emulated cell; compare with the hidden truth.
+
+    ``model``: the level to identify (``calibration.identify.kinematic.MODEL_CHOICES``).
+    """
     probed = probe_sim(
         setup_path,
         n=n,
@@ -211,11 +233,13 @@ def calibrate_sim(
         progress=progress,
     )
     # Too few contacts for the unknowns: the solve raises InsufficientSamples.
-    calibration = solve(probed.setup, probed.result.to_samples(), noise=EMULATED_NOISE)
+    calibration = solve_model(
+        probed.setup, probed.result.to_samples(), model=model, noise=EMULATED_NOISE
+    )
     emulator = probed.emulator
     workspace = workspace_configurations(probed.setup.robot, 300, np.random.default_rng(seed + 1))
     before = emulator.true_tcp_error(np.zeros(6), workspace)
-    after = emulator.true_tcp_error(calibration.offsets, workspace)
+    after = model_tcp_error(emulator, calibration, workspace)
     return CalibrateOutcome(
         probe=probed,
         calibration=calibration,
