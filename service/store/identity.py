@@ -1,4 +1,4 @@
-"""The identity of a calibration: which model, which setup, which offsets a robot runs.
+"""The identity of a calibration: which model, which setup, which kinematics a robot runs.
 
 :func:`identity_hash` plays the part of the UR controller's kinematics
 checksum: two robots (or two versions) with the same hash run the same
@@ -17,18 +17,28 @@ import numpy as np
 
 from calibration.errors import SetupError
 from calibration.io.setup import load_setup, parse_setup
+from calibration.models.kinematic_model import KinematicModel
 
-# Offsets enter the identity hash rounded to this [rad]: far below any physical
-# meaning, far above the last bits a re-solve on another machine may change.
+# Offsets and frame errors enter the identity hash rounded to this [rad, m]:
+# far below any physical meaning, far above the last bits a re-solve on
+# another machine may change.
 HASH_RESOLUTION_RAD = 1e-12
+# Compliance, covariance and prior span many decades: they enter with this
+# many significant digits instead.
+HASH_DIGITS = 12
 N_JOINTS = 6
 
 
-def identity_hash(model: str, setup_sha256: str, offsets: Sequence[float] | np.ndarray) -> str:
+def identity_hash(
+    model: str, setup_sha256: str, kinematics: Sequence[float] | np.ndarray | KinematicModel
+) -> str:
     """Return the sha256 (hex) that tells which calibration a robot runs.
 
     Like the UR controller's kinematics checksum: equal hashes mean the same
-    model, the same setup and the same offsets. The hashed text is::
+    model, the same setup and the same calibrated kinematics. ``kinematics``
+    is a :class:`KinematicModel` or the offsets alone, shape (6,) [rad].
+    Offsets alone, or a model at level ``offsets``, hash as they always have
+    (the covariance does not enter)::
 
         zerocal identity 1
         model <model: a built-in name, or a URDF's text>
@@ -37,14 +47,62 @@ def identity_hash(model: str, setup_sha256: str, offsets: Sequence[float] | np.n
 
     each offset [rad] rounded to :data:`HASH_RESOLUTION_RAD` and written as a
     signed integer count of it (so -0.0 and 0.0 agree, and no float formatting
-    enters). ``offsets``: shape (6,); anything else is a caller's bug (ValueError).
+    enters). A model at any other level hashes all of it::
+
+        zerocal identity 2
+        model <model>
+        setup <setup_sha256>
+        level <level>
+        offsets <6 counts>
+        frame_errors <42 counts, row-major>
+        compliance <6 numbers>
+        covariance <54 x 54 numbers, row-major, "nan" where unknown> (or "none")
+        prior_std <54 numbers>
+
+    the counts as above (of 1e-12 m or rad), the numbers in exponent form
+    with :data:`HASH_DIGITS` significant digits (``-0.0`` written as ``0.0``).
+    Offsets of another shape or not finite are a caller's bug (ValueError).
     """
+    if isinstance(kinematics, KinematicModel) and kinematics.level != "offsets":
+        return _model_hash(model, setup_sha256, kinematics)
+    offsets = kinematics.offsets if isinstance(kinematics, KinematicModel) else kinematics
     values = np.asarray(offsets, dtype=float)
     if values.shape != (N_JOINTS,) or not np.all(np.isfinite(values)):
         raise ValueError(f"identity_hash needs 6 finite offsets, got {values!r}")
-    counts = " ".join(str(round(v / HASH_RESOLUTION_RAD)) for v in values)
-    canonical = f"zerocal identity 1\nmodel {model}\nsetup {setup_sha256}\noffsets {counts}\n"
+    canonical = (
+        f"zerocal identity 1\nmodel {model}\nsetup {setup_sha256}\noffsets {_counts(values)}\n"
+    )
     return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+def _model_hash(model: str, setup_sha256: str, kinematics: KinematicModel) -> str:
+    """Return the identity hash (format 2) of a model beyond the offsets."""
+    covariance = (
+        "none" if kinematics.covariance is None else _numbers(kinematics.covariance.ravel())
+    )
+    prior = "none" if kinematics.prior_std is None else _numbers(kinematics.prior_std)
+    canonical = (
+        f"zerocal identity 2\nmodel {model}\nsetup {setup_sha256}\n"
+        f"level {kinematics.level}\n"
+        f"offsets {_counts(kinematics.offsets)}\n"
+        f"frame_errors {_counts(kinematics.frame_errors.ravel())}\n"
+        f"compliance {_numbers(kinematics.compliance)}\n"
+        f"covariance {covariance}\n"
+        f"prior_std {prior}\n"
+    )
+    return hashlib.sha256(canonical.encode("utf-8")).hexdigest()
+
+
+def _counts(values: np.ndarray) -> str:
+    """Return finite ``values`` as signed integer counts of :data:`HASH_RESOLUTION_RAD`."""
+    return " ".join(str(round(v / HASH_RESOLUTION_RAD)) for v in values)
+
+
+def _numbers(values: np.ndarray) -> str:
+    """Return ``values`` with :data:`HASH_DIGITS` significant digits; NaN as ``nan``."""
+    return " ".join(
+        "nan" if np.isnan(v) else format(v + 0.0, f".{HASH_DIGITS - 1}e") for v in values
+    )
 
 
 def setup_sha256(setup_text: str) -> str:

@@ -32,6 +32,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
+from calibration.models.kinematic_model import LEVELS
 from service.scheduling.plan import JOB_ID_LENGTH
 from service.store.interface_models import (  # noqa: F401 (the store's models are found here)
     ApiToken,
@@ -227,15 +228,26 @@ class AccuracyEstimate(Base):
 
 
 class OffsetVersion(Base):
-    """An immutable set of joint offsets [rad] for a robot, numbered per robot from 0.
+    """An immutable calibrated kinematic model of a robot, numbered per robot from 0.
 
     Version 0 is the nominal model (no run). ``state`` is the only column that
     changes after the row is written; exactly one version per robot is active.
+    The name is the table's since revision 0001, when a version held offsets only.
+
+    At ``level`` ``offsets`` (every version written before revision 0012) the
+    model is ``offsets`` with their 6x6 ``covariance``, and the four columns of
+    0012 are NULL. At any other level they hold the rest of
+    :class:`calibration.models.kinematic_model.KinematicModel`: ``frame_errors``
+    (7x6, m and rad), ``compliance`` (6, rad/(N m)), ``model_covariance`` over
+    its 54 parameters (null where unknown) and ``prior_std`` (54); ``covariance``
+    is then the offsets' block of ``model_covariance``, so that every reader of
+    the offsets' uncertainty reads one column at every level.
     """
 
     __tablename__ = "offset_versions"
     __table_args__ = (
         _one_of("state", VersionState),
+        CheckConstraint(f"level IN ({', '.join(repr(v) for v in LEVELS)})", name="level"),
         CheckConstraint("version >= 0", name="version"),
         UniqueConstraint("robot_id", "version"),
         Index(
@@ -246,6 +258,10 @@ class OffsetVersion(Base):
             sqlite_where=text("state = 'active'"),
         ),
     )
+    # The registry always writes ``level``; its server default is for the rows of
+    # before 0012. Fetching it back (RETURNING) would be a wasted column, and
+    # would break writing through this model to a store not yet at 0012.
+    __mapper_args__ = {"eager_defaults": False}  # noqa: RUF012 (SQLAlchemy reads it once)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     robot_id: Mapped[int] = mapped_column(ForeignKey("robots.id", ondelete="RESTRICT"))
@@ -259,8 +275,15 @@ class OffsetVersion(Base):
     run_id: Mapped[int | None] = mapped_column(ForeignKey("runs.id", ondelete="RESTRICT"))
     software_version: Mapped[str] = mapped_column(String(64))
     setup_sha256: Mapped[str] = mapped_column(String(HASH_LENGTH))
-    identity_sha256: Mapped[str] = mapped_column(String(HASH_LENGTH))  # (model, setup, offsets)
+    identity_sha256: Mapped[str] = mapped_column(String(HASH_LENGTH))  # (model, setup, kinematics)
     created_at: Mapped[datetime]
+    # The kinematic model beyond the offsets (revision 0012); NULL at level offsets
+    # (the registry leaves them unset there: a JSON column set to None holds JSON null).
+    level: Mapped[str] = mapped_column(String(16), server_default=text("'offsets'"))
+    frame_errors: Mapped[list[list[float]] | None] = mapped_column(JSON)
+    compliance: Mapped[list[float] | None] = mapped_column(JSON)
+    model_covariance: Mapped[list[list[float | None]] | None] = mapped_column(JSON)
+    prior_std: Mapped[list[float] | None] = mapped_column(JSON)
 
 
 class VersionEvent(Base):

@@ -1,4 +1,4 @@
-"""The offset-version registry: robots, their numbered immutable versions, and the pointer.
+"""The version registry: robots, their numbered immutable kinematic models, and the pointer.
 
 After the model-registry pattern: each robot's versions are numbered from 0
 (the nominal model) and never change but for their state; "active" is a
@@ -29,6 +29,12 @@ What it hands out are plain frozen records and its errors, never ORM objects:
 a record is a snapshot that outlives its session and cannot write back to the
 database by accident. Offsets are in rad, covariances in rad^2, times aware UTC,
 from the injected ``clock``, never from the wall clock here.
+
+A version is a :class:`~calibration.models.kinematic_model.KinematicModel`
+(``VersionRecord.model``): at level ``offsets`` the joint offsets and their
+covariance, as every version was before revision 0012; at the larger levels
+also the placement errors, the joint compliance, the covariance over all 54
+parameters and the prior that held what the contacts could not see.
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
+from calibration.models.kinematic_model import KinematicModel
 from service.core.clock import Clock
 from service.store.identity import (
     N_JOINTS,
@@ -132,7 +139,7 @@ class DuplicateRobot(RegistryError):
 
 
 class UnknownVersion(RegistryError):
-    """The robot has no offset version of that number."""
+    """The robot has no version of that number."""
 
     def __init__(self, robot: str, version: int | None) -> None:
         self.robot, self.version = robot, version
@@ -158,24 +165,29 @@ class VersionMoveRefused(RegistryError):
 # -- what the registry hands out ---------------------------------------------------
 @dataclass(frozen=True, kw_only=True, eq=False)
 class VersionRecord:
-    """One offset version of a robot, as stored.
+    """One version of a robot, as stored.
 
     Attributes
     ----------
+    model : KinematicModel
+        The calibrated kinematic model: its level, offsets, frame errors,
+        compliance, covariance and prior.
     offsets : ndarray, shape (6,)
-        Joint offsets [rad] (q_model = q_read + offsets); read-only.
+        Joint offsets [rad] (q_model = q_read + offsets); read-only; ``model.offsets``.
     covariance : ndarray, shape (6, 6), or None
-        Their covariance [rad^2] (NaN where unknown); None for version 0.
+        Their covariance [rad^2] (NaN where unknown), at every level (the
+        offsets' block of the model's); None for version 0.
     std : ndarray, shape (6,), or None
         Square roots of the covariance diagonal [rad].
     hash : str
-        :func:`service.store.registry.identity_hash` of (model, setup, offsets).
+        :func:`service.store.registry.identity_hash` of (model, setup, kinematics).
     """
 
     robot: str
     version: int
     state: VersionState
     active: bool
+    model: KinematicModel
     offsets: np.ndarray
     covariance: np.ndarray | None
     std: np.ndarray | None
@@ -297,6 +309,7 @@ def add_robot(
         setup_sha256=robot.setup_sha256,
         identity_sha256=identity_hash(model_identity(setup_text), robot.setup_sha256, offsets),
         created_at=now,
+        level="offsets",
     )
     session.add(nominal)
     session.flush()
@@ -310,8 +323,9 @@ def add_candidate(
     session: Session,
     robot: str | StoredRobot,
     *,
-    offsets: Sequence[float] | np.ndarray,
-    covariance: np.ndarray | None,
+    model: KinematicModel | None = None,
+    offsets: Sequence[float] | np.ndarray | None = None,
+    covariance: np.ndarray | None = None,
     observability: Mapping[str, Any] | None,
     verdict: Mapping[str, Any] | None,
     residuals: Mapping[str, Any] | None,
@@ -322,12 +336,15 @@ def add_candidate(
 ) -> VersionRecord:
     """Store the next version of ``robot`` as a ``candidate`` with a ``create`` event.
 
-    ``offsets``: shape (6,) [rad]; ``covariance``: shape (6, 6) [rad^2], NaN
-    where unknown (kept as JSON null); ``verdict``: ``{"ok": bool, "reasons": [...]}``.
+    The version is ``model`` (any level), or, as before there were levels,
+    ``offsets`` (shape (6,) [rad]) with their ``covariance`` (shape (6, 6)
+    [rad^2] or None): a level-``offsets`` model. Give one of the two. NaN in a
+    covariance marks an unknown entry (kept as JSON null); ``verdict``:
+    ``{"ok": bool, "reasons": [...]}``.
     """
     stored = _resolved(session, robot)
     who = _text(who, "who", f"robot {stored.name!r}")
-    values = _offsets(offsets, f"robot {stored.name!r}")
+    kinematics = _candidate_model(model, offsets, covariance, stored.name)
     last = session.scalar(
         select(OffsetVersion.version)
         .where(OffsetVersion.robot_id == stored.id)
@@ -339,8 +356,8 @@ def add_candidate(
         robot_id=stored.id,
         version=(last if last is not None else -1) + 1,
         state=VersionState.CANDIDATE.value,
-        offsets=[float(v) for v in values],
-        covariance=_covariance_json(covariance, stored.name),
+        offsets=[float(v) for v in kinematics.offsets],
+        covariance=_covariance_json(kinematics.offsets_covariance),
         observability=_json_dict(observability),
         verdict=_json_dict(verdict),
         residuals=_json_dict(residuals),
@@ -348,9 +365,10 @@ def add_candidate(
         software_version=software_version,
         setup_sha256=stored.setup_sha256,
         identity_sha256=identity_hash(
-            model_identity(stored.setup_toml), stored.setup_sha256, values
+            model_identity(stored.setup_toml), stored.setup_sha256, kinematics
         ),
         created_at=now,
+        **_model_columns(kinematics),
     )
     session.add(candidate)
     session.flush()
@@ -601,16 +619,14 @@ def _version_record(robot: str, row: OffsetVersion) -> VersionRecord:
     offsets = _frozen(np.array(row.offsets, dtype=float))
     covariance = std = None
     if row.covariance is not None:
-        covariance = np.array(
-            [[np.nan if v is None else v for v in r] for r in row.covariance], dtype=float
-        )
+        covariance = _frozen(_matrix(row.covariance))
         std = _frozen(np.sqrt(np.diag(covariance)))
-        covariance = _frozen(covariance)
     return VersionRecord(
         robot=robot,
         version=row.version,
         state=VersionState(row.state),
         active=row.state == VersionState.ACTIVE,
+        model=_stored_model(robot, row, covariance),
         offsets=offsets,
         covariance=covariance,
         std=std,
@@ -650,14 +666,78 @@ def _offsets(values: Sequence[float] | np.ndarray | None, source: str) -> np.nda
     return array
 
 
-def _covariance_json(covariance: np.ndarray | None, robot: str) -> list[list[float | None]] | None:
+def _candidate_model(
+    model: KinematicModel | None,
+    offsets: Sequence[float] | np.ndarray | None,
+    covariance: np.ndarray | None,
+    robot: str,
+) -> KinematicModel:
+    """Return the model a candidate stores: ``model``, or the offsets-only model of the rest."""
+    source = f"robot {robot!r}"
+    if model is not None:
+        if offsets is not None or covariance is not None:
+            raise RegistryError(source, "give a model, or offsets and covariance, not both")
+        if not isinstance(model, KinematicModel):
+            raise RegistryError(source, f"model must be a KinematicModel, got {model!r}")
+        return model
+    if offsets is None:
+        raise RegistryError(source, "a candidate needs a model (or offsets)")
+    values = _offsets(offsets, source)
+    if covariance is not None:
+        shape = np.shape(covariance)
+        if shape != (N_JOINTS, N_JOINTS):
+            raise RegistryError(source, f"covariance must be 6x6, got {shape}")
+    try:
+        return KinematicModel.offsets_only(values, covariance)
+    except ValueError as exc:
+        raise RegistryError(source, str(exc)) from exc
+
+
+def _model_columns(model: KinematicModel) -> dict[str, Any]:
+    """Return the columns of revision 0012 for ``model``; beyond ``level``, none at level offsets.
+
+    Left unset at level offsets, they stay SQL NULL, as in the versions of before 0012.
+    """
+    if model.level == "offsets":
+        return {"level": model.level}
+    return {
+        "level": model.level,
+        "frame_errors": model.frame_errors.tolist(),
+        "compliance": model.compliance.tolist(),
+        "model_covariance": _covariance_json(model.covariance),
+        "prior_std": None if model.prior_std is None else model.prior_std.tolist(),
+    }
+
+
+def _stored_model(robot: str, row: OffsetVersion, covariance: np.ndarray | None) -> KinematicModel:
+    """Return the kinematic model of ``row``, whose offsets' covariance is ``covariance``."""
+    try:
+        if row.level == "offsets":
+            return KinematicModel.offsets_only(row.offsets, covariance)
+        return KinematicModel(
+            level=row.level,  # type: ignore[arg-type]  # the database CHECKs the names
+            offsets=np.array(row.offsets, dtype=float),
+            frame_errors=np.array(row.frame_errors, dtype=float),
+            compliance=np.array(row.compliance, dtype=float),
+            covariance=None if row.model_covariance is None else _matrix(row.model_covariance),
+            prior_std=None if row.prior_std is None else np.array(row.prior_std, dtype=float),
+        )
+    except (TypeError, ValueError) as exc:  # a row written by hand, or a broken one
+        raise RegistryError(
+            f"robot {robot!r}", f"version {row.version} holds no valid model: {exc}"
+        ) from exc
+
+
+def _matrix(rows: list[list[float | None]]) -> np.ndarray:
+    """Return a stored covariance as floats, its nulls (unknown entries) as NaN."""
+    return np.array([[np.nan if v is None else v for v in r] for r in rows], dtype=float)
+
+
+def _covariance_json(covariance: np.ndarray | None) -> list[list[float | None]] | None:
     if covariance is None:
         return None
-    array = np.asarray(covariance, dtype=float)
-    if array.shape != (N_JOINTS, N_JOINTS):
-        raise RegistryError(f"robot {robot!r}", f"covariance must be 6x6, got {array.shape}")
     # JSON has no NaN (PostgreSQL refuses it): an unknown entry is null.
-    return [[None if not np.isfinite(v) else float(v) for v in r] for r in array]
+    return [[None if not np.isfinite(v) else float(v) for v in r] for r in covariance]
 
 
 def _json_dict(value: Mapping[str, Any] | None) -> dict[str, Any] | None:

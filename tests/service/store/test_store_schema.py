@@ -291,7 +291,8 @@ def test_an_upgrade_from_the_first_revision_keeps_the_rows(engine: Engine):
     assert migrate.upgrade(engine, to="0001") == migrate.Upgrade(before=None, after="0001")
     with Session(engine) as session:
         version, event = _history(session)
-        ids = (version.id, event.id)
+        # From the identity map: loading the rows would ask for columns of later revisions.
+        ids = (inspect(version).identity[0], inspect(event).identity[0])
     assert migrate.upgrade(engine).after == migrate.head()
     with Session(engine) as session:
         assert session.scalars(select(OffsetVersion.id)).all() == [ids[0]]
