@@ -1,4 +1,4 @@
-"""Exported calibrated URDF and offsets JSON: the URDF at the readings is the real arm."""
+"""Exported calibrated URDF and model JSON: the URDF at the readings is the corrected arm."""
 
 from __future__ import annotations
 
@@ -10,7 +10,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from calibration.errors import ModelError
 from calibration.io.export import calibrated_urdf, offsets_json
+from calibration.models.frames import with_frame_errors
+from calibration.models.kinematic_model import N_PARAMETERS, KinematicModel
 from calibration.models.kinematics import chain_state
 from calibration.models.robots import RobotModel, dh_model, from_urdf
 
@@ -216,3 +219,100 @@ def test_bad_offsets_raise_value_error(tmp_path: Path, offsets: np.ndarray) -> N
     path.write_text(calibrated_urdf(dh_model("ur5"), np.zeros(6)), encoding="utf-8")
     with pytest.raises(ValueError, match="offsets must be 6 finite numbers"):
         calibrated_urdf(from_urdf(path), offsets)
+
+
+# -- the whole model: frame errors in the joint origins ------------------------------
+def geometric_model(rng: np.random.Generator, level: str = "geometric") -> KinematicModel:
+    """Return a model with offsets of mrad, frame errors of 0.3 mm and 0.5 mrad (rows random)."""
+    return KinematicModel(
+        level=level,  # type: ignore[arg-type]
+        offsets=rng.uniform(-3e-3, 3e-3, 6),
+        frame_errors=np.hstack(
+            [rng.uniform(-3e-4, 3e-4, (7, 3)), rng.uniform(-5e-4, 5e-4, (7, 3))]
+        ),
+        compliance=np.full(6, 2e-6) if level == "elastic" else np.zeros(6),
+        covariance=None,
+        prior_std=np.full(N_PARAMETERS, 2.5e-4),
+    )
+
+
+def check_corrected(robot: RobotModel, rng: np.random.Generator, trials: int = 3) -> None:
+    """Check Pinocchio on the exported URDF against the frame errors plus the offsets (1e-9)."""
+    for _ in range(trials):
+        model = geometric_model(rng)
+        q_read = random_q(robot, rng, 20)
+        expected = chain_state(with_frame_errors(robot, model.frame_errors), q_read + model.offsets)
+        got = tool0_in_base(calibrated_urdf(robot, model), q_read)
+        np.testing.assert_allclose(got, expected.flange2base, rtol=0, atol=1e-9)
+        # Not trivially equal: the frame errors alone move the flange by far more.
+        offsets_only = chain_state(robot, q_read + model.offsets).flange2base
+        assert np.max(np.abs(offsets_only - expected.flange2base)) > 1e-4
+
+
+@pytest.mark.parametrize(("name", "seed"), [("ur5", 11), ("ur10e", 12)])
+def test_a_dh_model_exports_its_frame_errors_in_the_joint_origins(name: str, seed: int) -> None:
+    check_corrected(dh_model(name), np.random.default_rng(seed))
+
+
+def test_a_urdf_model_exports_its_frame_errors_in_the_joint_origins(tmp_path: Path) -> None:
+    path = tmp_path / "arm.urdf"
+    path.write_text(calibrated_urdf(dh_model("ur5"), np.zeros(6)), encoding="utf-8")
+    check_corrected(from_urdf(path, "tool0"), np.random.default_rng(13))
+    # Fixed joints inside the chain and after the flange, axes along x, y and -z.
+    odd = tmp_path / "odd.urdf"
+    odd.write_text(HAND_URDF, encoding="utf-8")
+    check_corrected(from_urdf(odd, "tool0"), np.random.default_rng(14))
+    # Every link and joint survives; only the chain's origins and the tip's change.
+    patched = ET.fromstring(
+        calibrated_urdf(from_urdf(odd, "tool0"), geometric_model(np.random.default_rng(1)))
+    )
+    original = ET.fromstring(HAND_URDF)
+    assert [j.get("name") for j in patched.iter("joint")] == [
+        j.get("name") for j in original.iter("joint")
+    ]
+    for name in ("mount", "spacer", "flange_joint", "camera_joint"):
+        assert ET.tostring(patched.find(f"joint[@name='{name}']/origin")) == ET.tostring(
+            original.find(f"joint[@name='{name}']/origin")
+        ), name
+
+
+def test_a_level_offsets_model_exports_as_its_offsets() -> None:
+    robot = dh_model("ur5")
+    offsets = np.array([0.01, -0.02, 0.0, 0.005, 0.0, 0.003])
+    assert calibrated_urdf(robot, KinematicModel.offsets_only(offsets)) == calibrated_urdf(
+        robot, offsets
+    )
+
+
+def test_a_flange_error_on_a_tip_without_a_fixed_joint_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "arm.urdf"
+    path.write_text(calibrated_urdf(dh_model("ur5"), np.zeros(6)), encoding="utf-8")
+    robot = from_urdf(path, "wrist_3_link")  # the tip is joint 6's own link
+    model = geometric_model(np.random.default_rng(2))
+    with pytest.raises(ModelError, match="tip frame 'wrist_3_link' is joint 6's own link"):
+        calibrated_urdf(robot, model)
+    frames = model.frame_errors.copy()
+    frames[6] = 0.0  # without a flange error there is nothing to put there
+    calibrated_urdf(robot, KinematicModel(**{**_fields(model), "frame_errors": frames}))
+
+
+def _fields(model: KinematicModel) -> dict:
+    names = ("level", "offsets", "frame_errors", "compliance", "covariance", "prior_std")
+    return {name: getattr(model, name) for name in names}
+
+
+def test_the_json_carries_the_level_frame_errors_and_compliance() -> None:
+    robot = dh_model("ur5")
+    model = geometric_model(np.random.default_rng(5), "elastic")
+    std = np.array([1e-4, 2e-4, 3e-4, 4e-4, 5e-4, np.nan])
+    doc = json.loads(offsets_json(robot, model, std, np.isfinite(std)))
+    assert doc["offsets"] == model.offsets.tolist()
+    assert doc["std"] == [1e-4, 2e-4, 3e-4, 4e-4, 5e-4, None]
+    assert doc["convention"] == "q_model = q_read + offsets" and doc["units"] == "rad"
+    assert doc["level"] == "elastic"
+    assert doc["frame_errors"] == model.frame_errors.tolist()
+    assert doc["compliance"] == model.compliance.tolist() and doc["compliance_units"] == "rad/(N m)"
+    assert "T = T_nominal exp(row)" in doc["frame_errors_convention"]
+    offsets_only = json.loads(offsets_json(robot, model.offsets, std, np.isfinite(std)))
+    assert offsets_only["level"] == "offsets" and offsets_only["frame_errors"] == [[0.0] * 6] * 7
+    assert "ur_calibration" not in offsets_only
