@@ -187,6 +187,7 @@ def offsets_json(
     with ``ur``, the UR calibration's deltas and its fit.
     """
     model = _kinematic_model(kinematics)
+    values = model.to_json()
     doc: dict[str, Any] = {
         "robot": robot.name,
         "convention": "q_model = q_read + offsets",
@@ -196,12 +197,12 @@ def offsets_json(
         "std": [float(s) if ok else None for s, ok in zip(std, identifiable, strict=True)],
         "identifiable": [bool(v) for v in identifiable],
         "level": model.level,
-        "frame_errors": model.to_json()["frame_errors"],
+        "frame_errors": values["frame_errors"],
         "frame_errors_convention": (
             "rows: base to joint 1, joint i to joint i+1, joint 6 to the flange; "
             "[dx, dy, dz, rx, ry, rz] in m and rad; T = T_nominal exp(row)"
         ),
-        "compliance": model.to_json()["compliance"],
+        "compliance": values["compliance"],
         "compliance_units": "rad/(N m)",
     }
     if ur is not None:

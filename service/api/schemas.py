@@ -119,15 +119,27 @@ class VersionEvent(BaseModel):
 
 
 class Version(BaseModel):
-    """An offset version. Offsets [rad] apply as ``q_model = q_read + offsets``."""
+    """A version, a calibrated kinematic model; offsets [rad] apply as q_model = q_read + offsets.
+
+    The placement errors apply as ``T = T_nominal exp(row)`` (the robot's URDF
+    of the version has them in its joint origins).
+    """
 
     robot: str
     version: int
     state: VersionState
     active: bool
+    level: str = Field(description="the model level: offsets, lengths, geometric or elastic")
     offsets: list[float] = Field(description="joint offsets [rad], joints 1..6")
     std: list[float | None] | None = Field(description="their std [rad]; null: not identified")
-    hash: str = Field(description="identity hash of (model, setup, offsets), sha256 hex")
+    frame_errors: list[list[float]] = Field(
+        description="7 rows [dx, dy, dz, rx, ry, rz] (m, rad): the base to joint 1, joint i to "
+        "joint i+1, joint 6 to the flange; zero at level offsets"
+    )
+    compliance: list[float] = Field(
+        description="joint compliance [rad/(N m)], joints 1..6; zero unless level elastic"
+    )
+    hash: str = Field(description="identity hash of (model, setup, kinematics), sha256 hex")
     created_at: datetime
     run: int | None
     software_version: str

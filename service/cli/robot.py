@@ -38,6 +38,7 @@ from service.store.intervals import parse_every
 if TYPE_CHECKING:
     import numpy as np
 
+    from calibration.io.export import URCalibration
     from service.commands.robot import RobotDetail
     from service.drivers.emulated import ArmState
     from service.runs import context
@@ -270,7 +271,7 @@ def _version_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
     )
     export = add(
         "export",
-        "write a version as a calibrated URDF or an offsets JSON",
+        "write a version as a calibrated URDF, a model JSON or a UR calibration.conf",
         _name(),
         _parent(output="none"),
     )
@@ -287,6 +288,14 @@ def _version_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
         type=Path,
         metavar="FILE",
         help="offsets JSON to write; with it, the summary on stdout is JSON too",
+    )
+    export.add_argument(
+        "--ur-calibration",
+        dest="ur_calibration",
+        type=Path,
+        metavar="FILE",
+        help="a UR arm's calibration.conf to write: DH deltas fitted to the model "
+        "(the fit's error is printed)",
     )
     knock = add(
         "knock", "knock a sim robot's emulated arm (its true offsets step)", _name(), _parent()
@@ -468,13 +477,30 @@ def _export(store: context.Store, args: argparse.Namespace, console: Console) ->
     from service.commands import robot_versions as versions
 
     outcome = versions.robot_export(
-        store, args.name, version=args.version, urdf=args.urdf, json_path=args.json_file
+        store,
+        args.name,
+        version=args.version,
+        urdf=args.urdf,
+        json_path=args.json_file,
+        ur_calibration_path=args.ur_calibration,
     )
     text = f"{args.name}: version {outcome.version.version} written to " + ", ".join(
         str(p) for p in outcome.written
     )
+    if outcome.ur is not None:
+        text += "\n" + ur_fit_text(outcome.ur)
     console.show(args.json_file is not None, outcome.to_json(), text)
     return True
+
+
+def ur_fit_text(ur: URCalibration) -> str:
+    """Return how well a UR calibration's DH deltas reproduce the model, in mm and mrad."""
+    return (
+        f"UR calibration ({ur.family} DH deltas) reproduces the model's flange to "
+        f"{ur.fit_rms_m * 1e3:.3f} mm RMS, {ur.fit_max_m * 1e3:.3f} mm max "
+        f"({ur.fit_rms_rad * 1e3:.3f} mrad RMS, {ur.fit_max_rad * 1e3:.3f} mrad max "
+        "in orientation) within the joint limits"
+    )
 
 
 def _knock(store: context.Store, args: argparse.Namespace, console: Console) -> bool:
@@ -554,6 +580,7 @@ RUN_COLUMNS = (
 VERSION_COLUMNS = (
     "version",
     "state",
+    "level",
     "active",
     "hash",
     "created_at",
@@ -728,6 +755,7 @@ def version_row(v: VersionRecord) -> dict[str, object]:
     row: dict[str, object] = {
         "version": v.version,
         "state": v.state.value,
+        "level": v.model.level,
         "active": v.active,
         "hash": v.hash,
         "created_at": v.created_at.isoformat(),
@@ -741,16 +769,16 @@ def version_row(v: VersionRecord) -> dict[str, object]:
 
 
 def versions_text(listed: Sequence[VersionRecord]) -> str:
-    """Return one line per version: state, short hash, run, offsets and std in mrad."""
+    """Return one line per version: state, level, short hash, run, offsets and std in mrad."""
     lines = [
-        f"{'version':>7}  {'state':<10}  {'hash':<12}  {'run':>5}  "
+        f"{'version':>7}  {'state':<10}  {'level':<9}  {'hash':<12}  {'run':>5}  "
         f"{'created_at':<32}  offsets [mrad]  (std)"
     ]
     for v in listed:
         std = "" if v.std is None else "  (" + _std_mrad(v.std) + ")"
         marker = "*" if v.active else " "
         lines.append(
-            f"{v.version:>6}{marker}  {v.state.value:<10}  {v.hash[:12]}  "
+            f"{v.version:>6}{marker}  {v.state.value:<10}  {v.model.level:<9}  {v.hash[:12]}  "
             f"{'' if v.run is None else v.run:>5}  {v.created_at.isoformat():<32}  "
             f"{_mrad(v.offsets)}{std}"
         )

@@ -1,4 +1,4 @@
-"""The robot commands on offset versions: list them, move the pointer, export one.
+"""The robot commands on versions: list them, move the pointer, export one.
 
 Typed functions over an open :class:`service.runs.context.Store`, as in
 :mod:`service.commands.robot`. Moves are the operator's (``who``) with a reason;
@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 
 from calibration.errors import InputError
 from calibration.io.atomic import write_all
-from calibration.io.export import calibrated_urdf, offsets_json
+from calibration.io.export import URCalibration, calibrated_urdf, offsets_json, ur_calibration
 from service.drivers.connect import load_stored_setup
 from service.runs.context import Store
 from service.store import registry
@@ -40,8 +40,11 @@ def version_json(version: VersionRecord) -> dict[str, object]:
         "version": version.version,
         "state": version.state.value,
         "active": version.active,
+        "level": version.model.level,
         "offsets": version.offsets.tolist(),
         "std": std,
+        "frame_errors": version.model.frame_errors.tolist(),
+        "compliance": version.model.compliance.tolist(),
         "hash": version.hash,
         "created_at": version.created_at.isoformat(),
         "run": version.run,
@@ -132,7 +135,7 @@ def robot_urdf(store: Store, name: str, version: int | None = None) -> tuple[Ver
     with store.sessions() as session:
         setup = load_stored_setup(registry.robot_row(session, name))
         chosen = _version(session, name, version)
-    return chosen, calibrated_urdf(setup.robot, chosen.offsets)
+    return chosen, calibrated_urdf(setup.robot, chosen.model)
 
 
 def _version(session: Session, name: str, version: int | None) -> VersionRecord:
@@ -146,19 +149,24 @@ def _version(session: Session, name: str, version: int | None) -> VersionRecord:
 
 @dataclass(frozen=True, kw_only=True)
 class ExportOutcome:
-    """What ``robot export`` wrote."""
+    """What ``robot export`` wrote, and how well a UR calibration reproduces the model."""
 
     version: VersionRecord
     written: tuple[Path, ...]
+    ur: URCalibration | None = None
 
     def to_json(self) -> dict[str, object]:
-        """Return the version exported and the files written."""
-        return {
+        """Return the version exported, the files written and the UR calibration's fit."""
+        doc: dict[str, object] = {
             "robot": self.version.robot,
             "version": self.version.version,
+            "level": self.version.model.level,
             "hash": self.version.hash,
             "written": [str(p) for p in self.written],
         }
+        if self.ur is not None:
+            doc["ur_calibration"] = self.ur.to_json()
+        return doc
 
 
 def robot_export(
@@ -168,21 +176,53 @@ def robot_export(
     version: int | None = None,
     urdf: Path | None = None,
     json_path: Path | None = None,
+    ur_calibration_path: Path | None = None,
 ) -> ExportOutcome:
-    """Write a version (default: the active one) as a calibrated URDF and/or an offsets JSON."""
-    if urdf is None and json_path is None:
-        raise InputError("robot export", "give --urdf FILE, --json FILE or both")
-    if urdf is not None and json_path is not None and urdf.resolve() == json_path.resolve():
-        raise InputError("--urdf/--json", f"both name {urdf}: the second would replace the first")
+    """Write a version (default: the active one) as a URDF, a JSON and/or a UR calibration.
+
+    The URDF has the corrected joint origins; the JSON the offsets and the
+    rest of the model; the UR calibration (``calibration.conf``, a UR arm
+    only) the DH deltas fitted to the corrected model, whose fit the outcome
+    reports. All of them or none are written.
+
+    Raises
+    ------
+    InputError
+        No output given, two outputs naming one file, an output refused by
+        :func:`calibration.io.atomic.write_all`; ModelError (an InputError)
+        for a UR calibration of an arm that is not a UR.
+    """
+    outputs = {"--urdf": urdf, "--json": json_path, "--ur-calibration": ur_calibration_path}
+    given = {option: path for option, path in outputs.items() if path is not None}
+    if not given:
+        raise InputError(
+            "robot export", "give at least one of --urdf FILE, --json FILE, --ur-calibration FILE"
+        )
+    _distinct(given)
     with store.sessions() as session:
         setup = load_stored_setup(registry.robot_row(session, name))
         chosen = _version(session, name, version)
+    ur = None if ur_calibration_path is None else ur_calibration(setup.robot, chosen.model)
     std = chosen.std if chosen.std is not None else np.full(6, np.nan)
     identifiable = np.isfinite(std)
     files: dict[Path, str] = {}
     if urdf is not None:
-        files[urdf] = calibrated_urdf(setup.robot, chosen.offsets)
+        files[urdf] = calibrated_urdf(setup.robot, chosen.model)
     if json_path is not None:
-        files[json_path] = offsets_json(setup.robot, chosen.offsets, std, identifiable)
+        files[json_path] = offsets_json(setup.robot, chosen.model, std, identifiable, ur=ur)
+    if ur_calibration_path is not None and ur is not None:
+        files[ur_calibration_path] = ur.conf_text()
     write_all(files, inputs=(setup.robot.urdf_path,))
-    return ExportOutcome(version=chosen, written=tuple(files))
+    return ExportOutcome(version=chosen, written=tuple(files), ur=ur)
+
+
+def _distinct(given: dict[str, Path]) -> None:
+    """Refuse two outputs naming one file: the second would replace the first."""
+    seen: dict[Path, str] = {}
+    for option, path in given.items():
+        earlier = seen.get(path.resolve())
+        if earlier is not None:
+            raise InputError(
+                f"{earlier}/{option}", f"both name {path}: the second would replace the first"
+            )
+        seen[path.resolve()] = option

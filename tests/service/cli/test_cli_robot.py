@@ -51,7 +51,19 @@ TRUTH_ARG = ",".join(str(v) for v in TRUTH)
 # have a std of some 0.02-0.08 mrad (the calibration prints it), so 0.5 mrad is
 # several sigma plus the drift of a minute, yet a tenth of the smallest offset.
 RECOVERY_TOL_RAD = 5e-4
-VERSION_KEYS = {"version", "state", "active", "offsets", "std", "hash", "created_at", "run"}
+VERSION_KEYS = {
+    "version",
+    "state",
+    "active",
+    "level",
+    "offsets",
+    "std",
+    "frame_errors",
+    "compliance",
+    "hash",
+    "created_at",
+    "run",
+}
 STATES = {"candidate", "active", "superseded", "rejected", "parked"}
 RUN_COLUMNS = (
     "run kind state phase requested_by requester reason state_reason created_at started_at "
@@ -144,6 +156,9 @@ def check_version_contract(version: dict[str, Any]) -> None:
     int(version["hash"], 16)
     assert datetime.fromisoformat(version["created_at"]).utcoffset() == timedelta(0)
     assert version["run"] is None or type(version["run"]) is int
+    assert version["level"] in {"offsets", "lengths", "geometric", "elastic"}
+    assert len(version["frame_errors"]) == 7 and all(len(r) == 6 for r in version["frame_errors"])
+    assert len(version["compliance"]) == 6
 
 
 def versions_of(cli: Cli) -> dict[str, Any]:
@@ -274,6 +289,7 @@ def _exports(cli: Cli, tmp_path: Path, active: dict[str, Any]) -> None:
     assert summary == {
         "robot": "arm",
         "version": 1,
+        "level": "offsets",
         "hash": active["hash"],
         "written": [str(offsets_file)],
     }

@@ -214,9 +214,13 @@ def test_a_robot_held_by_another_run_is_busy_naming_the_holder(cli: Cli) -> None
 
 
 def test_export_needs_a_file(cli: Cli, tmp_path: Path) -> None:
-    refused(cli("export", "arm"), "give --urdf FILE, --json FILE or both")
+    refused(cli("export", "arm"), "give at least one of --urdf FILE, --json FILE, --ur-calibration")
     same = tmp_path / "out"
     refused(cli("export", "arm", "--urdf", str(same), "--json", str(same)), "--urdf/--json")
+    refused(
+        cli("export", "arm", "--json", str(same), "--ur-calibration", str(same)),
+        "--json/--ur-calibration",
+    )
     assert not same.exists()
 
 
@@ -315,7 +319,7 @@ OPTIONS = {
     "versions": ["--csv"],
     "activate": ["VERSION", "--reason", "--who"],
     "rollback": ["--reason", "--who"],
-    "export": ["--version", "--urdf", "--json FILE"],
+    "export": ["--version", "--urdf", "--json FILE", "--ur-calibration FILE"],
     "knock": ["--delta"],
 }
 
