@@ -1,113 +1,432 @@
-"""TCP error before and after calibration, on the ideal and on a realistic emulated cell.
+"""TCP error after calibration on the emulated cells, offsets-only against the level chosen.
 
-The end-to-end run of ``zerocal calibrate`` (plan by optimal design, probe on
-the MuJoCo emulator, solve; :func:`service.commands.cell.calibrate_sim`) with the
-emulator's options from each setup's ``[sim]`` table
-(:func:`sim.config.emulator_config`):
+Each row probes its cell once on the MuJoCo emulator (plan by optimal design,
+:func:`service.commands.cell.probe_sim`) and solves the same contacts twice
+with :func:`calibration.identify.kinematic.solve_model`: ``model="offsets"``
+(the baseline, the paper's model) and ``model="auto"`` (the level chosen by
+held-out contacts, what ``zerocal calibrate`` runs). The emulator's options
+come from each setup's ``[sim]`` table (:func:`sim.config.emulator_config`).
 
-* ideal: ``examples/cell.toml``, no ``[sim]``: an e-Series controller at
-  500 Hz with encoder noise and quantisation, stiff contact, rigid joints,
-  exact link lengths;
-* realistic: ``examples/cell_realistic.toml``: a CB-series controller at
-  125 Hz, an add-on wrist sensor's force noise, joint compliance and
-  0.1-0.2 mm link-length errors (sources in the file).
+Figures per row, mean and worst over seeds (each seed its own poses, sensor
+noise, workspace and task region):
 
-For several seeds (each its own poses, sensor noise and workspace), the RMS
-TCP error over 300 workspace configurations is printed before calibration
-(nominal model), after it, and the floor: with the true offsets, what is left
-is what joint offsets cannot model (link errors). Mean and worst over seeds.
-The realistic cell with exact links (every other key kept) separates what the
-link errors cost from what the controller, sensors and compliance cost.
-Then each ``[sim]`` key of the realistic cell that differs from the ideal
-cell's, alone on the ideal cell: what each realism term costs.
+* the TCP error RMS of the identified model (placement errors included)
+  against the emulator's truth over the whole working volume (300 random
+  configurations within the limits, the ones ``zerocal calibrate`` reports)
+  and over the plates' task region (300 candidate contact poses of the
+  setup's plates, :func:`calibration.design.design.candidate_pool`: where the
+  arm works near the plates);
+* the level ``auto`` chose per seed (o offsets, l lengths, g geometric), how
+  many verdicts were ok, ``tcp_error_predicted_mm`` and its ratio to the
+  measured working-volume error (the issue wants 0.5-2x on every row);
+* the floor: the same contacts refitted (offsets only) on a setup whose arm
+  and plates are the true ones (:func:`sim.mjcf.true_model` of the ``[sim]``
+  link and frame errors): what compliance, sensing and noise leave.
 
-    .venv/bin/python bench/realistic.py [--seeds 5] [--contacts 40]
+Rows (issue 22's table; ``--rows`` picks, comma-separated):
+
+* ``ideal``: ``examples/cell.toml``, no ``[sim]``, 40 contacts;
+* ``realistic-exact``: ``examples/cell_realistic.toml`` with its
+  ``link_errors`` removed (CB-series sensing and compliance only), 40;
+* ``realistic``: the example as it is (0.1-0.2 mm link-length errors), 40;
+* ``frames-1``: the realistic cell's one plate with the ``[sim]`` of
+  ``examples/cell_three_plates.toml`` (``frame_errors`` of 0.1-0.25 mm and
+  0.3-0.45 mrad on all seven placements), 40;
+* ``frames-3-60``, ``frames-3-120``: ``examples/cell_three_plates.toml``;
+* ``gauge-60``, ``gauge-120``: ``examples/cell_gauge.toml`` (the three plates
+  plus a step gauge of two estimated faces at a known 0.150 m). Should the
+  pose design fail on it, the row falls back to random poses and says so.
+* ``key:NAME``: each ``[sim]`` key of the realistic cell that differs from
+  the ideal cell's, alone on the ideal cell, 40: what each realism term costs.
+
+Then the targets of the issue per row, MET or MISSED (the TCP target judged on
+the worst seed), and the solve time of a full-model (``geometric``) solve of
+100 contacts against the offsets solve of the same contacts.
+
+    .venv/bin/python -m bench.realistic [--seeds 5] [--rows ideal,realistic] [--contacts N]
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from calibration.design.advise import workspace_configurations
-from calibration.io.setup import load_setup
-from service.commands.cell import DEFAULT_TRUE_OFFSETS, calibrate_sim
+from calibration.design.design import candidate_pool
+from calibration.identify.kinematic import solve_model
+from calibration.identify.solver import CalibrationResult
+from calibration.identify.verdict import MAX_TCP_ERROR_M
+from calibration.io.setup import CellSetup, load_setup
+from calibration.models.kinematics import tcp_positions
+from service.commands.cell import (
+    DEFAULT_TRUE_OFFSETS,
+    EMULATED_NOISE,
+    ProbeOutcome,
+    model_tcp_error,
+    probe_sim,
+)
 from sim.config import DEFAULT, emulator_config
-from sim.emulator import EmulatorConfig
+from sim.emulator import Emulator, EmulatorConfig
+from sim.mjcf import true_model
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-CELLS = {"ideal": EXAMPLES / "cell.toml", "realistic": EXAMPLES / "cell_realistic.toml"}
+IDEAL = EXAMPLES / "cell.toml"
+REALISTIC = EXAMPLES / "cell_realistic.toml"
+THREE_PLATES = EXAMPLES / "cell_three_plates.toml"
+GAUGE = EXAMPLES / "cell_gauge.toml"
 WORKSPACE = 300  # configurations, as `zerocal calibrate` reports
+TASK_REGION = 300  # candidate contact poses near the plates
+TASK_SEED = 10_000  # the task region's generator is default_rng(TASK_SEED + seed)
+RATIO_RANGE = (0.5, 2.0)  # predicted / measured, the issue's bound on every row
+LEVEL_LETTER = {"offsets": "o", "lengths": "l", "geometric": "g", "elastic": "e"}
+COVERAGE_WORDS = "do not cover the workspace"  # calibration.identify.verdict.tcp_coverage_reason
 
 
-def run(
-    path: Path, seed: int, contacts: int, config: EmulatorConfig | None = None
-) -> tuple[float, float, float, float]:
-    """Return TCP RMS before, after, floor [m] and the largest offset error [rad].
+def _sim_of(setup_path: Path, sim_table: Mapping[str, Any]) -> EmulatorConfig:
+    """Return the emulator options of the setup at ``setup_path`` with [sim] ``sim_table``."""
+    setup = load_setup(setup_path)
+    return emulator_config(replace(setup, sim_table=dict(sim_table), sim_lines={}))
 
-    ``config``: the emulator's options; those of the setup at ``path`` by default.
-    """
-    config = config or emulator_config(load_setup(path))
-    outcome = calibrate_sim(path, n=contacts, seed=seed, config=config)
-    emulator = outcome.probe.emulator
-    # The workspace calibrate_sim measured on (same generator and seed).
-    workspace = workspace_configurations(
-        outcome.probe.setup.robot, WORKSPACE, np.random.default_rng(seed + 1)
+
+def _realistic_without_link_errors() -> EmulatorConfig:
+    table = load_setup(REALISTIC).sim_table
+    return _sim_of(REALISTIC, {k: v for k, v in table.items() if k != "link_errors"})
+
+
+def _realistic_plate_three_plates_sim() -> EmulatorConfig:
+    return _sim_of(REALISTIC, load_setup(THREE_PLATES).sim_table)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Row:
+    """One row of the table: a cell, its contact count and the issue's targets."""
+
+    name: str
+    path: Path
+    contacts: int
+    config: Callable[[], EmulatorConfig] | None = None  # the setup's own [sim] when None
+    target_mm: float | None = None  # TCP RMS over the working volume, auto, every seed
+    verdict: str | None = None  # "ok" on every seed, "not covered" on every seed, "honest"
+    level: str | None = None  # the level auto must choose on every seed
+    note: str = ""
+
+
+ROWS: dict[str, Row] = {
+    row.name: row
+    for row in (
+        Row(name="ideal", path=IDEAL, contacts=40, target_mm=0.008, level="offsets"),
+        Row(
+            name="realistic-exact",
+            path=REALISTIC,
+            contacts=40,
+            config=_realistic_without_link_errors,
+            target_mm=0.04,
+            verdict="ok",
+        ),
+        Row(name="realistic", path=REALISTIC, contacts=40, target_mm=0.12, verdict="ok"),
+        Row(
+            name="frames-1",
+            path=REALISTIC,
+            contacts=40,
+            config=_realistic_plate_three_plates_sim,
+            target_mm=0.4,
+            verdict="not covered",
+        ),
+        Row(name="frames-3-60", path=THREE_PLATES, contacts=60, target_mm=0.15, verdict="honest"),
+        Row(name="frames-3-120", path=THREE_PLATES, contacts=120, target_mm=0.12, verdict="honest"),
+        Row(name="gauge-60", path=GAUGE, contacts=60, target_mm=0.05, verdict="ok"),
+        Row(name="gauge-120", path=GAUGE, contacts=120, target_mm=0.05, verdict="ok"),
     )
-    floor = emulator.true_tcp_error(outcome.true_offsets, workspace)
-    offset_error = float(np.max(np.abs(outcome.calibration.offsets - outcome.true_offsets)))
-    return outcome.tcp_error_before_m, outcome.tcp_error_after_m, floor, offset_error
+}
 
 
-def _realistic_config(keys: list[str]) -> EmulatorConfig:
-    """Return the emulator options of the realistic cell's [sim] restricted to ``keys``."""
-    setup = load_setup(CELLS["realistic"])
-    table = {key: setup.sim_table[key] for key in keys}
-    return emulator_config(replace(setup, sim_table=table, sim_lines={}))
+def _key_rows() -> dict[str, Row]:
+    """Return a row per [sim] key of the realistic cell that the ideal cell lacks, alone."""
+    rows = {}
+    table = load_setup(REALISTIC).sim_table
+    for key in table:
+        config = _sim_of(IDEAL, {key: table[key]})
+        if config == DEFAULT:
+            continue  # the ideal cell has this value already
+        rows[f"key:{key}"] = Row(
+            name=f"key:{key}",
+            path=IDEAL,
+            contacts=40,
+            config=partial(_sim_of, IDEAL, {key: table[key]}),
+        )
+    return rows
+
+
+@dataclass(frozen=True, kw_only=True)
+class SeedFigures:
+    """One seed of one row: errors [m] over the working volume (vol) and the task region."""
+
+    seed: int
+    contacts: int
+    failed: int
+    before: float
+    offsets_vol: float
+    offsets_task: float
+    auto_vol: float
+    auto_task: float
+    floor_vol: float
+    floor_task: float
+    level: str
+    ok: bool
+    not_covered: bool
+    predicted: float  # auto's tcp_error_predicted_m
+    offsets_predicted: float
+    random_poses: bool  # the design failed and random poses were probed
+
+
+def _probe(row: Row, seed: int, contacts: int) -> tuple[ProbeOutcome, EmulatorConfig, bool]:
+    """Probe the row's cell once; fall back to random poses if the design fails.
+
+    Returns the probing, the emulator's options and whether the poses are random.
+    """
+    config = row.config() if row.config is not None else emulator_config(load_setup(row.path))
+    try:
+        return probe_sim(row.path, n=contacts, seed=seed, config=config), config, False
+    except np.linalg.LinAlgError:
+        probed = probe_sim(row.path, n=contacts, seed=seed, config=config, design=False)
+        return probed, config, True
+
+
+def _true_setup(setup: CellSetup, emulator: Emulator, config: EmulatorConfig) -> CellSetup:
+    """Return ``setup`` with the true arm and the true plates, all known (the floor's)."""
+    robot = true_model(setup.robot, config.scene.link_errors, config.scene.frame_errors)
+    plates = tuple(replace(p, estimate=False) for p in emulator.true_plates())
+    return replace(setup, robot=robot, plates=plates, distances=())
+
+
+def _floor(
+    probed: ProbeOutcome, config: EmulatorConfig, q: tuple[np.ndarray, ...]
+) -> tuple[float, ...]:
+    """Return the floor's TCP RMS [m] at each of ``q`` ((k, 6) arrays of readings [rad])."""
+    setup, emulator, samples = probed.setup, probed.emulator, probed.result.to_samples()
+    true_setup = _true_setup(setup, emulator, config)
+    result = solve_model(true_setup, samples, model="offsets", noise=EMULATED_NOISE)
+    out = []
+    for configurations in q:
+        model = tcp_positions(
+            true_setup.robot, configurations + result.offsets, setup.probe.tcp_in_flange
+        )
+        error = emulator.true_tcp(configurations) - model
+        out.append(float(np.sqrt(np.mean(np.sum(error**2, axis=1)))))
+    return tuple(out)
+
+
+def run(row: Row, seed: int, contacts: int | None = None) -> SeedFigures:
+    """Probe the row's cell once at ``seed`` and return the figures of both solves and the floor."""
+    probed, config, random_poses = _probe(row, seed, contacts or row.contacts)
+    setup, emulator = probed.setup, probed.emulator
+    samples = probed.result.to_samples()
+    workspace = workspace_configurations(setup.robot, WORKSPACE, np.random.default_rng(seed + 1))
+    task = candidate_pool(setup, TASK_REGION, np.random.default_rng(TASK_SEED + seed)).q
+    solved: dict[str, CalibrationResult] = {
+        model: solve_model(setup, samples, model=model, noise=EMULATED_NOISE)
+        for model in ("offsets", "auto")
+    }
+    floor_vol, floor_task = _floor(probed, config, (workspace, task))
+    auto, offsets = solved["auto"], solved["offsets"]
+    assert auto.model is not None and offsets.model is not None  # solve_model always sets it
+    return SeedFigures(
+        seed=seed,
+        contacts=len(samples),
+        failed=len(probed.result.failures),
+        before=emulator.true_tcp_error(np.zeros(6), workspace),
+        offsets_vol=model_tcp_error(emulator, offsets, workspace),
+        offsets_task=model_tcp_error(emulator, offsets, task),
+        auto_vol=model_tcp_error(emulator, auto, workspace),
+        auto_task=model_tcp_error(emulator, auto, task),
+        floor_vol=floor_vol,
+        floor_task=floor_task,
+        level=auto.model.level,
+        ok=auto.verdict.ok,
+        not_covered=any(COVERAGE_WORDS in reason for reason in auto.verdict.reasons),
+        predicted=auto.model.tcp_error_predicted_m,
+        offsets_predicted=offsets.model.tcp_error_predicted_m,
+        random_poses=random_poses,
+    )
+
+
+# -- printing ---------------------------------------------------------------
+
+
+def _mm(x: float) -> str:
+    return f"{x * 1e3:.4f}" if x < 1e-3 else f"{x * 1e3:.3f}"
+
+
+def _pair(values: np.ndarray) -> str:
+    """Return 'mean/worst' [mm] of errors [m]."""
+    return f"{_mm(float(values.mean()))}/{_mm(float(values.max()))}"
+
+
+def print_seed(row: Row, f: SeedFigures) -> None:
+    ratio = f.predicted / f.auto_vol if f.auto_vol > 0 else float("inf")
+    note = " (random poses: the design failed)" if f.random_poses else ""
+    failed = f" {f.failed} failed" if f.failed else ""
+    print(
+        f"{row.name:16s} {f.seed:4d} {f.contacts:4d}{failed:>9s} {_mm(f.before):>7s} "
+        f"{_mm(f.offsets_vol):>8s} {_mm(f.offsets_task):>8s} {_mm(f.auto_vol):>8s} "
+        f"{_mm(f.auto_task):>8s} {_mm(f.floor_vol):>8s} {_mm(f.floor_task):>8s} "
+        f"{f.level:>9s} {'ok' if f.ok else 'NOT ok':>6s} {_mm(f.predicted):>8s} {ratio:6.2f}"
+        f"{note}",
+        flush=True,
+    )
+
+
+SEED_HEADER = (
+    f"{'row':16s} {'seed':>4s} {'n':>4s} {'':>9s} {'before':>7s} {'off vol':>8s} "
+    f"{'off task':>8s} {'auto vol':>8s} {'autotask':>8s} {'floorvol':>8s} {'floortsk':>8s} "
+    f"{'level':>9s} {'verdict':>6s} {'pred':>8s} {'ratio':>6s}"
+)
+
+
+def summary_line(row: Row, figures: list[SeedFigures]) -> str:
+    def get(name: str) -> np.ndarray:
+        return np.array([getattr(f, name) for f in figures])
+
+    ratios = get("predicted") / get("auto_vol")
+    levels = "".join(LEVEL_LETTER.get(f.level, "?") for f in figures)
+    ok = f"{sum(f.ok for f in figures)}/{len(figures)}"
+    return (
+        f"{row.name:16s} {row.contacts:4d} {_pair(get('offsets_vol')):>15s} "
+        f"{_pair(get('auto_vol')):>15s} {_pair(get('offsets_task')):>15s} "
+        f"{_pair(get('auto_task')):>15s} {_pair(get('floor_vol')):>15s} {levels:>6s} "
+        f"{ok:4s} {_mm(float(get('predicted').mean())):>7s} "
+        f"{ratios.min():5.2f}-{ratios.max():<5.2f}"
+    )
+
+
+SUMMARY_HEADER = (
+    f"{'row':16s} {'n':>4s} {'offsets vol':>15s} {'auto vol':>15s} {'offsets task':>15s} "
+    f"{'auto task':>15s} {'floor vol':>15s} {'levels':>6s} {'ok':4s} {'pred':>7s} "
+    f"{'pred/measured':>11s}"
+)
+
+
+def targets_line(row: Row, figures: list[SeedFigures]) -> str | None:
+    """Return the row's targets, each MET or MISSED, or None for a row without targets."""
+    if row.target_mm is None:
+        return None
+    auto = np.array([f.auto_vol for f in figures])
+    worst = float(auto.max())
+    parts = [
+        f"TCP <= {row.target_mm:g} mm: {'MET' if worst * 1e3 <= row.target_mm else 'MISSED'} "
+        f"(worst {_mm(worst)}, mean {_mm(float(auto.mean()))})"
+    ]
+    n = len(figures)
+    if row.verdict == "ok":
+        ok = sum(f.ok for f in figures)
+        parts.append(f"verdict ok: {'MET' if ok == n else 'MISSED'} ({ok}/{n})")
+    elif row.verdict == "not covered":
+        says = sum(f.not_covered for f in figures)
+        parts.append(f"verdict says not covered: {'MET' if says == n else 'MISSED'} ({says}/{n})")
+    elif row.verdict == "honest":
+        honest = sum(f.ok == (f.auto_vol <= MAX_TCP_ERROR_M) for f in figures)
+        parts.append(
+            f"verdict honest (ok iff measured <= {MAX_TCP_ERROR_M * 1e3:g} mm): "
+            f"{'MET' if honest == n else 'MISSED'} ({honest}/{n})"
+        )
+    if row.level is not None:
+        chosen = sum(f.level == row.level for f in figures)
+        parts.append(f"level {row.level}: {'MET' if chosen == n else 'MISSED'} ({chosen}/{n})")
+    ratios = np.array([f.predicted / f.auto_vol for f in figures])
+    inside = int(np.sum((ratios >= RATIO_RANGE[0]) & (ratios <= RATIO_RANGE[1])))
+    parts.append(
+        f"prediction within {RATIO_RANGE[0]:g}-{RATIO_RANGE[1]:g}x: "
+        f"{'MET' if inside == n else 'MISSED'} ({inside}/{n})"
+    )
+    if any(f.random_poses for f in figures):
+        parts.append("random poses (the design failed)")
+    return f"{row.name:16s} " + "; ".join(parts)
+
+
+# -- solve time -------------------------------------------------------------
+
+
+def solve_times(seed: int = 0, contacts: int = 100, rounds: int = 20) -> None:
+    """Print the median time of a geometric and an offsets solve of the same contacts."""
+    probed = probe_sim(THREE_PLATES, n=contacts, seed=seed)
+    setup, samples = probed.setup, probed.result.to_samples()
+    times: dict[str, list[float]] = {"geometric": [], "offsets": []}
+    for _ in range(rounds):  # alternately, so that both see the same machine state
+        for model in times:
+            start = time.perf_counter()
+            solve_model(setup, samples, model=model, noise=EMULATED_NOISE)
+            times[model].append(time.perf_counter() - start)
+    auto = []
+    for _ in range(5):
+        start = time.perf_counter()
+        solve_model(setup, samples, model="auto", noise=EMULATED_NOISE)
+        auto.append(time.perf_counter() - start)
+    geometric, offsets = (np.array(times[m]) for m in ("geometric", "offsets"))
+    print(
+        f"solve of {len(samples)} contacts ({THREE_PLATES.name}, seed {seed}), median of {rounds}, "
+        f"wall: geometric {np.median(geometric) * 1e3:.1f} ms, offsets "
+        f"{np.median(offsets) * 1e3:.1f} ms (ratio {np.median(geometric / offsets):.1f}x, "
+        f"median of the per-round ratios); auto (cross-validated level choice, then its solve) "
+        f"{np.median(auto) * 1e3:.0f} ms (median of 5). Target: geometric under 10 ms."
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
+    rows = {**ROWS, **_key_rows()}
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=5, help="runs per cell (seeds 0..N-1)")
-    parser.add_argument("--contacts", type=int, default=40, help="contacts per calibration")
+    parser.add_argument("--seeds", type=int, default=5, help="runs per row (seeds 0..N-1)")
+    parser.add_argument(
+        "--rows",
+        default=",".join(rows),
+        help=f"comma-separated rows (default all: {', '.join(rows)}); 'solve-time' is separate",
+    )
+    parser.add_argument("--contacts", type=int, help="contacts for every row (default: the row's)")
+    parser.add_argument("--no-solve-time", action="store_true", help="skip the solve timing")
     args = parser.parse_args(argv)
+    chosen = [name.strip() for name in args.rows.split(",") if name.strip()]
+    unknown = [name for name in chosen if name not in rows]
+    if unknown:
+        parser.error(f"unknown rows {unknown}; known: {', '.join(rows)}")
+    if args.contacts is not None:
+        rows = {name: replace(row, contacts=args.contacts) for name, row in rows.items()}
     print(
-        f"{args.contacts} designed contacts per run, seeds 0..{args.seeds - 1}, hidden offsets "
-        f"{DEFAULT_TRUE_OFFSETS.tolist()} rad; TCP RMS over {WORKSPACE} workspace poses, mm"
+        f"seeds 0..{args.seeds - 1}, hidden offsets {DEFAULT_TRUE_OFFSETS.tolist()} rad; "
+        f"TCP RMS, mm, of the identified model against the truth over {WORKSPACE} working-volume "
+        f"configurations (vol) and {TASK_REGION} candidate contact poses of the plates (task); "
+        f"offsets-only (off) and auto on the same contacts; floor: offsets refitted with the "
+        f"true arm and plates; pred: auto's tcp_error_predicted_mm; ratio: pred / auto vol",
+        flush=True,
     )
-    columns = ("before", "after", "floor")
-    print(f"{'cell':22s} {'seed':>4s} " + " ".join(f"{c:>8s}" for c in columns) + "  offset err")
-    for name, path in CELLS.items():
-        rows = np.array([run(path, seed, args.contacts) for seed in range(args.seeds)])
-        for seed, (before, after, floor, offset_error) in enumerate(rows):
-            print(
-                f"{name:22s} {seed:4d} {before * 1e3:8.3f} {after * 1e3:8.3f} "
-                f"{floor * 1e3:8.3f} {offset_error:12.2e} rad"
-            )
-        _summary(name, rows)
-    keys = list(load_setup(CELLS["realistic"]).sim_table)
-    exact_links = _realistic_config([k for k in keys if k != "link_errors"])
-    rows = [run(CELLS["realistic"], s, args.contacts, exact_links) for s in range(args.seeds)]
-    _summary("realistic, exact links", np.array(rows))
-    print("each [sim] key of the realistic cell alone, on the ideal cell (means over seeds):")
-    for key in keys:
-        config = _realistic_config([key])
-        if config == DEFAULT:
-            continue  # the ideal cell has this value already
-        rows = [run(CELLS["ideal"], s, args.contacts, config) for s in range(args.seeds)]
-        _summary(key, np.array(rows))
-
-
-def _summary(name: str, rows: np.ndarray) -> None:
-    """Print the mean over seeds of (before, after, floor [m], offset error [rad]) rows."""
-    mean, worst = rows.mean(axis=0), rows.max(axis=0)
-    print(
-        f"{name:22s} mean {mean[0] * 1e3:8.3f} {mean[1] * 1e3:8.3f} {mean[2] * 1e3:8.3f} "
-        f"{mean[3]:12.2e} rad   (worst after: {worst[1] * 1e3:.3f} mm)"
-    )
+    print(SEED_HEADER, flush=True)
+    results: dict[str, list[SeedFigures]] = {}
+    started = time.perf_counter()
+    for name in chosen:
+        row = rows[name]
+        results[name] = []
+        for seed in range(args.seeds):
+            figures = run(row, seed)
+            results[name].append(figures)
+            print_seed(row, figures)
+    print(f"\n({time.perf_counter() - started:.0f} s of wall time for the rows)")
+    print("\nmean/worst over seeds, mm; levels per seed (o offsets, l lengths, g geometric)")
+    print(SUMMARY_HEADER)
+    for name in chosen:
+        print(summary_line(rows[name], results[name]))
+    print("\ntargets (issue 22), auto, every seed:")
+    for name in chosen:
+        line = targets_line(rows[name], results[name])
+        if line is not None:
+            print(line)
+    if not args.no_solve_time:
+        print()
+        solve_times()
 
 
 if __name__ == "__main__":
