@@ -2,7 +2,12 @@
 
 Everything here is predicted from the linearised covariance of the
 identification (the Cramer-Rao bound under the noise model), which the solver
-attains (tests/calibration/test_statistics.py); no contact is needed.
+attains (tests/calibration/identify/test_statistics.py); no contact is needed.
+The offsets first (which the setup identifies, why not the others, the
+predicted errors for 10 to 100 contacts, what would help), then, for a model
+level beyond them (``model``: the whole geometric model by default), what the
+setup identifies per parameter class, what the prior holds, and what to add
+(:mod:`calibration.design.model_advice`).
 """
 
 from __future__ import annotations
@@ -12,8 +17,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from calibration.design.design import candidate_pool, select
+from calibration.design.model_advice import CELL_NOISE, ModelAdvice, model_advice
 from calibration.design.sampler import sample_contact_poses
-from calibration.errors import IKFailed
+from calibration.errors import IKFailed, InputError, PoorObservability
+from calibration.identify.kinematic import workspace_configurations
+from calibration.identify.levels import LEVELS, Prior
 from calibration.identify.noise import NoiseModel
 from calibration.identify.observability import explain, predicted_covariance
 from calibration.identify.problem import estimated_plates
@@ -28,11 +36,6 @@ TCP_NOTE = (
     "TCP errors are RMS over 500 random configurations and count the identifiable "
     "offsets only: an offset held at its prior adds its own (unknown) error"
 )
-
-
-def workspace_configurations(robot: RobotModel, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Return ``n`` random joint configurations (n, 6) within the limits (and +-pi)."""
-    return rng.uniform(np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi), (n, 6))
 
 
 def tcp_error_rms(
@@ -50,12 +53,15 @@ def tcp_error_rms(
 
 @dataclass(frozen=True, kw_only=True)
 class Prediction:
-    """Predicted accuracy for one number of contacts [rad] and [m]."""
+    """Predicted accuracy for one number of contacts [rad] and [m].
+
+    The random figures are None when no random draw fixed every estimated plate.
+    """
 
     contacts: int
-    random_rms_rad: float
+    random_rms_rad: float | None
     chosen_rms_rad: float
-    random_tcp_m: float
+    random_tcp_m: float | None
     chosen_tcp_m: float
 
 
@@ -77,10 +83,11 @@ class Advice:
     reasons: tuple[str, ...]
     predictions: tuple[Prediction, ...]
     suggestions: tuple[Suggestion, ...]
+    model: ModelAdvice | None = None
 
     def to_json(self) -> dict[str, object]:
-        """Return the ``zerocal advise --json`` object."""
-        return {
+        """Return the ``zerocal advise --json`` object (``model`` only with a level's advice)."""
+        out: dict[str, object] = {
             "note": TCP_NOTE,
             "identifiable": list(self.identifiable),
             "reasons": list(self.reasons),
@@ -89,28 +96,47 @@ class Advice:
                 {**s.__dict__, "identifiable": list(s.identifiable)} for s in self.suggestions
             ],
         }
+        if self.model is not None:
+            out["model"] = self.model.to_json()
+        return out
 
 
 def _predict(setup, pool, candidates, counts, noise: NoiseModel, workspace, rng):
-    """Predict random poses drawn from ``pool`` and poses chosen from ``candidates``."""
+    """Predict random poses drawn from ``pool`` and poses chosen from ``candidates``.
+
+    A number of contacts fewer than the unknowns (offsets and estimated
+    plates' poses) is left out; a random draw that leaves an estimated plate
+    undetermined is not counted (None when no draw did).
+    """
     tcp = setup.probe.tcp_in_flange
     out = []
     for n in counts:
-        random_cov = np.mean(
-            [
-                predicted_covariance(setup, pool.q[idx], pool.plate_index[idx], noise)[0]
-                for idx in (rng.choice(len(pool), n, replace=False) for _ in range(RANDOM_DRAWS))
-            ],
-            axis=0,
-        )
-        design = select(setup, candidates, n, q_std=noise.q_std, p_std=noise.p_std)
+        try:
+            design = select(setup, candidates, n, q_std=noise.q_std, p_std=noise.p_std)
+        except InputError:  # fewer contacts than unknowns
+            continue
+        covariances = []
+        for idx in (rng.choice(len(pool), n, replace=False) for _ in range(RANDOM_DRAWS)):
+            try:
+                covariances.append(
+                    predicted_covariance(setup, pool.q[idx], pool.plate_index[idx], noise)[0]
+                )
+            except PoorObservability:  # an estimated plate the draw left undetermined
+                continue
         free = max(int(design.identifiable.sum()), 1)
+        random_cov = np.mean(covariances, axis=0) if covariances else None
         out.append(
             Prediction(
                 contacts=n,
-                random_rms_rad=float(np.sqrt(np.trace(random_cov) / free)),
+                random_rms_rad=(
+                    None if random_cov is None else float(np.sqrt(np.trace(random_cov) / free))
+                ),
                 chosen_rms_rad=design.rms_error,
-                random_tcp_m=tcp_error_rms(setup.robot, tcp, random_cov, workspace),
+                random_tcp_m=(
+                    None
+                    if random_cov is None
+                    else tcp_error_rms(setup.robot, tcp, random_cov, workspace)
+                ),
                 chosen_tcp_m=tcp_error_rms(setup.robot, tcp, design.covariance, workspace),
             )
         )
@@ -158,12 +184,27 @@ def advise(
     p_std: float = 0.001 / np.sqrt(3),
     counts: tuple[int, ...] = COUNTS,
     pool_size: int = POOL,
+    model: str | None = "geometric",
+    model_noise: NoiseModel = CELL_NOISE,
+    prior: Prior | None = None,
 ) -> Advice:
     """Return what ``setup`` can identify and how well, and what would help.
 
-    The default noise is the paper's realistic case (uniform +-0.0005 rad,
-    +-0.001 m, given here as standard deviations).
+    The default noise of the offsets' advice is the paper's realistic case
+    (uniform +-0.0005 rad, +-0.001 m, given here as standard deviations).
+    ``model`` names the level whose advice follows (one of
+    :data:`calibration.identify.levels.LEVELS`; None for none), for contacts
+    of ``model_noise`` (default a calibrated cell's: the paper's noise is
+    larger than the errors a level beyond the offsets corrects) and the
+    ``prior`` per parameter class (default :class:`Prior`).
+
+    Raises
+    ------
+    InputError
+        An unknown ``model``.
     """
+    if model is not None and model not in LEVELS:
+        raise InputError("--model", f"{model!r} is not one of {', '.join(LEVELS)}")
     noise = NoiseModel(q_std, p_std)
     pool = sample_contact_poses(setup, pool_size, rng)
     candidates = candidate_pool(setup, pool_size, rng)
@@ -180,9 +221,10 @@ def advise(
         )
     predictions = _predict(setup, pool, candidates, counts, noise, workspace, rng)
     suggestions = []
+    pools = {}
     for change, variant in _variants(setup):
         try:
-            variant_pool = candidate_pool(variant, pool_size, rng)
+            variant_pool = pools[change] = candidate_pool(variant, pool_size, rng)
         except IKFailed as exc:
             suggestions.append(
                 Suggestion(change=f"{change}: not reachable ({exc})", identifiable=(False,) * 6)
@@ -199,9 +241,23 @@ def advise(
                 ),
             )
         )
+    level_advice = None
+    if model is not None:
+        level_advice = model_advice(
+            setup,
+            candidates,
+            pool,
+            rng,
+            level_name=model,
+            noise=model_noise,
+            prior=prior,
+            pool_size=pool_size,
+            pools=pools,
+        )
     return Advice(
         identifiable=tuple(bool(v) for v in free),
         reasons=reasons,
         predictions=predictions,
         suggestions=tuple(suggestions),
+        model=level_advice,
     )

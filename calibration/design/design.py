@@ -15,6 +15,18 @@ Criteria (on the information matrix ``M = sum_i w_i r_i r_i^T`` with
 - ``E``: maximise the smallest eigenvalue of the offset information (O3, the
   paper's measure).
 
+For a model level beyond the offsets (``select(..., level=...)``) the same
+greedy and exchange run on the level's MAP information at the nominal model
+(``J^T W J`` of the chosen contacts plus the known distances' rows and the
+prior's precision; :mod:`calibration.identify.prediction`), and ``A``
+minimises the predicted mean squared TCP error over the working volume,
+``trace(A C)`` with ``A`` the mean of ``T^T T`` over its configurations and
+``C`` the level's posterior covariance: the poses that make the arm's model
+good where the arm works, not its parameters one by one. Estimated plates
+first get three contacts each that fix their pose (a single contact on such
+a plate tells nothing about the arm, so the greedy alone would never start
+on one: a step gauge's faces, for instance).
+
 Candidates are put in a canonical order first, so that the selection does not
 depend on the order they arrive in. The candidate pool (:func:`candidate_pool`)
 allows the tool axis up to 40 deg from the plate normal, wider than the 25 deg
@@ -27,7 +39,7 @@ below 90 deg.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -36,14 +48,26 @@ from calibration.design.sampler import ContactPoses, approachable, sample_contac
 from calibration.design.tour import canonical_order, nearest_neighbour_route, visiting_order
 from calibration.errors import InputError
 from calibration.identify.bounds import MAX_CONTACTS, MAX_POOL
+from calibration.identify.kinematic import working_volume
+from calibration.identify.levels import Level
 from calibration.identify.noise import NoiseModel
 from calibration.identify.observability import free_offsets, nominal_information
-from calibration.identify.problem import N_OFFSETS, identified_columns
+from calibration.identify.prediction import (
+    MapRows,
+    PosteriorPrediction,
+    map_rows,
+    predict_posterior,
+    tcp_weight,
+)
+from calibration.identify.problem import N_OFFSETS, PLANE_PARAMS, identified_columns
 from calibration.io.setup import CellSetup
 
 Criterion = Literal["A", "D", "E"]
 RIDGE = 1e-9  # relative regulariser so that the greedy start is defined
 SCREEN = 64  # E-criterion: candidates ranked exactly after a first-order screen
+# A level's exchange stops after a pass that lowered the predicted mean squared
+# TCP error by 1 % or less (0.5 % of the RMS): another pass costs as much, gains less.
+LEVEL_PASS_TOLERANCE = 1e-2
 CANDIDATE_CONE_DEG = 40.0  # tool-axis cone of the candidate pool (see the module docstring)
 
 
@@ -114,6 +138,13 @@ class Design:
         including the move from the start configuration when one was given.
     cell_time_s : float
         Estimated cell time of that route [s] (:class:`CellTime`).
+    prediction : PosteriorPrediction or None
+        For a level's design (``select(..., level=...)``): the level's
+        predicted posterior at the chosen poses, its identified parameters and
+        the predicted TCP error over the working volume. ``covariance`` and
+        ``identifiable`` are then its offsets' (an offset is identifiable when
+        the contacts know it better than its prior). None for the offsets'
+        design.
     """
 
     poses: ContactPoses
@@ -123,6 +154,7 @@ class Design:
     criterion: str
     transit_rad: float
     cell_time_s: float
+    prediction: PosteriorPrediction | None = None
 
     @property
     def std(self) -> np.ndarray:
@@ -188,11 +220,17 @@ def candidate_pool(
     return approachable(setup, pool)
 
 
-def _score(info: np.ndarray, n_off: int, criterion: str) -> float:
-    """Return the criterion of an information matrix; larger is better."""
+def _score(info: np.ndarray, n_off: int, criterion: str, weight: np.ndarray | None) -> float:
+    """Return the criterion of an information matrix; larger is better.
+
+    With ``weight`` (p, p), A is ``-trace(weight info^-1)`` (a level's
+    predicted mean squared TCP error).
+    """
     if criterion == "D":
         sign, logdet = np.linalg.slogdet(info)
         return float(logdet) if sign > 0 else -np.inf
+    if weight is not None:
+        return -float(np.sum(weight * np.linalg.inv(info)))
     cov = np.linalg.inv(info)[:n_off, :n_off]
     if criterion == "A":
         return -float(np.trace(cov))
@@ -200,9 +238,22 @@ def _score(info: np.ndarray, n_off: int, criterion: str) -> float:
 
 
 def _gains(
-    info_inv: np.ndarray, x: np.ndarray, w: np.ndarray, n_off: int, criterion: str
+    info_inv: np.ndarray,
+    x: np.ndarray,
+    w: np.ndarray,
+    n_off: int,
+    criterion: str,
+    weight: np.ndarray | None = None,
 ) -> np.ndarray:
     """Return the criterion gain of adding each candidate row of ``x`` (m, p)."""
+    if weight is not None and criterion == "A":
+        # trace(weight info^-1) falls by w y^T weight y / (1 + w x^T y), y = info^-1 x
+        # (Sherman-Morrison): one product gives y and weight y.
+        p = x.shape[1]
+        both = x @ np.hstack([info_inv, info_inv @ weight])
+        y, weighted = both[:, :p], both[:, p:]
+        leverage = np.einsum("ij,ij->i", y, x)
+        return w * np.einsum("ij,ij->i", weighted, y) / (1.0 + w * leverage)
     y = x @ info_inv  # (m, p)
     leverage = np.einsum("ij,ij->i", y, x)
     if criterion == "D":
@@ -237,6 +288,8 @@ def select(
     time_budget_s: float | None = None,
     cell_time: CellTime | None = None,
     q_start: np.ndarray | None = None,
+    level: Level | None = None,
+    workspace: np.ndarray | None = None,
 ) -> Design:
     """Return ``n`` poses chosen from ``candidates`` by optimal design, in visiting order.
 
@@ -246,6 +299,12 @@ def select(
         The pool (reachable, collision-free), e.g. from ``sample_contact_poses``.
     n : int
         Number of contacts to choose; with ``time_budget_s`` the most to choose.
+    criterion : {"A", "D", "E"}
+        Without ``level``: on the identifiable offsets' covariance (the module
+        docstring). With ``level``: ``"A"`` minimises the predicted TCP error
+        over ``workspace`` (``trace(A C)``, :func:`calibration.identify.prediction.tcp_weight`),
+        ``"D"`` maximises the log-determinant of the level's MAP information;
+        ``"E"`` is refused.
     time_budget_s : float, optional
         Cell time the run may take [s] under ``cell_time``: the greedy stops
         before the estimate exceeds it, and no exchange may break it.
@@ -257,49 +316,168 @@ def select(
         starts there and ``transit_rad`` and ``cell_time_s`` include the move
         to the first pose; when not (the start is not known at planning
         time), they cover the route from the first pose on.
+    level : Level, optional
+        Design for this model level (:func:`calibration.identify.levels.level`)
+        rather than the offsets alone: its MAP posterior at the nominal model,
+        the prior, the estimated plates and the known distances included
+        (:mod:`calibration.identify.prediction`). The design's ``prediction``
+        then holds that posterior at the chosen poses.
+    workspace : ndarray, shape (k, 6), optional
+        With ``level``: the configurations of the predicted TCP error [rad]
+        (default :func:`calibration.identify.kinematic.working_volume`).
+
+    Every plate whose pose is estimated gets at least three contacts, chosen
+    first to fix it (no single contact on such a plate tells anything about
+    the arm, so a one-at-a-time greedy would never start on it).
 
     Raises
     ------
     InputError
         When ``n`` is beyond :data:`MAX_CONTACTS`, or more than the pool holds
-        (after the sampler skipped what it could not reach).
+        (after the sampler skipped what it could not reach), fewer than the
+        unknowns, or ``criterion`` is ``"E"`` with a ``level``.
     """
     if criterion not in ("A", "D", "E"):
         raise ValueError(f"criterion must be 'A', 'D' or 'E', got {criterion!r}")
+    if level is not None and criterion == "E":
+        raise InputError(
+            "criterion",
+            "E (the offsets' smallest eigenvalue) is for the offsets alone; a level's design "
+            "takes A (its predicted TCP error) or D",
+        )
     check_counts(n_contacts=n)
-    jac, weights, problem = nominal_information(
-        setup, candidates.plate_index, candidates.q, NoiseModel(q_std, p_std)
-    )
+    noise = NoiseModel(q_std, p_std)
     if not 1 <= n <= len(candidates):
         raise InputError(
             "count",
             f"{n} contacts asked for, but the candidate pool holds {len(candidates)} "
             f"(the pool size; {candidates.n_skipped} candidates were skipped as unreachable)",
         )
-    free = free_offsets(jac * np.sqrt(weights)[:, None], problem.estimated_planes, setup)
-    keep = identified_columns(free, problem.n_params)
     order = canonical_order(candidates.q)
-    x, w = jac[order][:, keep], weights[order]
-    if n < x.shape[1]:
+    if level is None:
+        jac, weights, problem = nominal_information(
+            setup, candidates.plate_index, candidates.q, noise
+        )
+        free = free_offsets(jac * np.sqrt(weights)[:, None], problem.estimated_planes, setup)
+        keep = identified_columns(free, problem.n_params)
+        score = _Scorer(
+            x=jac[order][:, keep], w=weights[order], n_off=int(free.sum()), criterion=criterion
+        )
+        estimated = problem.estimated_planes
+    else:
+        workspace = working_volume(setup.robot) if workspace is None else workspace
+        rows = map_rows(setup, level, candidates.plate_index, candidates.q, noise)
+        score = _level_scorer(rows, order, tcp_weight(setup, level, workspace), criterion)
+        estimated = rows.estimated_planes
+    x = score.x
+    if n < x.shape[1] and level is None:
         raise InputError(
             "count", f"{n} contacts are fewer than the {x.shape[1]} unknowns of this setup"
         )
+    planes_first = PLANE_PARAMS * len(estimated)
+    if n < planes_first:
+        raise InputError(
+            "count",
+            f"{n} contacts are fewer than the {planes_first} that fix the poses of the "
+            f"{len(estimated)} estimated plates",
+        )
     timing = cell_time or CellTime()
     q_sorted = candidates.q[order]
+    plate_sorted = candidates.plate_index[order]
 
     def fits(rows: list[int]) -> bool:
         return time_budget_s is None or timing.within(q_sorted[rows], time_budget_s, q_start)
 
-    score = _Scorer(x=x, w=w, n_off=int(free.sum()), criterion=criterion)
-    chosen, info = _greedy(score, n, fits)
-    if len(chosen) < x.shape[1]:
+    def keeps_planes(rows: list[int]) -> bool:
+        on = plate_sorted[rows]
+        return all(np.sum(on == plate) >= PLANE_PARAMS for plate in estimated) and fits(rows)
+
+    seeds = _plane_seeds(score, plate_sorted, estimated, x.shape[1] - planes_first)
+    chosen, info = _greedy(score, n, fits, seeds)
+    needed = x.shape[1] if level is None else planes_first
+    if len(chosen) < max(needed, 1):
         raise InputError(
             "budget",
             f"the time budget of {time_budget_s} s allows {len(chosen)} contacts, "
-            f"fewer than the {x.shape[1]} unknowns",
+            f"fewer than the {needed} unknowns",
         )
-    chosen = _exchange(score, chosen, info, exchange_passes, fits)
-    return _design(candidates, order, np.array(chosen), score, free, timing, q_start)
+    tolerance = 0.0 if level is None else LEVEL_PASS_TOLERANCE
+    chosen = _exchange(score, chosen, info, exchange_passes, keeps_planes, tolerance)
+    sel = np.array(chosen)
+    if level is None:
+        cov = np.zeros((N_OFFSETS, N_OFFSETS))
+        if score.n_off:
+            free_idx = np.flatnonzero(free)
+            block = np.linalg.inv(score.information(sel))[: score.n_off, : score.n_off]
+            cov[np.ix_(free_idx, free_idx)] = block
+        return _design(candidates, order, sel, cov, free, criterion, timing, q_start)
+    picked = order[sel]
+    prediction = predict_posterior(
+        setup,
+        level,
+        candidates.plate_index[picked],
+        candidates.q[picked],
+        noise,
+        workspace=workspace,
+    )
+    offsets = level.is_offsets()
+    seen = prediction.identified[offsets]
+    cov = np.where(np.outer(seen, seen), prediction.covariance[np.ix_(offsets, offsets)], 0.0)
+    design = _design(candidates, order, sel, cov, seen, criterion, timing, q_start)
+    return replace(design, prediction=prediction)
+
+
+def _level_scorer(rows: MapRows, order: np.ndarray, weight: np.ndarray, criterion: str) -> _Scorer:
+    """Return the scorer of a level's design over the canonically ``order``-ed candidates.
+
+    The columns are scaled for a well-conditioned information: the level's by
+    their prior std (the prior becomes the identity), the planes' by their
+    mean information per candidate; the criterion does not depend on it.
+    """
+    m = rows.level.size
+    weights = 1.0 / rows.variance[order]
+    jac = rows.jac[order]
+    scale = np.ones(rows.n_params)
+    scale[:m] = rows.level.prior_std
+    per_contact = np.sqrt(np.mean(weights[:, None] * jac[:, m:] ** 2, axis=0))
+    scale[m:] = 1.0 / np.where(per_contact > 0, per_contact, 1.0)
+    base = rows.information(np.zeros(0, dtype=int))  # the prior and the known distances
+    full_weight = np.zeros((rows.n_params, rows.n_params))
+    full_weight[:m, :m] = weight
+    return _Scorer(
+        x=jac * scale,
+        w=weights,
+        n_off=m,
+        criterion=criterion,
+        base=base * np.outer(scale, scale),
+        weight=full_weight * np.outer(scale, scale),
+    )
+
+
+def _plane_seeds(
+    score: _Scorer, plate_index: np.ndarray, estimated: tuple[int, ...], first_col: int
+) -> list[int]:
+    """Return three candidates per estimated plate that fix its pose (D-optimal on its own).
+
+    ``plate_index`` (m,) is the candidates' plate in the scorer's order; the
+    plates' columns start at ``first_col``, three each.
+    """
+    seeds: list[int] = []
+    for slot, plate in enumerate(estimated):
+        on = np.flatnonzero(plate_index == plate)
+        cols = slice(first_col + PLANE_PARAMS * slot, first_col + PLANE_PARAMS * (slot + 1))
+        x, w = score.x[on, cols], score.w[on]
+        info = RIDGE * float(np.max(np.einsum("ij,ij->i", x, x) * w)) * np.eye(PLANE_PARAMS)
+        taken: list[int] = []
+        for _ in range(PLANE_PARAMS):
+            y = x @ np.linalg.inv(info)
+            gains = np.log1p(w * np.einsum("ij,ij->i", y, x))
+            gains[taken] = -np.inf
+            best = int(np.argmax(gains))
+            taken.append(best)
+            info = info + w[best] * np.outer(x[best], x[best])
+        seeds += [int(on[i]) for i in taken]
+    return seeds
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -310,11 +488,14 @@ class _Scorer:
     w: np.ndarray
     n_off: int  # identifiable offsets: the first n_off columns of x
     criterion: str
+    base: np.ndarray | None = None  # (p, p) information without contacts: prior, distances
+    weight: np.ndarray | None = None  # (p, p): A minimises trace(weight info^-1)
 
     def information(self, rows: list[int] | np.ndarray) -> np.ndarray:
         """Return the information matrix (p, p) of these candidate rows, no ridge."""
         x = self.x[rows]
-        return (x * self.w[rows][:, None]).T @ x
+        info = (x * self.w[rows][:, None]).T @ x
+        return info if self.base is None else info + self.base
 
     def add(self, info: np.ndarray, row: int, sign: float = 1.0) -> np.ndarray:
         """Return ``info`` with candidate ``row`` added (or removed with ``sign = -1``)."""
@@ -322,23 +503,35 @@ class _Scorer:
 
     def best(self, info: np.ndarray, taken: list[int]) -> int:
         """Return the candidate not in ``taken`` whose addition to ``info`` gains most."""
-        gains = _gains(np.linalg.inv(info), self.x, self.w, self.n_off, self.criterion)
+        gains = _gains(np.linalg.inv(info), self.x, self.w, self.n_off, self.criterion, self.weight)
         gains[taken] = -np.inf
         return int(np.argmax(gains))
 
+    def value(self, info: np.ndarray) -> float:
+        """Return the criterion of ``info``; larger is better."""
+        return _score(info, self.n_off, self.criterion, self.weight)
+
 
 def _greedy(
-    score: _Scorer, n: int, fits: Callable[[list[int]], bool]
+    score: _Scorer, n: int, fits: Callable[[list[int]], bool], seeds: list[int]
 ) -> tuple[list[int], np.ndarray]:
     """Return up to ``n`` candidates chosen one by one for the largest gain, and their information.
 
-    A relative ridge makes the first steps defined; the greedy stops early when
+    The choice starts from ``seeds`` (taken while they fit the budget). A
+    relative ridge makes the first steps defined; the greedy stops early when
     the next pose would break the time budget (``fits``).
     """
     x, w = score.x, score.w
     info = RIDGE * float(np.max(np.einsum("ij,ij->i", x, x) * w)) * np.eye(x.shape[1])
+    if score.base is not None:
+        info = info + score.base
     chosen: list[int] = []
-    for _ in range(n):
+    for seed in seeds[:n]:
+        if not fits([*chosen, seed]):
+            break
+        chosen.append(seed)
+        info = score.add(info, seed)
+    for _ in range(n - len(chosen)):
         best = score.best(info, chosen)
         if not fits([*chosen, best]):
             break
@@ -353,23 +546,29 @@ def _exchange(
     info: np.ndarray,
     passes: int,
     fits: Callable[[list[int]], bool],
+    pass_tolerance: float = 0.0,
 ) -> list[int]:
-    """Return ``chosen`` improved by swapping one pose at a time while the criterion rises."""
+    """Return ``chosen`` improved by swapping one pose at a time while the criterion rises.
+
+    Passes stop when one improved nothing, or the criterion by no more than
+    ``pass_tolerance`` of its size.
+    """
     chosen = list(chosen)
     for _ in range(passes):
         improved = False
+        start = score.value(info)
         for slot in range(len(chosen)):
             reduced = score.add(info, chosen[slot], -1.0)
             best = score.best(reduced, chosen)
             trial = score.add(reduced, best)
-            before = _score(info, score.n_off, score.criterion)
-            after = _score(trial, score.n_off, score.criterion)
+            before = score.value(info)
+            after = score.value(trial)
             swapped = [*chosen[:slot], best, *chosen[slot + 1 :]]
             if after > before + 1e-9 * abs(before) and fits(swapped):
                 chosen[slot] = best
                 info = trial
                 improved = True
-        if not improved:
+        if not improved or score.value(info) - start <= pass_tolerance * abs(start):
             break
     return chosen
 
@@ -378,20 +577,17 @@ def _design(
     candidates: ContactPoses,
     order: np.ndarray,
     sel: np.ndarray,
-    score: _Scorer,
+    covariance: np.ndarray,
     free: np.ndarray,
+    criterion: str,
     timing: CellTime,
     q_start: np.ndarray | None,
 ) -> Design:
     """Return the design of the chosen rows ``sel`` of the canonically ``order``-ed pool.
 
-    Its covariance is that of the chosen information without the ridge, and
-    its poses are toured once, from ``q_start`` when given.
+    ``covariance`` (6, 6) is the offsets' predicted covariance at the chosen
+    poses; the poses are toured once, from ``q_start`` when given.
     """
-    cov = np.zeros((N_OFFSETS, N_OFFSETS))
-    free_idx = np.flatnonzero(free)
-    n_off = score.n_off
-    cov[np.ix_(free_idx, free_idx)] = np.linalg.inv(score.information(sel))[:n_off, :n_off]
     picked = order[sel]
     # The route: chosen once here, driven as it is by the probing.
     tour, transit = visiting_order(candidates.q[picked], q_start)
@@ -406,9 +602,9 @@ def _design(
     return Design(
         poses=poses,
         chosen=picked,
-        covariance=cov,
+        covariance=covariance,
         identifiable=free,
-        criterion=score.criterion,
+        criterion=criterion,
         transit_rad=transit,
         cell_time_s=timing.route(len(picked), transit),
     )
