@@ -35,7 +35,9 @@ Rows (issue 22's table; ``--rows`` picks, comma-separated):
 * ``frames-3-60``, ``frames-3-120``: ``examples/cell_three_plates.toml``;
 * ``gauge-60``, ``gauge-120``: ``examples/cell_gauge.toml`` (the three plates
   plus a step gauge of two estimated faces at a known 0.150 m). Should the
-  pose design fail on it, the row falls back to random poses and says so.
+  pose design fail on a seed (``LinAlgError``), or give an estimated plate
+  too few contacts to solve (``InsufficientSamples``), that seed is probed
+  again at random poses and says so.
 * ``key:NAME``: each ``[sim]`` key of the realistic cell that differs from
   the ideal cell's, alone on the ideal cell, 40: what each realism term costs.
 
@@ -60,6 +62,7 @@ import numpy as np
 
 from calibration.design.advise import workspace_configurations
 from calibration.design.design import candidate_pool
+from calibration.errors import InsufficientSamples
 from calibration.identify.kinematic import solve_model
 from calibration.identify.solver import CalibrationResult
 from calibration.identify.verdict import MAX_TCP_ERROR_M
@@ -183,20 +186,20 @@ class SeedFigures:
     not_covered: bool
     predicted: float  # auto's tcp_error_predicted_m
     offsets_predicted: float
-    random_poses: bool  # the design failed and random poses were probed
+    fallback: str  # why the designed poses were replaced by random ones ("" when they were not)
 
 
-def _probe(row: Row, seed: int, contacts: int) -> tuple[ProbeOutcome, EmulatorConfig, bool]:
-    """Probe the row's cell once; fall back to random poses if the design fails.
-
-    Returns the probing, the emulator's options and whether the poses are random.
-    """
-    config = row.config() if row.config is not None else emulator_config(load_setup(row.path))
-    try:
-        return probe_sim(row.path, n=contacts, seed=seed, config=config), config, False
-    except np.linalg.LinAlgError:
-        probed = probe_sim(row.path, n=contacts, seed=seed, config=config, design=False)
-        return probed, config, True
+def _probe(
+    row: Row, seed: int, contacts: int, config: EmulatorConfig, *, design: bool
+) -> tuple[ProbeOutcome, dict[str, CalibrationResult]]:
+    """Probe the row's cell once and solve its contacts offsets-only and auto."""
+    probed = probe_sim(row.path, n=contacts, seed=seed, config=config, design=design)
+    samples = probed.result.to_samples()
+    solved = {
+        model: solve_model(probed.setup, samples, model=model, noise=EMULATED_NOISE)
+        for model in ("offsets", "auto")
+    }
+    return probed, solved
 
 
 def _true_setup(setup: CellSetup, emulator: Emulator, config: EmulatorConfig) -> CellSetup:
@@ -224,16 +227,23 @@ def _floor(
 
 
 def run(row: Row, seed: int, contacts: int | None = None) -> SeedFigures:
-    """Probe the row's cell once at ``seed`` and return the figures of both solves and the floor."""
-    probed, config, random_poses = _probe(row, seed, contacts or row.contacts)
+    """Probe the row's cell once at ``seed`` and return the figures of both solves and the floor.
+
+    Should the pose design fail, or give an estimated plate too few contacts
+    to solve, the row is probed again at random poses and says why.
+    """
+    n = contacts or row.contacts
+    config = row.config() if row.config is not None else emulator_config(load_setup(row.path))
+    fallback = ""
+    try:
+        probed, solved = _probe(row, seed, n, config, design=True)
+    except (np.linalg.LinAlgError, InsufficientSamples) as error:
+        fallback = f"{type(error).__name__}: {error}"
+        probed, solved = _probe(row, seed, n, config, design=False)
     setup, emulator = probed.setup, probed.emulator
     samples = probed.result.to_samples()
     workspace = workspace_configurations(setup.robot, WORKSPACE, np.random.default_rng(seed + 1))
     task = candidate_pool(setup, TASK_REGION, np.random.default_rng(TASK_SEED + seed)).q
-    solved: dict[str, CalibrationResult] = {
-        model: solve_model(setup, samples, model=model, noise=EMULATED_NOISE)
-        for model in ("offsets", "auto")
-    }
     floor_vol, floor_task = _floor(probed, config, (workspace, task))
     auto, offsets = solved["auto"], solved["offsets"]
     assert auto.model is not None and offsets.model is not None  # solve_model always sets it
@@ -253,7 +263,7 @@ def run(row: Row, seed: int, contacts: int | None = None) -> SeedFigures:
         not_covered=any(COVERAGE_WORDS in reason for reason in auto.verdict.reasons),
         predicted=auto.model.tcp_error_predicted_m,
         offsets_predicted=offsets.model.tcp_error_predicted_m,
-        random_poses=random_poses,
+        fallback=fallback,
     )
 
 
@@ -271,7 +281,7 @@ def _pair(values: np.ndarray) -> str:
 
 def print_seed(row: Row, f: SeedFigures) -> None:
     ratio = f.predicted / f.auto_vol if f.auto_vol > 0 else float("inf")
-    note = " (random poses: the design failed)" if f.random_poses else ""
+    note = f"  random poses, the designed ones failed: {f.fallback}" if f.fallback else ""
     failed = f" {f.failed} failed" if f.failed else ""
     print(
         f"{row.name:16s} {f.seed:4d} {f.contacts:4d}{failed:>9s} {_mm(f.before):>7s} "
@@ -345,8 +355,9 @@ def targets_line(row: Row, figures: list[SeedFigures]) -> str | None:
         f"prediction within {RATIO_RANGE[0]:g}-{RATIO_RANGE[1]:g}x: "
         f"{'MET' if inside == n else 'MISSED'} ({inside}/{n})"
     )
-    if any(f.random_poses for f in figures):
-        parts.append("random poses (the design failed)")
+    fell_back = sum(bool(f.fallback) for f in figures)
+    if fell_back:
+        parts.append(f"random poses on {fell_back}/{n} seeds (the designed ones failed)")
     return f"{row.name:16s} " + "; ".join(parts)
 
 
