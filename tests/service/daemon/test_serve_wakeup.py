@@ -38,7 +38,12 @@ from tests.support.paths import ROOT
 
 ROOT = ROOT
 ZEROCAL = Path(sys.executable).with_name("zerocal")
-JOB_LEFT_S = 8.0  # the running job ends this long after the plan is put
+# The running job ends this long after the plan is put. The booking is made at
+# the wake-up, not at the window, so the margin costs no waiting; at 8 s a
+# loaded machine (a `zerocal robot plan` process starting in several seconds)
+# let the window open before the tick, and the policy then rightly booked a
+# check in the window already running instead of the calibration after the job.
+JOB_LEFT_S = 60.0
 HOUR = timedelta(hours=1)
 WAIT_S = 120.0  # the longest any step may take here (the interval tick is 3600 s)
 
