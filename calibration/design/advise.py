@@ -55,14 +55,19 @@ def tcp_error_rms(
 class Prediction:
     """Predicted accuracy for one number of contacts [rad] and [m].
 
-    The random figures are None when no random draw fixed every estimated plate.
+    The random figures are NaN (null in the JSON) when no random draw fixed
+    every estimated plate.
     """
 
     contacts: int
-    random_rms_rad: float | None
+    random_rms_rad: float
     chosen_rms_rad: float
-    random_tcp_m: float | None
+    random_tcp_m: float
     chosen_tcp_m: float
+
+    def to_json(self) -> dict[str, object]:
+        """Return the prediction as the JSON has it: NaN as null."""
+        return {k: None if v != v else v for k, v in self.__dict__.items()}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -91,7 +96,7 @@ class Advice:
             "note": TCP_NOTE,
             "identifiable": list(self.identifiable),
             "reasons": list(self.reasons),
-            "predicted": [p.__dict__ for p in self.predictions],
+            "predicted": [p.to_json() for p in self.predictions],
             "suggestions": [
                 {**s.__dict__, "identifiable": list(s.identifiable)} for s in self.suggestions
             ],
@@ -106,7 +111,7 @@ def _predict(setup, pool, candidates, counts, noise: NoiseModel, workspace, rng)
 
     A number of contacts fewer than the unknowns (offsets and estimated
     plates' poses) is left out; a random draw that leaves an estimated plate
-    undetermined is not counted (None when no draw did).
+    undetermined is not counted (NaN when no draw did).
     """
     tcp = setup.probe.tcp_in_flange
     out = []
@@ -129,11 +134,11 @@ def _predict(setup, pool, candidates, counts, noise: NoiseModel, workspace, rng)
             Prediction(
                 contacts=n,
                 random_rms_rad=(
-                    None if random_cov is None else float(np.sqrt(np.trace(random_cov) / free))
+                    np.nan if random_cov is None else float(np.sqrt(np.trace(random_cov) / free))
                 ),
                 chosen_rms_rad=design.rms_error,
                 random_tcp_m=(
-                    None
+                    np.nan
                     if random_cov is None
                     else tcp_error_rms(setup.robot, tcp, random_cov, workspace)
                 ),
