@@ -37,8 +37,10 @@ model has no plane parameters.
 FIGAROH is not a dependency of zerocal. Without it the script says how to get
 it and exits 2; ``--install`` runs ``pip install figaroh`` into this
 interpreter's environment first (it brings meshcat, ndcurves, picos, rospkg,
-numdifftools and pandas with it; with ``pin`` 4.1 it keeps the installed
-Pinocchio). Checked with figaroh 1.0.2.
+numdifftools and pandas with it; its ``pin<5`` and ndcurves' cmeel-boost 1.90
+match the ``pin`` 4.1 zerocal has, but that install into the project's venv
+was not tried). Checked with figaroh 1.0.2 installed outside the venv
+(``pip install --target DIR``, run with ``PYTHONPATH=DIR``).
 
     .venv/bin/python -m bench.figaroh_compare [--install] [--setup FILE] [-n 60] [--seeds 1]
 """
