@@ -16,7 +16,8 @@ DEMO_DB := demo/zerocal.db
 DEMO := ZEROCAL_DATABASE_URL=sqlite:///$(CURDIR)/$(DEMO_DB) $(BIN)/zerocal
 
 demo: $(STAMP)
-	$(BIN)/zerocal solve examples/cell.toml examples/samples.csv --q-noise 0.0005 --p-noise 0.001
+	@echo "--- the paper's noisy case (+-0.5 mrad, +-1 mm): the offsets, and a verdict that these 100 contacts predict 0.86 mm over the working volume, above 0.5 mm (exit 9)"
+	$(BIN)/zerocal solve examples/cell.toml examples/samples.csv --q-noise 0.0005 --p-noise 0.001; test $$? -eq 9
 	rm -rf demo && mkdir demo
 	@echo "--- the main job: an 8-hour shift served by the whole service (demo/shift: report, plot)"
 	$(BIN)/zerocal demo -o demo/shift

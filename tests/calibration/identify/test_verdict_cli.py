@@ -17,6 +17,9 @@ from tests.support.verdict_cases import EXAMPLES, SAMPLES, hostile_setups, twice
 
 CELL = EXAMPLES / "cell.toml"
 NOISE_ARGS = ("--q-noise", "0.0005", "--p-noise", "0.001")
+# The example's contacts are the paper's noisy case (+-0.5 mrad, +-1 mm): 100 of them
+# predict 0.84-0.86 mm over the working volume, above the default bound of 0.5 mm.
+PAPER_BOUND = ("--max-tcp-error", "0.002")
 
 
 def zerocal_solve(setup: Path, samples: Path, *extra: str) -> subprocess.CompletedProcess:
@@ -29,8 +32,23 @@ def verdict_of(run: subprocess.CompletedProcess) -> dict:
     return json.loads(run.stdout)["verdict"]
 
 
-def test_the_example_is_trusted_through_the_cli():
-    assert verdict_of(zerocal_solve(CELL, SAMPLES, *NOISE_ARGS)) == {"ok": True, "reasons": []}
+@pytest.mark.parametrize("noise", [NOISE_ARGS, ()], ids=["paper-noise", "estimated-noise"])
+def test_the_example_is_trusted_only_to_a_bound_that_suits_its_noise(tmp_path, noise):
+    exports = ("--export-json", tmp_path / "o.json")
+    run = zerocal_solve(CELL, SAMPLES, *noise, *exports)
+    assert run.returncode == 9
+    verdict = verdict_of(run)
+    assert verdict["ok"] is False
+    (why,) = verdict["reasons"]
+    assert why.startswith("the predicted TCP error over the working volume is 0.8")
+    assert "above the bound 0.5 mm: these contacts do not cover the workspace" in why
+    assert 0.5 < json.loads(run.stdout)["tcp_error_predicted_mm"] < 2
+    assert run.stderr.rstrip("\n").endswith("; nothing exported")
+    assert list(tmp_path.iterdir()) == []
+    trusted = zerocal_solve(CELL, SAMPLES, *noise, *PAPER_BOUND, *exports)
+    assert trusted.returncode == 0, trusted.stderr
+    assert verdict_of(trusted) == {"ok": True, "reasons": []}
+    assert [p.name for p in tmp_path.iterdir()] == ["o.json"]
 
 
 @pytest.mark.parametrize(
@@ -47,7 +65,8 @@ def test_hostile_inputs_end_not_ok_in_the_json(tmp_path, case, extra, words):
     setups = hostile_setups(tmp_path)
     setup = setups.get(case, CELL)
     samples = twice(tmp_path) if case == "twice" else SAMPLES
-    verdict = verdict_of(zerocal_solve(setup, samples, *extra))
+    # With a bound that suits the paper's noise: not ok for the case's fault alone.
+    verdict = verdict_of(zerocal_solve(setup, samples, *extra, *PAPER_BOUND))
     assert verdict["ok"] is False
     assert any(words in reason for reason in verdict["reasons"]), verdict["reasons"]
 

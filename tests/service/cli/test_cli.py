@@ -35,6 +35,9 @@ SOLVE_KEYS = {
     "inliers",
     "outliers",
     "planes",
+    "level",
+    "tcp_error_predicted_mm",
+    "model",
 }
 EXTRA_KEYS = {"reasons", "converged", "distinct_poses", "verdict"}
 
@@ -69,11 +72,19 @@ def synth(capsys, setup: Path, out: Path, n: int = 40, seed: int = 3) -> None:
     assert capsys.readouterr().out == f"wrote {n} contacts to {out}\n"
 
 
-def solve_json(capsys, setup: Path, samples: Path, *extra: str) -> dict:
-    code = run(["solve", str(setup), str(samples), "--json", *extra])
+def solve_json(capsys, setup: Path, samples: Path, *extra: str, code: int = 0) -> dict:
+    """Return the JSON of ``zerocal solve --json``, which must exit with ``code``.
+
+    At 0 stderr is empty; at 9 (not trustworthy) it is the one line saying why.
+    """
+    exited = run(["solve", str(setup), str(samples), "--json", *extra])
     captured = capsys.readouterr()
-    assert code == 0, captured.err
-    assert captured.err == ""
+    assert exited == code, captured.err
+    if code == 0:
+        assert captured.err == ""
+    else:
+        assert captured.err.startswith("zerocal solve: result not trustworthy: ")
+        assert captured.err.count("\n") == 1
     assert captured.out.endswith("\n")
     assert captured.out.count("\n") == 1  # exactly one line: one object
     return strict_json(captured.out)
@@ -103,6 +114,11 @@ def test_synth_then_solve_json_recovers_truth(tmp_path: Path, capsys) -> None:
     assert doc["planes"]["plate0"]["contacts"] == 40
     assert doc["reasons"] == []
     assert doc["converged"] is True
+    assert doc["level"] == "offsets" == doc["model"]["level"]  # exact offsets: no more
+    predicted = doc["tcp_error_predicted_mm"]
+    assert is_float(predicted) and 0 < predicted < 0.5  # under the default bound of 0.5 mm
+    assert predicted == doc["model"]["tcp_error_predicted_mm"]
+    assert doc["verdict"] == {"ok": True, "reasons": []}
 
 
 def test_same_seed_gives_same_file_other_seed_another(tmp_path: Path, capsys) -> None:
@@ -186,7 +202,9 @@ def test_horizontal_plate_and_axial_probe_report_unidentifiable(tmp_path: Path, 
     setup.write_text(HORIZONTAL)
     samples = tmp_path / "X.csv"
     synth(capsys, setup, samples, n=30, seed=1)
-    doc = solve_json(capsys, setup, samples)
+    # The base joint's prior (0.05 rad) turns the TCP by some 23 mm over the
+    # working volume: the verdict says so (exit 9) and the report is still whole.
+    doc = solve_json(capsys, setup, samples, code=9)
     expected = [False, True, True, True, True, False]
     assert doc["identifiable"] == expected
     for j, ok in enumerate(expected):
@@ -199,8 +217,15 @@ def test_horizontal_plate_and_axial_probe_report_unidentifiable(tmp_path: Path, 
     assert len(doc["reasons"]) == 2
     assert doc["reasons"][0].startswith("joint 1: ")
     assert doc["reasons"][1].startswith("joint 6: ")
+    assert doc["verdict"]["ok"] is False
+    assert doc["model"]["held_by_prior"] == ["joint 1 offset", "joint 6 offset"]
+    assert doc["tcp_error_predicted_mm"] > 0.5
+    (why,) = doc["verdict"]["reasons"]
+    assert "predicted TCP error over the working volume" in why
+    assert "do not cover the workspace" in why
+    assert "holds joint 1 offset, joint 6 offset" in why
 
-    assert run(["solve", str(setup), str(samples)]) == 0
+    assert run(["solve", str(setup), str(samples)]) == 9
     out = capsys.readouterr().out
     notes = [line for line in out.splitlines() if line.startswith("note: ")]
     assert len(notes) == 2
@@ -209,6 +234,7 @@ def test_horizontal_plate_and_axial_probe_report_unidentifiable(tmp_path: Path, 
     for j in (1, 6):
         (row,) = [line for line in out.splitlines() if re.match(rf"^\s*{j}\s", line)]
         assert "no (held at prior)" in row
+    assert "verdict: NOT trustworthy" in out
 
 
 def test_unidentifiable_offsets_held_at_given_prior(tmp_path: Path, capsys) -> None:
@@ -217,7 +243,7 @@ def test_unidentifiable_offsets_held_at_given_prior(tmp_path: Path, capsys) -> N
     samples = tmp_path / "X.csv"
     synth(capsys, setup, samples, n=30, seed=1)
     prior = [0.003, 0.0, 0.0, 0.0, 0.0, -0.004]
-    doc = solve_json(capsys, setup, samples, "--prior-offsets", ",".join(map(str, prior)))
+    doc = solve_json(capsys, setup, samples, "--prior-offsets", ",".join(map(str, prior)), code=9)
     assert doc["offsets"][0] == 0.003
     assert doc["offsets"][5] == -0.004
     np.testing.assert_allclose(doc["offsets"][1:5], TRUTH[1:5], rtol=0, atol=1e-9)

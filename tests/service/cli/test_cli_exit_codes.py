@@ -115,7 +115,7 @@ def test_a_bug_is_an_internal_error_in_one_line(tmp_path, capsys, monkeypatch):
     def broken(*args, **kwargs):
         raise ValueError("shapes (3,) and (4,) not aligned")
 
-    monkeypatch.setattr(files, "solve", broken)
+    monkeypatch.setattr(files, "solve_model", broken)
     monkeypatch.delenv("ZEROCAL_DEBUG", raising=False)
     assert run(["solve", str(CELL), str(samples)]) == 1
     captured = capsys.readouterr()
@@ -133,7 +133,7 @@ def test_debug_shows_the_traceback(tmp_path, capsys, monkeypatch, how):
     def broken(*args, **kwargs):
         raise np.linalg.LinAlgError("SVD did not converge")
 
-    monkeypatch.setattr(files, "solve", broken)
+    monkeypatch.setattr(files, "solve_model", broken)
     argv = ["solve", str(CELL), str(samples)]
     if how == "flag":
         argv = ["--debug", *argv]

@@ -29,6 +29,10 @@ from tests.support.paths import ROOT
 EXAMPLES = ROOT / "examples"
 CELL_TEXT = (EXAMPLES / "cell.toml").read_text()
 SAMPLES_TEXT = (EXAMPLES / "samples.csv").read_text()
+# The example's contacts are the paper's noisy case: 100 of them predict 0.84-0.86 mm
+# over the working volume, above the default bound of 0.5 mm. Where they are only
+# valid input, a bound that suits that noise lets the solve succeed.
+PAPER_BOUND = ("--max-tcp-error", "0.002")
 
 
 def listing(folder: Path) -> list[str]:
@@ -63,8 +67,9 @@ def test_exports_are_all_or_nothing(tmp_path: Path, cell) -> None:
     urdf.write_text("the previous export")
     (tmp_path / "offsets").mkdir()
     result = zerocal(
-        "solve", setup, samples, "--export-urdf", urdf, "--export-json", tmp_path / "offsets"
-    )
+        "solve", setup, samples, *PAPER_BOUND,
+        "--export-urdf", urdf, "--export-json", tmp_path / "offsets",
+    )  # fmt: skip
     refused(result, str(tmp_path / "offsets"), "is a folder")
     assert urdf.read_text() == "the previous export"
     assert listing(tmp_path) == ["calibrated.urdf", "cell.toml", "offsets", "samples.csv"]
@@ -73,12 +78,13 @@ def test_exports_are_all_or_nothing(tmp_path: Path, cell) -> None:
 
 def test_an_export_onto_an_input_is_refused(tmp_path: Path, cell) -> None:
     setup, samples = cell
-    result = zerocal("solve", setup, samples, "--export-json", samples)
+    result = zerocal("solve", setup, samples, *PAPER_BOUND, "--export-json", samples)
     refused(result, str(samples), "is also an input")
     assert samples.read_text() == SAMPLES_TEXT
     result = zerocal(
-        "solve", setup, samples, "--export-urdf", tmp_path / "a.urdf", "--export-json", setup
-    )
+        "solve", setup, samples, *PAPER_BOUND,
+        "--export-urdf", tmp_path / "a.urdf", "--export-json", setup,
+    )  # fmt: skip
     refused(result, "is also an input")
     assert setup.read_text() == CELL_TEXT
     assert listing(tmp_path) == ["cell.toml", "samples.csv"]
@@ -90,7 +96,7 @@ def test_an_export_through_a_symlink_writes_its_target(tmp_path: Path, cell) -> 
     target = tmp_path / "versions" / "v7.json"
     link = tmp_path / "current.json"
     link.symlink_to(target)
-    result = zerocal("solve", setup, samples, "--export-json", link)
+    result = zerocal("solve", setup, samples, *PAPER_BOUND, "--export-json", link)
     assert result.returncode == 0, result.stderr
     assert link.is_symlink() and link.resolve() == target.resolve()
     assert '"convention": "q_model = q_read + offsets"' in target.read_text()
@@ -183,7 +189,7 @@ def test_spreadsheet_csv_with_bom_and_padded_names_is_solved(tmp_path: Path, cel
         f'" {row.split(",", 1)[0]} ",{row.split(",", 1)[1]}' for row in lines[1:]
     ]
     samples.write_bytes(b"\xef\xbb\xbf" + "\r\n".join(padded).encode() + b"\r\n")
-    result = zerocal("solve", setup, samples, "--json")
+    result = zerocal("solve", setup, samples, *PAPER_BOUND, "--json")
     assert result.returncode == 0, result.stderr
     assert '"plate0": {' in result.stdout
 

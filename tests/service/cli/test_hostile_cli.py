@@ -34,6 +34,10 @@ from tests.support.hostile import (
 
 TRUE = "0.004,-0.003,0.005,-0.002,0.003,-0.004"
 TRUE_OFFSETS = np.array([float(v) for v in TRUE.split(",")])
+# The example's contacts are the paper's noisy case: 100 of them predict 0.84-0.86 mm
+# over the working volume, above the default bound of 0.5 mm. Where they are only
+# valid input, a bound that suits that noise lets the solve succeed.
+PAPER_BOUND = ("--max-tcp-error", "0.002")
 
 
 def _json(run):
@@ -125,10 +129,31 @@ def test_an_estimated_plate_with_too_few_contacts_is_refused_by_name(tmp_path):
 
 
 def test_the_verdict_is_printed_and_in_the_json(tmp_path):
-    text = zerocal("solve", CELL, SAMPLES, *NOISE, cwd=tmp_path)
+    # At the default bound (0.5 mm) the paper's noise is not enough: the verdict says
+    # the contacts do not cover the workspace, exit 9, nothing exported.
+    exports = ("--export-urdf", "o.urdf", "--export-json", "o.json")
+    text = zerocal("solve", CELL, SAMPLES, *NOISE, *exports, cwd=tmp_path)
+    assert text.returncode == 9 and "verdict: NOT trustworthy" in text.stdout
+    line = error_line(text, "solve")
+    assert "the predicted TCP error over the working volume is 0.8" in line
+    assert "do not cover the workspace" in line and line.endswith("; nothing exported")
+    run = zerocal("solve", CELL, SAMPLES, *NOISE, *exports, "--json", cwd=tmp_path)
+    assert run.returncode == 9
+    doc = _json(run)
+    assert doc["verdict"]["ok"] is False
+    (why,) = doc["verdict"]["reasons"]
+    assert "the predicted TCP error over the working volume" in why
+    assert "do not cover the workspace" in why
+    assert 0.5 < doc["tcp_error_predicted_mm"] < 2
+    assert files_in(tmp_path) == set()
+    # With a bound that suits that noise the same contacts are trusted, and exported.
+    text = zerocal("solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND, cwd=tmp_path)
     assert text.returncode == 0 and "verdict: ok" in text.stdout
-    doc = _json(zerocal("solve", CELL, SAMPLES, *NOISE, "--json", cwd=tmp_path))
+    run = zerocal("solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND, *exports, "--json", cwd=tmp_path)
+    assert run.returncode == 0, run.stderr
+    doc = _json(run)
     assert doc["verdict"] == {"ok": True, "reasons": []}
+    assert files_in(tmp_path) == {"o.urdf", "o.json"}
 
 
 # -- A result that cannot be trusted -------------------------------------------------------
@@ -142,6 +167,7 @@ def test_the_verdict_is_printed_and_in_the_json(tmp_path):
     ],
 )
 def test_an_untrustworthy_result_exits_9_and_exports_only_when_asked(tmp_path, case, extra, words):
+    extra = (*extra, *PAPER_BOUND)  # untrustworthy for the case's fault, not the noise
     setup = CELL
     if case == "plate-2cm-off":
         setup = setup_file(
@@ -176,8 +202,8 @@ def test_exports_are_all_or_nothing(tmp_path):
     (tmp_path / "folder").mkdir()
     for bad in ("folder", "missing/o.json"):
         run = zerocal(
-            "solve", CELL, SAMPLES, *NOISE, "--export-urdf", "o.urdf", "--export-json", bad,
-            cwd=tmp_path,
+            "solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND,
+            "--export-urdf", "o.urdf", "--export-json", bad, cwd=tmp_path,
         )  # fmt: skip
         assert run.returncode == 2 and bad.split("/")[0] in error_line(run, "solve")
         assert files_in(tmp_path) == set()  # the URDF was not left behind
@@ -186,7 +212,9 @@ def test_exports_are_all_or_nothing(tmp_path):
 def test_writing_through_a_symlink_writes_its_target_and_keeps_the_link(tmp_path):
     (tmp_path / "target.json").write_text("old")
     (tmp_path / "link.json").symlink_to("target.json")
-    run = zerocal("solve", CELL, SAMPLES, *NOISE, "--export-json", "link.json", cwd=tmp_path)
+    run = zerocal(
+        "solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND, "--export-json", "link.json", cwd=tmp_path
+    )
     assert run.returncode == 0, run.stderr
     assert (tmp_path / "link.json").is_symlink()
     assert os.readlink(tmp_path / "link.json") == "target.json"
@@ -202,7 +230,9 @@ def test_a_fifo_a_device_or_a_folder_is_refused_never_replaced(tmp_path):
         (os.devnull, "a device"),
         ("folder", "a folder"),
     ):
-        run = zerocal("solve", CELL, SAMPLES, *NOISE, "--export-json", target, cwd=tmp_path)
+        run = zerocal(
+            "solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND, "--export-json", target, cwd=tmp_path
+        )
         assert run.returncode == 2 and f"is {kind}, not a file" in error_line(run, "solve")
     assert (tmp_path / "fifo").is_fifo() and (tmp_path / "folder").is_dir()
     assert os.path.exists(os.devnull) and not os.path.isfile(os.devnull)
@@ -220,7 +250,7 @@ def test_an_output_that_is_an_input_is_refused_by_any_name(tmp_path):
         ("--export-json", "hard.csv"),
         ("--export-urdf", "c.toml"),
     ):
-        run = zerocal("solve", "c.toml", "s.csv", *NOISE, option, name, cwd=tmp_path)
+        run = zerocal("solve", "c.toml", "s.csv", *NOISE, *PAPER_BOUND, option, name, cwd=tmp_path)
         assert run.returncode == 2 and "is also an input" in error_line(run, "solve"), name
     assert (tmp_path / "s.csv").read_bytes() == SAMPLES.read_bytes()
     assert (tmp_path / "c.toml").read_bytes() == CELL.read_bytes()
@@ -307,7 +337,7 @@ def urdf_cell(tmp_path):
     """Return a function writing the example cell on a URDF edited by ``edit`` (text -> bytes)."""
     assert (
         zerocal(
-            "solve", CELL, SAMPLES, *NOISE, "--export-urdf", "arm.urdf", cwd=tmp_path
+            "solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND, "--export-urdf", "arm.urdf", cwd=tmp_path
         ).returncode
         == 0
     )
@@ -371,9 +401,10 @@ def test_synth_never_writes_readings_that_solve_refuses(tmp_path, urdf_cell, see
 
 def test_a_csv_with_a_utf8_bom_is_read(tmp_path):
     (tmp_path / "bom.csv").write_bytes(b"\xef\xbb\xbf" + SAMPLES.read_bytes())
-    plain = _json(zerocal("solve", CELL, SAMPLES, *NOISE, "--json", cwd=tmp_path))
-    bom = _json(zerocal("solve", CELL, "bom.csv", *NOISE, "--json", cwd=tmp_path))
-    assert bom["offsets"] == plain["offsets"]
+    plain = zerocal("solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND, "--json", cwd=tmp_path)
+    bom = zerocal("solve", CELL, "bom.csv", *NOISE, *PAPER_BOUND, "--json", cwd=tmp_path)
+    assert plain.returncode == bom.returncode == 0, bom.stderr
+    assert _json(bom)["offsets"] == _json(plain)["offsets"]
 
 
 def test_line_numbers_stay_right_after_a_quoted_multi_line_field(tmp_path):
@@ -390,9 +421,11 @@ def test_plate_names_are_stripped_alike_in_the_setup_and_the_samples(tmp_path):
     setup_file(tmp_path, "sp.toml", ('name = "plate0"', 'name = " plate0 "'))
     spaced = SAMPLES.read_text().replace("\nplate0,", "\n plate0 ,")
     (tmp_path / "sp.csv").write_text(spaced)
-    want = _json(zerocal("solve", CELL, SAMPLES, *NOISE, "--json", cwd=tmp_path))["offsets"]
+    plain = zerocal("solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND, "--json", cwd=tmp_path)
+    assert plain.returncode == 0, plain.stderr
+    want = _json(plain)["offsets"]
     for setup, samples in (("sp.toml", SAMPLES), (CELL, "sp.csv"), ("sp.toml", "sp.csv")):
-        run = zerocal("solve", setup, samples, *NOISE, "--json", cwd=tmp_path)
+        run = zerocal("solve", setup, samples, *NOISE, *PAPER_BOUND, "--json", cwd=tmp_path)
         assert run.returncode == 0, run.stderr
         assert _json(run)["offsets"] == want
 

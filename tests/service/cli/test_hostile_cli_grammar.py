@@ -25,9 +25,13 @@ import pytest
 from service.cli.main import build_parser
 from tests.support.hostile import CELL, EXE, GUARD_S, NOISE, SAMPLES, files_in, setup_file, zerocal
 
+# The example's contacts are the paper's noisy case: 100 of them predict 0.84-0.86 mm
+# over the working volume, above the default bound of 0.5 mm. Here they are only
+# valid input: a bound that suits that noise lets the solve succeed.
+PAPER_BOUND = ("--max-tcp-error", "0.002")
 # Each command that prints a result, with small counts; files go to the run's folder.
 JSON_COMMANDS = {
-    "solve": ("solve", CELL, SAMPLES, *NOISE, "--json"),
+    "solve": ("solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND, "--json"),
     "synth": ("synth", CELL, "-n", "8", "-o", "x.csv", "--json"),
     "plan": ("plan", CELL, "-n", "8", "--pool", "300", "-o", "p.csv", "--json"),
     "probe": ("probe", CELL, "-n", "4", "--random", "-o", "c.csv", "--json"),
@@ -178,7 +182,7 @@ def test_a_command_returns_the_code_the_help_documents(tmp_path, case, code, mea
     # 8 (driver missing) no command can reach yet: no command drives a UR arm.
     argv: tuple[object, ...]
     if case == "ok":
-        argv = ("solve", CELL, SAMPLES, *NOISE)
+        argv = ("solve", CELL, SAMPLES, *NOISE, *PAPER_BOUND)
     elif case == "missing-file":
         argv = ("solve", CELL, "missing.csv")
     elif case == "bad-option":
@@ -191,8 +195,8 @@ def test_a_command_returns_the_code_the_help_documents(tmp_path, case, code, mea
         argv = ("probe", far, "-n", "3", "--random", "-o", "x.csv")
     elif case == "no-controller":  # nothing listens on port 1: the connection is refused
         argv = ("ur-model", "127.0.0.1", "--port", "1", "--family", "ur5", "-o", "x.urdf")
-    else:
-        argv = ("solve", CELL, SAMPLES, "--prior-offsets", "3,3,3,3,3,3")
+    else:  # untrustworthy for its prior, not for the paper's noise
+        argv = ("solve", CELL, SAMPLES, *PAPER_BOUND, "--prior-offsets", "3,3,3,3,3,3")
     run = zerocal(*argv, cwd=tmp_path)
     assert run.returncode == code, run.stderr
     assert meaning in _documented_codes(tmp_path)[code]
