@@ -65,6 +65,7 @@ class ModelFit:
 
     level: Level
     phi: np.ndarray  # (m,)
+    phi0: np.ndarray  # (m,) the prior's centre
     theta: np.ndarray  # (48,) offsets [rad], then the frame errors [m, rad]
     planes: Planes
     estimated_planes: tuple[int, ...]
@@ -107,7 +108,9 @@ class ModelFit:
 
 
 @dataclass(frozen=True, eq=False)
-class _State:
+class MapState:
+    """A point of the MAP iteration: parameters, planes and everything evaluated there."""
+
     phi: np.ndarray
     planes: Planes
     res: np.ndarray  # (n,)
@@ -117,7 +120,7 @@ class _State:
     pseudo_jac: np.ndarray  # (d, m + 3 k)
 
 
-class _Problem:
+class MapProblem:
     """The residuals of a level's MAP problem and their Jacobian."""
 
     def __init__(
@@ -134,12 +137,11 @@ class _Problem:
         self.n_params = level.size + PLANE_PARAMS * len(self.estimated)
         self.axes = setup.robot.joint_axes / np.linalg.norm(setup.robot.joint_axes, axis=1)[:, None]
         self.distances = tuple(
-            d
-            for d in getattr(setup, "distances", ())
-            if d.first in self.estimated or d.second in self.estimated
+            d for d in setup.distances if d.first in self.estimated or d.second in self.estimated
         )
 
     def theta(self, phi: np.ndarray) -> np.ndarray:
+        """Return the full parameter vector (48,) of the level's parameters ``phi``."""
         return self.level.basis @ phi
 
     def theta_rows(self, model: RobotModel, q_model: np.ndarray, normals: np.ndarray):
@@ -151,7 +153,8 @@ class _Problem:
         offsets = np.einsum("nkc,kc->nk", twist[:, :N_JOINTS, 3:], self.axes)
         return tcp, np.concatenate([offsets, twist.reshape(len(tcp), -1)], axis=1)
 
-    def evaluate(self, phi: np.ndarray, planes: Planes) -> _State:
+    def evaluate(self, phi: np.ndarray, planes: Planes) -> MapState:
+        """Return the residuals, rows and variances at ``phi`` and ``planes``."""
         offsets, frame = split_theta(self.theta(phi))
         model = with_frame_errors(self.setup.robot, frame)
         idx = self.samples.plate_index
@@ -172,7 +175,7 @@ class _Problem:
         else:
             variance = self.noise.variances(rows[:, :N_JOINTS])
         pseudo_res, pseudo_jac = self._distances(planes)
-        return _State(phi, planes, res, jac, variance, pseudo_res, pseudo_jac)
+        return MapState(phi, planes, res, jac, variance, pseudo_res, pseudo_jac)
 
     def _distances(self, planes: Planes) -> tuple[np.ndarray, np.ndarray]:
         """Return the known distances' pseudo-residuals (std-normalised) and their rows."""
@@ -199,7 +202,8 @@ class _Problem:
             return np.zeros(0), np.zeros((0, self.n_params))
         return np.array(res), np.array(rows)
 
-    def moved(self, at: _State, delta: np.ndarray) -> _State:
+    def moved(self, at: MapState, delta: np.ndarray) -> MapState:
+        """Return the state after the step ``delta`` (level parameters, then plane parameters)."""
         m = self.level.size
         planes = at.planes
         for slot, plane in enumerate(self.estimated):
@@ -213,12 +217,13 @@ class _Problem:
         precision[: self.level.size] = 1.0 / self.level.prior_std**2
         return precision
 
-    def cost(self, at: _State, weights: np.ndarray) -> float:
+    def cost(self, at: MapState, weights: np.ndarray) -> float:
+        """Return the MAP cost: weighted residuals, the prior's and the known distances' terms."""
         prior = (at.phi - self.phi0) / self.level.prior_std
         return float(np.sum(weights * at.res**2) + np.sum(prior**2) + np.sum(at.pseudo_res**2))
 
     def step(
-        self, at: _State, weights: np.ndarray, damping: float
+        self, at: MapState, weights: np.ndarray, damping: float
     ) -> tuple[np.ndarray, np.ndarray]:
         """Return the MAP Gauss-Newton step and the undamped normal matrix."""
         jw = at.jac * weights[:, None]
@@ -264,7 +269,7 @@ def fit_level(
 
     def run(model: NoiseModel) -> ModelFit:
         return _fit(
-            _Problem(setup, samples, level, model, phi0),
+            MapProblem(setup, samples, level, model, phi0),
             outlier_threshold=outlier_threshold,
             max_iterations=max_iterations,
             step_tolerance=step_tolerance,
@@ -284,7 +289,7 @@ def fit_level(
 
 
 def _fit(
-    problem: _Problem,
+    problem: MapProblem,
     *,
     outlier_threshold: float,
     max_iterations: int,
@@ -342,7 +347,12 @@ def _fit(
 
 
 def _finished(
-    problem: _Problem, at: _State, inliers: np.ndarray, converged: bool, iterations: int, stop: str
+    problem: MapProblem,
+    at: MapState,
+    inliers: np.ndarray,
+    converged: bool,
+    iterations: int,
+    stop: str,
 ) -> ModelFit:
     m = problem.level.size
     weights = np.where(inliers, 1.0 / at.variance, 0.0)
@@ -362,13 +372,13 @@ def _finished(
     sigma_scale = float(np.sqrt(chi2 / dof)) if dof > 0 else float("nan")
     inflate = max(sigma_scale, 1.0) if np.isfinite(sigma_scale) else 1.0
     covariance = inverse[:m, :m] * inflate**2
-    scaled = (
-        at.jac[inliers][:, :m] / np.sqrt(at.variance[inliers])[:, None]
-    ) * problem.level.prior_std
-    identified = _identified(scaled)
+    identified = identified_parameters(
+        problem.level, at.jac[inliers], at.variance[inliers], at.pseudo_jac
+    )
     return ModelFit(
         level=problem.level,
         phi=at.phi,
+        phi0=problem.phi0,
         theta=problem.theta(at.phi),
         planes=at.planes,
         estimated_planes=problem.estimated,
@@ -387,16 +397,38 @@ def _finished(
     )
 
 
-def _identified(scaled: np.ndarray) -> np.ndarray:
-    """Return a bool per column: the contacts know it better than the prior (pivoted QR).
+def identified_parameters(
+    level: Level, jac: np.ndarray, variance: np.ndarray, pseudo_jac: np.ndarray
+) -> np.ndarray:
+    """Return a bool per level parameter (m,): the contacts know it better than the prior.
 
-    ``scaled``: the regressor in units of each row's noise std and each
-    column's prior std. A pivot above 1 carries more information than the
-    prior about that column, given the columns chosen before it.
+    A column-pivoted QR of the regressor in units of each row's noise std and
+    each parameter's prior std, the known distances' rows (already in their
+    std's units) stacked under the contacts', and the estimated plates'
+    columns projected out (what a plate's own pose explains tells nothing of
+    the arm). A pivot above 1 carries more information than the prior about
+    that parameter, given those chosen before it.
+
+    Parameters
+    ----------
+    jac : ndarray, shape (n, m + 3 k)
+        The contacts' rows: the level's columns, then the estimated plates'.
+    variance : ndarray, shape (n,)
+        Each contact's noise variance [m^2].
+    pseudo_jac : ndarray, shape (d, m + 3 k)
+        The known distances' rows.
     """
-    _, r, pivots = scipy.linalg.qr(scaled, mode="economic", pivoting=True)
+    m = level.size
+    whitened = np.vstack([jac / np.sqrt(variance)[:, None], pseudo_jac])
+    arm = whitened[:, :m] * level.prior_std
+    planes = whitened[:, m:]
+    if planes.shape[1]:
+        u, s, _ = np.linalg.svd(planes, full_matrices=False)
+        basis = u[:, s > RANK_TOLERANCE * max(float(s.max(initial=0.0)), 1e-300)]
+        arm = arm - basis @ (basis.T @ arm)
+    _, r, pivots = scipy.linalg.qr(arm, mode="economic", pivoting=True)
     diagonal = np.abs(np.diag(r))
-    identified = np.zeros(scaled.shape[1], dtype=bool)
+    identified = np.zeros(m, dtype=bool)
     identified[pivots[: len(diagonal)][diagonal > 1.0]] = True
     return identified
 

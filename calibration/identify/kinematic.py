@@ -29,7 +29,7 @@ from calibration.identify.observability import indices
 from calibration.identify.problem import N_OFFSETS, PLANE_PARAMS, Problem
 from calibration.identify.repeats import find_repeats
 from calibration.identify.result import CalibrationResult, ModelEstimate, PlaneEstimate
-from calibration.identify.selection import chosen_level, score_levels
+from calibration.identify.selection import held_out_better, score_levels
 from calibration.identify.solver import SolveOptions, solve
 from calibration.identify.verdict import MAX_TCP_ERROR_M, Verdict, judge, tcp_coverage_reason
 from calibration.io.samples import ContactSamples
@@ -95,41 +95,60 @@ def solve_model(
     workspace = working_volume(setup.robot) if workspace is None else workspace
     base = solve(setup, samples, noise=noise, prior_offsets=prior_offsets, options=options)
     start = np.zeros(N_OFFSETS) if prior_offsets is None else np.asarray(prior_offsets, float)
-    scores: tuple = ()
-    name = model
-    if model == "auto":
-        judged_by = noise or NoiseModel(q_std=0.0, p_std=max(base.sigma_scale, 1e-7))
-        offsets_fit = fit_level(
-            setup,
-            samples,
-            level(setup.robot, "offsets", prior),
-            noise=judged_by,
-            start_offsets=start,
-        )
-        scores = score_levels(
-            setup,
-            samples,
-            noise=judged_by,
-            start_offsets=start,
-            prior=prior,
-            inliers=offsets_fit.inliers,
-            variance=offsets_fit.variance,
-        )
-        name = chosen_level(scores)
     chosen_by = "auto" if model == "auto" else "requested"
-    if name == "offsets":
-        return _offsets_result(base, setup, prior, workspace, max_tcp_error_m, scores, chosen_by)
-    fit = fit_level(
+    outlier_threshold = (options or SolveOptions()).outlier_threshold
+
+    def at_level(name: str) -> ModelFit:
+        return fit_level(
+            setup,
+            samples,
+            level(setup.robot, name, prior),
+            noise=noise,
+            start_offsets=start,
+            outlier_threshold=outlier_threshold,
+        )
+
+    if model == "offsets":
+        return _offsets_result(base, setup, prior, workspace, max_tcp_error_m, (), chosen_by)
+    if model != "auto":
+        return _level_result(
+            at_level(model), setup, samples, noise, prior, workspace, max_tcp_error_m, (), chosen_by
+        )
+    judged_by = noise or NoiseModel(q_std=0.0, p_std=max(base.sigma_scale, 1e-7))
+    offsets_fit = fit_level(
+        setup, samples, level(setup.robot, "offsets", prior), noise=judged_by, start_offsets=start
+    )
+    scores = score_levels(
         setup,
         samples,
-        level(setup.robot, name, prior),
-        noise=noise,
+        noise=judged_by,
         start_offsets=start,
-        outlier_threshold=(options or SolveOptions()).outlier_threshold,
+        prior=prior,
+        inliers=offsets_fit.inliers,
+        variance=offsets_fit.variance,
     )
-    return _level_result(
-        fit, setup, samples, noise, prior, workspace, max_tcp_error_m, scores, chosen_by
+    # A larger level must predict unseen contacts better (held out) and the
+    # working volume better (its predicted TCP error, its own misfit included).
+    best = _offsets_result(base, setup, prior, workspace, max_tcp_error_m, (), chosen_by)
+    assert best.model is not None
+    best_score, predicted = scores[0], {"offsets": best.model.tcp_error_predicted_m}
+    for candidate in scores[1:]:
+        if not held_out_better(candidate, best_score):
+            continue
+        fit = at_level(candidate.level)
+        result = _level_result(
+            fit, setup, samples, noise, prior, workspace, max_tcp_error_m, (), chosen_by
+        )
+        assert result.model is not None
+        predicted[candidate.level] = result.model.tcp_error_predicted_m
+        if result.model.tcp_error_predicted_m < predicted[best.model.level]:
+            best, best_score = result, candidate
+    scores = tuple(
+        replace(score, tcp_error_predicted_m=predicted.get(score.level, float("nan")))
+        for score in scores
     )
+    assert best.model is not None
+    return replace(best, model=replace(best.model, scores=scores))
 
 
 def _offsets_result(
@@ -217,6 +236,9 @@ def _level_result(
         max_tcp_error_m=bound,
         held_by_prior=fit.held_by_prior,
     )
+    implausible = _implausible(fit)
+    if implausible:
+        verdict = Verdict(ok=False, reasons=(*verdict.reasons, implausible))
     reasons = tuple(
         f"joint {j + 1}: the contacts do not see its offset; the prior holds it at "
         f"{fit.offsets[j]:.4g} rad (std {prior.offset_rad:g} rad)"
@@ -252,6 +274,35 @@ def _level_result(
         verdict=verdict,
         model=estimate,
     )
+
+
+# A placement error this many prior std from the nominal model is not a real
+# arm's: a plate out of place, a wrong probe or a wrong robot model that the
+# larger level absorbs (a plate 2 cm off moves the base 2 cm along its normal
+# and fits the contacts to 0.7 mm). Gaussian odds of one such parameter among
+# 42: 2.4e-5.
+MAX_PRIOR_Z = 5.0
+
+
+def _implausible(fit: ModelFit) -> str | None:
+    """Return why the fit's placement errors are beyond any real arm's, or None."""
+    beyond = ~fit.level.is_offsets()
+    z = np.abs(fit.phi - fit.phi0) / fit.level.prior_std
+    z = np.where(beyond, z, 0.0)
+    worst = int(np.argmax(z))
+    if z[worst] <= MAX_PRIOR_Z:
+        return None
+    names = [n for n, big in zip(fit.level.names, z > MAX_PRIOR_Z, strict=True) if big]
+    return (
+        f"{fit.level.names[worst]} moved {fit.phi[worst] - fit.phi0[worst]:.3g} (m or rad), "
+        f"{z[worst]:.3g} times its prior std {fit.level.prior_std[worst]:g}; "
+        f"{len(names)} parameter(s) beyond {MAX_PRIOR_Z:g} std ({', '.join(names[:LISTED])}): "
+        "no real arm is that far from its nominal model; the setup (a plate's pose, the "
+        "probe, the robot model) more likely does not fit the contacts"
+    )
+
+
+LISTED = 4
 
 
 def _identified_names(fit: ModelFit) -> tuple[str, ...]:

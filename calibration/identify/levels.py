@@ -127,6 +127,17 @@ def level(robot: RobotModel, name: str, prior: Prior | None = None) -> Level:
     return Level(name=name, basis=basis, names=tuple(names), prior_std=prior_std)
 
 
+def design_level(robot: RobotModel, model: str, prior: Prior | None = None) -> Level | None:
+    """Return the level a pose design serves for a solve asked for ``model`` (None: offsets).
+
+    ``"auto"`` may end at any level, so its poses serve the largest, the
+    geometric model; ``"offsets"`` keeps the offsets' own design.
+    """
+    if model == "offsets":
+        return None
+    return level(robot, "geometric" if model == "auto" else model, prior)
+
+
 def _slot(placement: int, component: int) -> int:
     return N_JOINTS + TWIST * placement + component
 

@@ -5,7 +5,7 @@ first order at the nominal model: the MAP information of
 :mod:`calibration.identify.full_model`, ``J^T W J + D^T D + P^-1``, with the
 level's parameters, three per estimated plate (tilt u, tilt v [rad], height
 [m]: nuisance parameters without a prior) and the known distances' rows ``D``.
-The rows are those of the MAP solve itself (``full_model._Problem`` evaluated
+The rows are those of the MAP solve itself (``full_model.MapProblem`` evaluated
 at the nominal model with the prior's centre at zero), so the prediction and
 the fit cannot drift apart.
 
@@ -13,7 +13,7 @@ From it:
 
 - the posterior covariance of the level's parameters, the estimated plates
   marginalised out;
-- the identified set, by the fit's own rule (``full_model._identified``: a
+- the identified set, by the fit's own rule (``full_model.identified_parameters``: a
   column-pivoted QR of the regressor in units of each row's noise std and each
   column's prior std, a pivot above 1 being a direction the contacts know
   better than the prior), applied to the regressor with the estimated plates'
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.errors import InputError, PoorObservability
-from calibration.identify.full_model import _identified, _Problem
+from calibration.identify.full_model import MapProblem, identified_parameters
 from calibration.identify.kinematic import working_volume
 from calibration.identify.levels import Level
 from calibration.identify.noise import NoiseModel
@@ -135,7 +135,7 @@ def map_rows(
             "poses", f"plate_index must hold plate indices 0..{len(setup.plates) - 1} of the setup"
         )
     samples = ContactSamples(plate_index=plate_index, q_read=q_model)
-    problem = _Problem(setup, samples, level, noise, np.zeros(level.size))
+    problem = MapProblem(setup, samples, level, noise, np.zeros(level.size))
     state = problem.evaluate(np.zeros(level.size), Planes.from_setup(setup))
     return MapRows(
         level=level,
@@ -167,7 +167,7 @@ def tcp_jacobian(setup: CellSetup, level: Level, configurations: np.ndarray) -> 
         )
     k = len(configurations)
     samples = ContactSamples(plate_index=np.zeros(0, dtype=int), q_read=np.zeros((0, 6)))
-    problem = _Problem(setup, samples, level, None, np.zeros(level.size))
+    problem = MapProblem(setup, samples, level, None, np.zeros(level.size))
     axes = np.tile(np.eye(3), (k, 1))  # row 3 i + c: configuration i along base axis c
     _, rows = problem.theta_rows(setup.robot, np.repeat(configurations, 3, axis=0), axes)
     return (rows @ level.basis).reshape(k, 3, level.size)
@@ -306,28 +306,10 @@ def posterior(rows: MapRows, setup: CellSetup, workspace_jac: np.ndarray) -> Pos
 def identified(rows: MapRows) -> np.ndarray:
     """Return a bool per level parameter (m,): the contacts know it better than the prior.
 
-    The rule of the fit (``full_model._identified``) on the regressor in noise
-    and prior units, with the estimated plates' columns projected out (what a
-    plate's pose explains, the contacts do not tell about the arm) and the
-    known distances' rows stacked under the contacts' (what a gauge's length
-    tells, they do). Without estimated plates and distances this is the fit's
-    regressor itself.
+    The fit's own rule (:func:`calibration.identify.full_model.identified_parameters`)
+    on the rows at these poses.
     """
-    m = rows.level.size
-    whitened = np.vstack([rows.jac / np.sqrt(rows.variance)[:, None], rows.pseudo_jac])
-    arm = whitened[:, :m] * rows.level.prior_std
-    planes = whitened[:, m:]
-    if planes.shape[1]:
-        basis = _column_space(planes)
-        arm = arm - basis @ (basis.T @ arm)
-    return _identified(arm)
-
-
-def _column_space(matrix: np.ndarray) -> np.ndarray:
-    """Return an orthonormal basis of the column space of ``matrix`` (rows, r)."""
-    u, s, _ = np.linalg.svd(matrix, full_matrices=False)
-    keep = s > RANK_TOLERANCE * max(float(s.max(initial=0.0)), 1e-300)
-    return u[:, keep]
+    return identified_parameters(rows.level, rows.jac, rows.variance, rows.pseudo_jac)
 
 
 def _check_planes(rows: MapRows, setup: CellSetup) -> None:

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
 from calibration.identify.observability import Observability
 from calibration.identify.selection import LevelScore
 from calibration.identify.verdict import Verdict
+from calibration.models.frames import with_frame_errors
+from calibration.models.kinematic_model import N_PARAMETERS, KinematicModel, Level
+from calibration.models.robots import RobotModel
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -103,6 +107,40 @@ class CalibrationResult:
     planes: tuple[PlaneEstimate, ...]
     verdict: Verdict
     model: ModelEstimate | None = None  # the level and everything beyond the offsets
+
+    def robot(self, nominal: RobotModel) -> RobotModel:
+        """Return the identified arm: ``nominal`` with the placement errors (offsets apart)."""
+        if self.model is None or not np.any(self.model.frame_errors):
+            return nominal
+        return with_frame_errors(nominal, self.model.frame_errors)
+
+    def kinematic_model(self) -> KinematicModel:
+        """Return the identified model as a version stores it and an export writes it.
+
+        At level ``offsets`` (or without a model estimate) the offsets and their
+        6x6 covariance, NaN where an offset is not identifiable; above it the
+        48 parameters' covariance and prior, the compliance's entries zero.
+        """
+        if self.model is None or self.model.level == "offsets":
+            covariance = np.where(
+                np.outer(self.identifiable, self.identifiable), self.covariance, np.nan
+            )
+            return KinematicModel.offsets_only(self.offsets, covariance)
+        size = N_PARAMETERS
+        covariance = np.zeros((size, size))
+        covariance[: self.model.covariance.shape[0], : self.model.covariance.shape[1]] = (
+            self.model.covariance
+        )
+        prior = np.zeros(size)
+        prior[: len(self.model.prior_std)] = self.model.prior_std
+        return KinematicModel(
+            level=cast(Level, self.model.level),
+            offsets=self.offsets,
+            frame_errors=self.model.frame_errors,
+            compliance=np.zeros(len(self.offsets)),
+            covariance=covariance,
+            prior_std=prior,
+        )
 
     @property
     def outliers(self) -> np.ndarray:

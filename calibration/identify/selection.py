@@ -5,14 +5,20 @@ what it must do to be accepted is predict contacts it did not see. The
 distinct poses are split into :data:`FOLDS` folds (every copy of a pose in
 the same fold); each level is fitted without a fold and scored by the
 noise-normalised squared residuals of that fold's contacts, summed over the
-folds. A level is taken over the one below it only when its score is lower
-by at least :data:`MIN_IMPROVEMENT` and by more than :data:`SIGNIFICANCE`
-standard errors of the paired per-contact differences: a larger model has to
-earn its extra parameters, or the smaller one is kept (its prior holds less).
-With 40 contacts the score alone moves by about 20 % from one split of the
-noise to another, which without the paired test lets a larger model in on
-chance (seen on the ideal cell: lengths taken at 0.58 against 0.79, then
-0.1 mm off in the workspace where the offsets alone were 0.006 mm).
+folds. A larger level is better by held-out contacts (:func:`held_out_better`)
+only when its score is lower by at least :data:`MIN_IMPROVEMENT` and by more
+than :data:`SIGNIFICANCE` standard errors of the paired per-contact
+differences. With 40 contacts the score alone moves by about 20 % from one
+split of the noise to another, which without the paired test let a larger
+model in on chance (seen on the ideal cell: lengths taken at 0.58 against
+0.79, then 0.1 mm off in the workspace where the offsets alone were 0.006 mm).
+
+Held-out contacts lie where the plates are, so they cannot see how a model
+extrapolates to the rest of the workspace: a model that explains the
+contacts with the wrong parameters (link lengths standing in for joint
+compliance) predicts them well and the workspace badly.
+``calibration.identify.kinematic.solve_model`` therefore also asks a larger
+level for a lower predicted TCP error over the working volume.
 """
 
 from __future__ import annotations
@@ -49,6 +55,8 @@ class LevelScore:
     held_out_rms_m: float
     folds: int
     error: str = ""  # why the level could not be scored ("" when it was)
+    # The level's predicted TCP error over the working volume [m], when it was fitted.
+    tcp_error_predicted_m: float = float("nan")
     terms: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)  # per row
 
     def to_json(self) -> dict[str, object]:
@@ -60,6 +68,11 @@ class LevelScore:
             "held_out_rms_m": None if not np.isfinite(self.held_out_rms_m) else self.held_out_rms_m,
             "folds": self.folds,
             "error": self.error or None,
+            "tcp_error_predicted_mm": (
+                self.tcp_error_predicted_m * 1e3
+                if np.isfinite(self.tcp_error_predicted_m)
+                else None
+            ),
         }
 
 
@@ -159,19 +172,15 @@ def _unscored(chosen: Level, why: str) -> LevelScore:
     )
 
 
-def chosen_level(scores: tuple[LevelScore, ...]) -> str:
-    """Return the level the scores choose: the smallest that no larger one beats enough."""
-    best = scores[0]
-    for candidate in scores[1:]:
-        if not np.isfinite(candidate.score):
-            continue
-        if not np.isfinite(best.score) or _beats(candidate, best):
-            best = candidate
-    return best.level
+def held_out_better(candidate: LevelScore, best: LevelScore) -> bool:
+    """Return True when ``candidate`` predicts held-out contacts better than ``best``, for sure.
 
-
-def _beats(candidate: LevelScore, best: LevelScore) -> bool:
-    """Return True when ``candidate`` predicts held-out contacts better than ``best``, for sure."""
+    A level that could not be scored never is; one scored beats one that could not be.
+    """
+    if not np.isfinite(candidate.score):
+        return False
+    if not np.isfinite(best.score):
+        return True
     both = np.isfinite(candidate.terms) & np.isfinite(best.terms)
     gain = best.terms[both] - candidate.terms[both]
     if len(gain) < 2:

@@ -149,6 +149,7 @@ def _calibrate(args: argparse.Namespace, console: Console) -> bool:
         design=not args.random,
         true_offsets=args.true_offsets,
         model=args.model,
+        max_tcp_error_m=args.max_tcp_error,
         progress=console.progress.probing,
     )
     console.show(args.json, outcome.to_json(), format_calibration(outcome))

@@ -9,6 +9,7 @@ in :mod:`service.commands.files`, imported when a command runs.
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -25,6 +26,7 @@ from service.cli.options import (
     count,
     in_range,
     json_option,
+    model_option,
     output_option,
     parent,
     seed_option,
@@ -36,6 +38,7 @@ from service.drivers.ur_primary_defaults import DEFAULT_TIMEOUT_S, PRIMARY_PORT
 
 if TYPE_CHECKING:
     from calibration.design.advise import Advice
+    from calibration.design.model_advice import ModelAdvice, ParameterClass
     from calibration.identify.solver import CalibrationResult
     from service.commands.files import ControllerModelOutcome, PlanOutcome, SynthOutcome
 
@@ -82,9 +85,10 @@ def add_solve_command(command: AddCommand) -> None:
     """Add ``zerocal solve``."""
     solve = command(
         "solve",
-        "identify joint offsets from contact samples",
+        "identify the arm's kinematic model (joint offsets and more) from contact samples",
         setup_option(),
         _noise(None, None, note="default: none, the scale is estimated from the residuals"),
+        model_option(),
         json_option(),
         handler=_solve,
     )
@@ -121,6 +125,8 @@ def _solve(args: argparse.Namespace, console: Console) -> bool:
         noise=args.noise,
         prior_offsets=args.prior_offsets,
         loss=args.loss,
+        model=args.model,
+        max_tcp_error_m=args.max_tcp_error,
         export_urdf=args.export_urdf,
         export_json=args.export_json,
         export_anyway=args.export_anyway,
@@ -162,6 +168,7 @@ def format_result(result: CalibrationResult, n_samples: int) -> str:
             f"plane {plane.name} ({kind}): {plane.contacts} contacts, "
             f"residual RMS {plane.residual_rms_m * 1e3:.4f} mm"
         )
+    lines += format_model(result)
     lines += [f"note: {reason}" for reason in result.reasons]
     lines += format_verdict(result)
     return "\n".join(lines)
@@ -353,16 +360,34 @@ def format_plan(outcome: PlanOutcome) -> str:
 # ``zerocal advise``
 
 
+# The model levels advise speaks of: calibration.identify.levels.LEVELS, here
+# without importing numpy at start-up (tests/service/cli/test_cli_design.py
+# checks that they agree).
+ADVISE_LEVELS = ("offsets", "lengths", "geometric")
+
+
 def add_advise_command(command: AddCommand) -> None:
     """Add ``zerocal advise``."""
-    command(
+    advise = command(
         "advise",
         "say what a setup can identify, how well, and what would help",
         setup_option(),
-        _noise(*PAPER_NOISE, note="default: the paper's +-0.0005 rad, +-0.001 m uniform"),
+        _noise(
+            None,
+            None,
+            note="default: the paper's +-0.0005 rad, +-0.001 m uniform for the offsets, a "
+            "calibrated cell's 1.2e-5 rad and 5e-6 m std for --model; given, both take them",
+        ),
         seed_option(0),
         json_option(),
         handler=_advise,
+    )
+    advise.add_argument(
+        "--model",
+        choices=ADVISE_LEVELS,
+        default="geometric",
+        help="the model level to advise for beyond the offsets: what the setup identifies of "
+        "its parameters, what the prior holds, what to add (default geometric)",
     )
 
 
@@ -375,13 +400,14 @@ def _advise(args: argparse.Namespace, console: Console) -> bool:
         q_noise=args.q_noise,
         p_noise=args.p_noise,
         noise=args.noise,
+        model=args.model,
     )
     console.show(args.json, advice.to_json(), format_advice(advice))
     return True
 
 
 def format_advice(advice: Advice) -> str:
-    """Return the human-readable advice."""
+    """Return the human-readable advice: the offsets', then the model level's."""
     ok = [str(j + 1) for j in range(6) if advice.identifiable[j]]
     lines = [f"identifiable offsets: joints {', '.join(ok) or 'none'}"]
     lines += [f"  {reason}" for reason in advice.reasons]
@@ -391,9 +417,11 @@ def format_advice(advice: Advice) -> str:
         f"{'chosen TCP mm':>14}"
     )
     for p in advice.predictions:
+        random_rad = "-" if math.isnan(p.random_rms_rad) else f"{p.random_rms_rad:.5f}"
+        random_mm = "-" if math.isnan(p.random_tcp_m) else f"{p.random_tcp_m * 1e3:.3f}"
         lines.append(
-            f"{p.contacts:>8} {p.random_rms_rad:>11.5f} {p.chosen_rms_rad:>11.5f} "
-            f"{p.random_tcp_m * 1e3:>14.3f} {p.chosen_tcp_m * 1e3:>14.3f}"
+            f"{p.contacts:>8} {random_rad:>11} {p.chosen_rms_rad:>11.5f} "
+            f"{random_mm:>14} {p.chosen_tcp_m * 1e3:>14.3f}"
         )
     lines.append("")
     lines.append("what would help (30 chosen contacts):")
@@ -408,7 +436,89 @@ def format_advice(advice: Advice) -> str:
         )
     lines.append("")
     lines.append(f"note: {advice.to_json()['note']}")
+    if advice.model is not None:
+        lines.append("")
+        lines += format_model_advice(advice.model)
     return "\n".join(lines)
+
+
+def format_model_advice(model: ModelAdvice) -> list[str]:
+    """Return the lines of a model level's advice: per class, the unseen motions, forecasts."""
+    lines = [
+        f"model {model.level} (contacts of {model.noise.q_std:.3g} rad and "
+        f"{model.noise.p_std * 1e3:.3g} mm std): {model.contacts} chosen contacts identify "
+        f"{model.identified} of its {model.parameters} parameters; predicted TCP error "
+        f"{model.tcp_error_m * 1e3:.3f} mm RMS (max {model.tcp_error_max_m * 1e3:.3f} mm) over "
+        "the working volume"
+    ]
+    for cls in model.classes:
+        if not cls.held_by_prior:
+            lines.append(f"  {cls.name}: all {cls.size} identified")
+            continue
+        seen = (
+            f"{len(cls.identified)} of {cls.size} identified ({', '.join(cls.identified)})"
+            if cls.identified
+            else f"none of {cls.size} identified"
+        )
+        lines.append(f"  {cls.name}: {seen}; the prior holds {_held(cls)}")
+    if model.motions:
+        lines.append("what plates cannot see, on this setup:")
+    for motion in model.motions:
+        prior = _amount(motion.prior_std, motion.unit)
+        std = f"std {_amount(motion.std, motion.unit)}, prior {prior}"
+        judged = f"seen ({std})" if motion.seen else f"not seen, the prior holds it ({std})"
+        lines.append(f"  {motion.name}: {judged}, {motion.tcp_m * 1e3:.3f} mm at the TCP")
+    lines.append("")
+    lines.append(
+        f"{'contacts':>8} {'identified':>11} {'random TCP mm':>14} {'chosen TCP mm':>14} "
+        f"{'chosen max mm':>14}"
+    )
+    for f in model.forecasts:
+        random_mm = "-" if f.random_tcp_m is None else f"{f.random_tcp_m * 1e3:.3f}"
+        lines.append(
+            f"{f.contacts:>8} {f.identified:>11} {random_mm:>14} {f.chosen_tcp_m * 1e3:>14.3f} "
+            f"{f.chosen_tcp_max_m * 1e3:>14.3f}"
+        )
+    lines.append("")
+    lines.append(
+        f"what would help the {model.level} model ({model.contacts} chosen contacts; now "
+        f"{model.identified} identified, TCP {model.tcp_error_m * 1e3:.3f} mm):"
+    )
+    if not model.suggestions:
+        lines.append("  none of the changes advise tries applies to this setup")
+    for sug in model.suggestions:
+        if sug.identified is None or sug.tcp_error_m is None:
+            lines.append(f"  {sug.change}: {sug.detail}")
+            continue
+        gains = "; ".join(sug.gains) or "identifies nothing more"
+        lines.append(
+            f"  {sug.change}: {gains}; {model.identified} -> {sug.identified} identified, "
+            f"predicted TCP error {model.tcp_error_m * 1e3:.3f} -> {sug.tcp_error_m * 1e3:.3f} mm"
+        )
+    lines.append("")
+    lines.append(f"note: {model.to_json()['note']}")
+    return lines
+
+
+def _held(cls: ParameterClass) -> str:
+    """Return the held parameters of a class with their prior std: ``dx, dy (0.25 mm), ...``."""
+    groups: list[tuple[str, list[str]]] = []
+    for name, std, unit in zip(cls.held_by_prior, cls.prior_std, cls.units, strict=True):
+        amount = _amount(std, unit)
+        if groups and groups[-1][0] == amount:
+            groups[-1][1].append(name)
+        else:
+            groups.append((amount, [name]))
+    return ", ".join(f"{', '.join(names)} ({amount})" for amount, names in groups)
+
+
+def _amount(value: float, unit: str) -> str:
+    """Return an SI amount in the command line's units: mm, mrad, ppm of scale."""
+    if unit == "m":
+        return f"{value * 1e3:.3g} mm"
+    if unit == "rad":
+        return f"{value * 1e3:.3g} mrad"
+    return f"{value * 1e6:.3g} ppm"
 
 
 # ``zerocal ur-model``

@@ -126,10 +126,15 @@ def seed_option(default: int) -> argparse.ArgumentParser:
     return options
 
 
+# calibration.identify.kinematic.MODEL_CHOICES and verdict.MAX_TCP_ERROR_M, here
+# without importing numpy at start-up (tests/service/cli/test_cli_startup.py
+# checks that they agree).
+MODEL_CHOICES = ("auto", "offsets", "lengths", "geometric")
+MAX_TCP_ERROR_M = 5e-4
+
+
 def model_option() -> argparse.ArgumentParser:
     """Return the parent parser of ``--model``: the kinematic model level to identify."""
-    from calibration.identify.kinematic import MODEL_CHOICES
-
     options = parent()
     options.add_argument(
         "--model",
@@ -139,6 +144,14 @@ def model_option() -> argparse.ArgumentParser:
         "whole geometric model (offsets and every fixed placement, a stated prior holding "
         "what the contacts cannot see); auto takes the level that best predicts contacts "
         "it did not see",
+    )
+    options.add_argument(
+        "--max-tcp-error",
+        type=in_range(1e-6, 0.1, "m"),
+        default=MAX_TCP_ERROR_M,
+        metavar="M",
+        help="the predicted TCP error RMS over the working volume [m] above which the verdict "
+        "says the contacts do not cover the workspace",
     )
     return options
 

@@ -26,7 +26,9 @@ from calibration.design.design import Criterion, candidate_pool, select
 from calibration.design.sampler import ContactPoses, poses_from_joints, sample_contact_poses
 from calibration.errors import InputError
 from calibration.identify.kinematic import solve_model
+from calibration.identify.levels import design_level
 from calibration.identify.solver import CalibrationResult, NoiseModel
+from calibration.identify.verdict import MAX_TCP_ERROR_M
 from calibration.io.atomic import check_outputs
 from calibration.io.samples import load_poses, write_samples
 from calibration.io.setup import CellSetup, load_setup
@@ -125,12 +127,15 @@ def plan_poses(
     criterion: Criterion = "A",
     pool: int = 2000,
     q_start: np.ndarray | None = None,
+    model: str = "offsets",
 ) -> tuple[ContactPoses, str]:
     """Return the poses to probe (from a poses CSV, by design, or random) and what was skipped.
 
     The second value names the candidate or random poses skipped as
     unreachable, per plate and reason ("" when none). ``q_start`` (6,) [rad]
     is where the arm starts, so that the designed route includes the first move.
+    ``model``: the level asked of the solve; the design serves
+    :func:`calibration.identify.levels.design_level` of it.
     """
     if poses_path is not None:
         plate_index, q = load_poses(poses_path, setup)
@@ -147,6 +152,7 @@ def plan_poses(
         q_std=EMULATED_NOISE.q_std,
         p_std=EMULATED_NOISE.p_std,
         q_start=q_start,
+        level=design_level(setup.robot, model),
     ).poses
     return chosen, candidates.skipped_summary()
 
@@ -163,8 +169,11 @@ def probe_sim(
     output: Path | None = None,
     started_at: datetime | None = None,
     progress: Callable[[ProbingProgress], None] | None = None,
+    model: str = "offsets",
 ) -> ProbeOutcome:
     """Probe the emulated cell at planned poses; write the contacts CSV if asked.
+
+    ``model``: the model level asked of the solve, which the designed poses serve.
 
     Raises
     ------
@@ -181,7 +190,7 @@ def probe_sim(
         check_outputs([output], inputs=inputs)
     rng = np.random.default_rng(seed)
     poses, skipped = plan_poses(
-        setup, n, rng, poses_path=poses_path, design=design, q_start=np.array(HOME)
+        setup, n, rng, poses_path=poses_path, design=design, q_start=np.array(HOME), model=model
     )
     # The cell's realism comes from the setup's [sim] table unless given here.
     config = config or emulator_config(setup)
@@ -216,6 +225,7 @@ def calibrate_sim(
     true_offsets: np.ndarray = DEFAULT_TRUE_OFFSETS,
     config: EmulatorConfig | None = None,
     model: str = "auto",
+    max_tcp_error_m: float = MAX_TCP_ERROR_M,
     progress: Callable[[ProbingProgress], None] | None = None,
 ) -> CalibrateOutcome:
     """Plan, probe and solve on the emulated cell; compare with the hidden truth.
@@ -231,10 +241,15 @@ def calibrate_sim(
         true_offsets=true_offsets,
         config=config,
         progress=progress,
+        model=model,
     )
     # Too few contacts for the unknowns: the solve raises InsufficientSamples.
     calibration = solve_model(
-        probed.setup, probed.result.to_samples(), model=model, noise=EMULATED_NOISE
+        probed.setup,
+        probed.result.to_samples(),
+        model=model,
+        noise=EMULATED_NOISE,
+        max_tcp_error_m=max_tcp_error_m,
     )
     emulator = probed.emulator
     workspace = workspace_configurations(probed.setup.robot, 300, np.random.default_rng(seed + 1))

@@ -17,9 +17,12 @@ import numpy as np
 
 from calibration.design.advise import Advice, advise, tcp_error_rms, workspace_configurations
 from calibration.design.design import Criterion, Design, candidate_pool, select
+from calibration.design.model_advice import CELL_NOISE
 from calibration.design.synthetic import synthesize_chunks
 from calibration.errors import InputError
-from calibration.identify.solver import CalibrationResult, NoiseModel, SolveOptions, solve
+from calibration.identify.kinematic import solve_model
+from calibration.identify.solver import CalibrationResult, NoiseModel, SolveOptions
+from calibration.identify.verdict import MAX_TCP_ERROR_M
 from calibration.io.atomic import write_all, write_text
 from calibration.io.export import calibrated_urdf, offsets_json
 from calibration.io.samples import ContactSamples, load_samples, write_poses, write_samples
@@ -34,6 +37,7 @@ from service.drivers.ur_primary import (
 )
 
 NoiseKind = Literal["uniform", "gauss"]
+PAPER_HALF_WIDTHS = (0.0005, 0.001)  # Lind (2012): +-0.0005 rad, +-0.001 m, uniform
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -69,11 +73,16 @@ def solve_files(
     noise: NoiseKind = "uniform",
     prior_offsets: np.ndarray | None = None,
     loss: Literal["cauchy", "huber", "linear"] = "cauchy",
+    model: str = "auto",
+    max_tcp_error_m: float = MAX_TCP_ERROR_M,
     export_urdf: Path | None = None,
     export_json: Path | None = None,
     export_anyway: bool = False,
 ) -> SolveOutcome:
     """Return the identification from a setup file and a samples file.
+
+    ``model``: the level to identify (``calibration.identify.kinematic.MODEL_CHOICES``);
+    the exports write the whole identified model.
 
     Writes the calibrated URDF and the offsets JSON when asked, all or
     neither, and only after the solve succeeded with a verdict that is ok (or
@@ -82,20 +91,23 @@ def solve_files(
     _distinct_exports(export_urdf, export_json)
     setup = load_setup(setup_path)
     samples = load_samples(samples_path, setup)
-    result = solve(
+    result = solve_model(
         setup,
         samples,
+        model=model,
+        max_tcp_error_m=max_tcp_error_m,
         noise=noise_model(q_noise, p_noise, noise),
         prior_offsets=prior_offsets,
         options=SolveOptions(loss=loss),
     )
     exports: dict[Path, str] = {}
     if result.verdict.ok or export_anyway:
+        kinematics = result.kinematic_model()
         if export_urdf is not None:
-            exports[export_urdf] = calibrated_urdf(setup.robot, result.offsets)
+            exports[export_urdf] = calibrated_urdf(setup.robot, kinematics)
         if export_json is not None:
             exports[export_json] = offsets_json(
-                setup.robot, result.offsets, result.std, result.identifiable
+                setup.robot, kinematics, result.std, result.identifiable
             )
     if exports:
         write_all(exports, inputs=(setup_path, samples_path, setup.robot.urdf_path))
@@ -251,16 +263,34 @@ def advise_file(
     setup_path: Path,
     *,
     seed: int = 0,
-    q_noise: float = 0.0005,
-    p_noise: float = 0.001,
+    q_noise: float | None = None,
+    p_noise: float | None = None,
     noise: NoiseKind = "uniform",
+    model: str | None = "geometric",
 ) -> Advice:
-    """Return what the setup in ``setup_path`` can identify, how well, and what would help."""
+    """Return what the setup in ``setup_path`` can identify, how well, and what would help.
+
+    Without noise levels the offsets' advice takes the paper's (+-0.0005 rad,
+    +-0.001 m uniform) and the model level's a calibrated cell's
+    (:data:`calibration.design.model_advice.CELL_NOISE`); with either given,
+    both take the given ones (the other the paper's). ``model``: the level
+    to advise for beyond the offsets (None for none).
+    """
     setup = load_setup(setup_path)
-    model = noise_model(q_noise, p_noise, noise)
-    if model is None:
+    given = q_noise is not None or p_noise is not None
+    q = PAPER_HALF_WIDTHS[0] if q_noise is None else q_noise
+    p = PAPER_HALF_WIDTHS[1] if p_noise is None else p_noise
+    offsets_noise = noise_model(q, p, noise)
+    if offsets_noise is None:
         raise InputError("--q-noise/--p-noise", "advise needs a noise model")
-    return advise(setup, np.random.default_rng(seed), q_std=model.q_std, p_std=model.p_std)
+    return advise(
+        setup,
+        np.random.default_rng(seed),
+        q_std=offsets_noise.q_std,
+        p_std=offsets_noise.p_std,
+        model=model,
+        model_noise=offsets_noise if given else CELL_NOISE,
+    )
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

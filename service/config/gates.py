@@ -18,6 +18,7 @@ from calibration.errors import InputError
 # Beyond half a turn an offset change is not an angle error of any kind (and
 # angles wrap); the bound means nothing there.
 MAX_JUMP_BOUND_RAD = math.pi
+MAX_TCP_ERROR_BOUND_M = 0.1  # a bound beyond 10 cm is a unit slip (mm for m)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,14 +44,20 @@ class GateConfig:
         ``calibration.identify.verdict.MAX_OFFSET_STD_RAD``) and a few mm at the TCP:
         more is a crash, a swapped motor or a plate out of place, for an
         operator to look at.
+    max_tcp_error_m : float
+        The largest predicted TCP error RMS over the working volume a
+        candidate may have [m], in (0, 0.1]: the verdict gate refuses a model
+        whose contacts do not cover the workspace that well. The default 0.5 mm
+        is the service's default accuracy threshold.
     """
 
     held_out_every: int = 5
     held_out_margin: float = 3.0
     max_jump_rad: float = 0.02
+    max_tcp_error_m: float = 5e-4
 
     def __post_init__(self) -> None:
-        for name in ("held_out_every", "held_out_margin", "max_jump_rad"):
+        for name in ("held_out_every", "held_out_margin", "max_jump_rad", "max_tcp_error_m"):
             object.__setattr__(self, name, checked_setting(name, getattr(self, name)))
 
     @classmethod
@@ -102,4 +109,6 @@ def checked_setting(name: str, value: object) -> int | float:
         raise InputError(source, f"is {number:g}: must be >= 0 (standard deviations)")
     if name == "max_jump_rad" and not 0 < number <= MAX_JUMP_BOUND_RAD:
         raise InputError(source, f"is {number:g} rad: must be in (0, pi]")
+    if name == "max_tcp_error_m" and not 0 < number <= MAX_TCP_ERROR_BOUND_M:
+        raise InputError(source, f"is {number:g} m: must be in (0, {MAX_TCP_ERROR_BOUND_M:g}]")
     return number

@@ -9,6 +9,8 @@ key                       default     meaning
 ``check.contacts``        5           contacts of a check run
 ``calibration.contacts``  40          the most contacts a calibration plans
 ``calibration.budget_s``  600         cell time a calibration may take [s]
+``calibration.model``     ``"auto"``  the model level to identify: ``offsets``, ``lengths``,
+                                      ``geometric``, or ``auto`` (chosen by held-out contacts)
 ``noise.q_std_rad``       1.2e-5      joint reading noise [rad] (the solve's weights)
 ``noise.p_std_m``         5e-6        contact position noise [m]
 ``gates.*``               see         :class:`service.config.gates.GateConfig`
@@ -28,6 +30,7 @@ from typing import Any
 
 from calibration.design.design import MAX_CONTACTS
 from calibration.errors import InputError
+from calibration.identify.kinematic import MODEL_CHOICES
 from calibration.identify.noise import NoiseModel
 from service.config.gates import GateConfig
 
@@ -47,6 +50,7 @@ class RobotConfig:
     check_contacts: int = 5
     calibration_contacts: int = 40
     calibration_budget_s: float = 600.0
+    calibration_model: str = "auto"
     noise: NoiseModel = field(default_factory=lambda: NoiseModel(q_std=1.2e-5, p_std=5e-6))
     gates: GateConfig = field(default_factory=GateConfig)
 
@@ -66,7 +70,7 @@ class RobotConfig:
         if unknown:
             raise ConfigError(source, f"unknown table {unknown[0]!r} (known: {', '.join(TABLES)})")
         check = _table(thresholds, "check", {"contacts"}, source)
-        calibration = _table(thresholds, "calibration", {"contacts", "budget_s"}, source)
+        calibration = _table(thresholds, "calibration", {"contacts", "budget_s", "model"}, source)
         noise = _table(thresholds, "noise", {"q_std_rad", "p_std_m"}, source)
         defaults = cls()
         try:
@@ -83,6 +87,9 @@ class RobotConfig:
             calibration_budget_s=_positive(
                 calibration, "budget_s", defaults.calibration_budget_s, f"{source}: calibration"
             ),
+            calibration_model=_choice(
+                calibration, "model", defaults.calibration_model, f"{source}: calibration"
+            ),
             noise=NoiseModel(
                 q_std=_positive(noise, "q_std_rad", defaults.noise.q_std, f"{source}: noise"),
                 p_std=_positive(noise, "p_std_m", defaults.noise.p_std, f"{source}: noise"),
@@ -97,10 +104,20 @@ class RobotConfig:
             "calibration": {
                 "contacts": self.calibration_contacts,
                 "budget_s": self.calibration_budget_s,
+                "model": self.calibration_model,
             },
             "noise": {"q_std_rad": self.noise.q_std, "p_std_m": self.noise.p_std},
             "gates": self.gates.to_json(),
         }
+
+
+def _choice(table: Mapping[str, Any], key: str, default: str, source: str) -> str:
+    value = table.get(key, default)
+    if value not in MODEL_CHOICES:
+        raise ConfigError(
+            f"{source}.{key}", f"is {value!r}: must be one of {', '.join(MODEL_CHOICES)}"
+        )
+    return str(value)
 
 
 def _table(

@@ -17,7 +17,7 @@ The held-out statistic T and the active version's fitted planes are
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -29,6 +29,7 @@ from calibration.identify.result import CalibrationResult
 from calibration.identify.verdict import CHI2_LEVEL
 from calibration.io.samples import JOINT_COLUMNS, ContactSamples
 from calibration.io.setup import CellSetup
+from calibration.models.robots import RobotModel
 from service.config.gates import GateConfig, checked_setting
 from service.runs.validation import compare_predictions, fitted_planes, solved_planes
 
@@ -125,8 +126,13 @@ def held_out_gate(
     active_offsets: np.ndarray,
     config: GateConfig,
     noise: NoiseModel,
+    active_robot: RobotModel | None = None,
 ) -> Gate:
-    """Return the held-out gate: the candidate predicts the held-out contacts better by T."""
+    """Return the held-out gate: the candidate predicts the held-out contacts better by T.
+
+    Each version predicts with its own arm: the candidate's identified model,
+    the active version's (``active_robot``, the setup's nominal arm by default).
+    """
     margin = config.held_out_margin
     if len(held_out) == 0:
         return Gate(
@@ -136,12 +142,13 @@ def held_out_gate(
             f"the fit had {len(fit)}): the candidate cannot be tested on unseen contacts",
             figures={"n_held_out": 0, "margin": margin},
         )
-    active_planes = fitted_planes(setup, fit.subset(result.inliers), active_offsets, noise)
+    active_setup = setup if active_robot is None else replace(setup, robot=active_robot)
+    candidate_setup = replace(setup, robot=result.robot(setup.robot))
+    active_planes = fitted_planes(active_setup, fit.subset(result.inliers), active_offsets, noise)
     comparison = compare_predictions(
-        setup,
         held_out,
-        (result.offsets, solved_planes(result)),
-        (active_offsets, active_planes),
+        (candidate_setup, result.offsets, solved_planes(result)),
+        (active_setup, active_offsets, active_planes),
         noise,
     )
     figures = {**comparison.to_json(), "margin": margin}
@@ -257,6 +264,7 @@ def evaluate_gates(
     expected_identifiable: np.ndarray,
     config: GateConfig,
     noise: NoiseModel,
+    active_robot: RobotModel | None = None,
 ) -> GateReport:
     """Return the four gates of a candidate against the active version, and the outcome.
 
@@ -274,6 +282,9 @@ def evaluate_gates(
         The offsets this robot's setup is expected to identify.
     noise : NoiseModel
         The noise model the solve used.
+    active_robot : RobotModel, optional
+        The active version's arm (its placement errors applied); the setup's
+        nominal arm by default.
 
     Raises
     ------
@@ -286,7 +297,7 @@ def evaluate_gates(
     return GateReport.decide(
         (
             verdict_gate(result),
-            held_out_gate(setup, result, held_out, fit, active, config, noise),
+            held_out_gate(setup, result, held_out, fit, active, config, noise, active_robot),
             identified_gate(result, expected),
             jump_gate(result, active, config),
         )

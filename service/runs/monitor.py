@@ -33,7 +33,7 @@ from monitors.drift import FORMAT, READABLE, DriftFilter, UpdateResult
 from monitors.measurement import check_measurement
 from service.drivers.connect import load_stored_setup
 from service.runs.journal import RunRobot, stored_samples
-from service.runs.provenance import version_planes
+from service.runs.provenance import version_planes, version_setup
 from service.store import history, registry
 from service.store.models import ContactRole, RobotRow, Run
 from service.store.registry import StoredRobot, UnknownRobot, VersionRecord
@@ -96,7 +96,11 @@ class Monitor:
             fitted = run.kind == "calibration" and active.run == run_id
             if len(samples) and not fitted:
                 measurement = check_measurement(
-                    setup, samples, active.offsets, config.noise, version_planes(setup, active)
+                    version_setup(setup, active),
+                    samples,
+                    active.offsets,
+                    config.noise,
+                    version_planes(setup, active),
                 )
                 update = filt.update_contacts(t, measurement)
             else:

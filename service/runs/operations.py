@@ -39,9 +39,10 @@ from calibration.design.check import choose_check_poses
 from calibration.design.design import candidate_pool, select
 from calibration.design.sampler import ContactPoses, poses_from_joints
 from calibration.errors import ZerocalError
+from calibration.identify.kinematic import solve_model
+from calibration.identify.levels import design_level
 from calibration.identify.problem import Planes, Problem
 from calibration.identify.result import CalibrationResult
-from calibration.identify.solver import solve
 from calibration.io.samples import ContactSamples
 from calibration.io.setup import CellSetup
 from calibration.probing.procedure import probe_contacts
@@ -65,7 +66,7 @@ from service.runs.journal import (
 )
 from service.runs.monitor import Monitor, MonitorUpdate
 from service.runs.outcomes import CalibrationOutcome, CheckOutcome
-from service.runs.provenance import solve_config, version_payload, version_planes
+from service.runs.provenance import solve_config, version_payload, version_planes, version_setup
 from service.scheduling.deadline import DeadlineReached
 from service.store import registry
 from service.store.locks import RobotHold, hold_robot
@@ -145,10 +146,11 @@ class Operations:
             active = registry.active_version(session, robot.stored)
         poses = self._check_poses(robot, n)
         planes = version_planes(setup, active)
+        measured = version_setup(setup, active)  # the active version's whole arm
         residuals: list[float] = []
 
         def residual_of(plate: int, q_read: np.ndarray) -> float:
-            value = _distance(setup, planes, plate, q_read, active.offsets)
+            value = _distance(measured, planes, plate, q_read, active.offsets)
             residuals.append(value)
             return value
 
@@ -217,7 +219,7 @@ class Operations:
         ) as hold:
             with self.sessions() as session:
                 active = registry.active_version(session, resolved.stored)
-            settings = solve_config(config.noise, active.offsets)
+            settings = solve_config(config.noise, active.offsets, config.calibration_model)
             run_id = begin_run(
                 self.sessions,
                 resolved.id,
@@ -258,6 +260,7 @@ class Operations:
             q_std=config.noise.q_std,
             p_std=config.noise.p_std,
             time_budget_s=budget_s,
+            level=design_level(setup.robot, config.calibration_model),
         )
         held = held_out_mask(len(design.poses), config.gates.held_out_every)
         roles = lambda k: ContactRole.HELD_OUT if k < len(held) and held[k] else ContactRole.FIT  # noqa: E731
@@ -270,7 +273,14 @@ class Operations:
             held_out, _ = stored_samples(
                 session, run_id, _plate_names(setup), [ContactRole.HELD_OUT]
             )
-        solved = solve(setup, fit, noise=config.noise, prior_offsets=active.offsets)
+        solved = solve_model(
+            setup,
+            fit,
+            model=config.calibration_model,
+            noise=config.noise,
+            prior_offsets=active.offsets,
+            max_tcp_error_m=config.gates.max_tcp_error_m,
+        )
         enter_phase(self.sessions, run_id, "gating")
         self._hook("gating")
         report = evaluate_gates(
@@ -282,6 +292,7 @@ class Operations:
             design.identifiable,
             config.gates,
             config.noise,
+            active_robot=active.model.robot_model(setup.robot),
         )
         enter_phase(self.sessions, run_id, "writing version")
         self._hook("writing version")

@@ -1,24 +1,30 @@
-"""What a stored offset version carries of its solve, and how to solve it again from the store.
+"""What a stored version carries of its solve, and how to solve it again from the store.
 
 A calibration run keeps beside its contacts what its solve was given (the
-noise model and the prior offsets: :func:`solve_config`, in the run's
-``solve_config``); its candidate keeps the solve's figures
-(:func:`version_payload`). :func:`resolve_version` solves a stored version
-again from its run's stored fit contacts with the same inputs: the offsets
-come out the same (the solve is deterministic; the store keeps 64-bit floats).
+noise model, the prior offsets and the model level it asked for:
+:func:`solve_config`, in the run's ``solve_config``); its candidate keeps the
+solve's model and figures (:func:`version_payload`). :func:`resolve_version`
+solves a stored version again from its run's stored fit contacts with the same
+inputs, at the version's own level: the model comes out the same (the solve
+is deterministic; the store keeps 64-bit floats).
+
+Whatever measures with a version measures with its whole model:
+:func:`version_setup` is the setup with the version's arm (the nominal one
+with its placement errors), :func:`version_planes` the planes it estimated.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
 
+from calibration.identify.kinematic import solve_model
 from calibration.identify.noise import NoiseModel
 from calibration.identify.problem import Planes
 from calibration.identify.result import CalibrationResult
-from calibration.identify.solver import solve
 from calibration.io.setup import CellSetup
 from service.runs.gates import GateReport
 from service.runs.journal import stored_samples
@@ -29,12 +35,18 @@ from service.store.registry import RegistryError, VersionRecord
 SOLVE_CONFIG_VERSION = 1
 
 
-def solve_config(noise: NoiseModel, prior_offsets: np.ndarray) -> dict[str, Any]:
-    """Return the solve inputs a run keeps: noise model [rad, m] and prior offsets [rad]."""
+def solve_config(
+    noise: NoiseModel, prior_offsets: np.ndarray, model: str = "auto"
+) -> dict[str, Any]:
+    """Return the solve inputs a run keeps: noise [rad, m], prior offsets [rad], the level asked.
+
+    A run kept before levels holds no ``model``: it solved the offsets.
+    """
     return {
         "format": SOLVE_CONFIG_VERSION,
         "noise": {"q_std_rad": float(noise.q_std), "p_std_m": float(noise.p_std)},
         "prior_offsets": [float(v) for v in prior_offsets],
+        "model": model,
     }
 
 
@@ -47,10 +59,7 @@ def version_payload(solved: CalibrationResult, report: GateReport) -> dict[str, 
     """
     obs = solved.observability
     return {
-        "offsets": solved.offsets,
-        "covariance": np.where(
-            np.outer(solved.identifiable, solved.identifiable), solved.covariance, np.nan
-        ),
+        "model": solved.kinematic_model(),
         "observability": {
             "identifiable": solved.identifiable.tolist(),
             "reasons": list(solved.reasons),
@@ -70,6 +79,12 @@ def version_payload(solved: CalibrationResult, report: GateReport) -> dict[str, 
         },
         "software_version": software_version(),
     }
+
+
+def version_setup(setup: CellSetup, version: VersionRecord) -> CellSetup:
+    """Return ``setup`` with ``version``'s arm: the nominal one with its placement errors."""
+    robot = version.model.robot_model(setup.robot)
+    return setup if robot is setup.robot else replace(setup, robot=robot)
 
 
 def version_planes(setup: CellSetup, version: VersionRecord) -> Planes:
@@ -98,4 +113,10 @@ def resolve_version(
     names = [p.name for p in setup.plates]
     fit, _ = stored_samples(session, run.id, names, [ContactRole.FIT])
     noise = NoiseModel(q_std=config["noise"]["q_std_rad"], p_std=config["noise"]["p_std_m"])
-    return solve(setup, fit, noise=noise, prior_offsets=np.asarray(config["prior_offsets"]))
+    return solve_model(
+        setup,
+        fit,
+        model=version.model.level,
+        noise=noise,
+        prior_offsets=np.asarray(config["prior_offsets"]),
+    )

@@ -94,10 +94,9 @@ class HeldOutComparison:
 
 
 def compare_predictions(
-    setup: CellSetup,
     held_out: ContactSamples,
-    candidate: tuple[np.ndarray, Planes],
-    active: tuple[np.ndarray, Planes],
+    candidate: tuple[CellSetup, np.ndarray, Planes],
+    active: tuple[CellSetup, np.ndarray, Planes],
     noise: NoiseModel,
 ) -> HeldOutComparison:
     """Return how well two versions predict the held-out contacts, and T.
@@ -106,14 +105,18 @@ def compare_predictions(
     ----------
     held_out : ContactSamples
         At least one contact, none of them used to fit either version.
-    candidate, active : (ndarray shape (6,) [rad], Planes)
-        Each version's offsets and the planes it predicts with.
+    candidate, active : (CellSetup, ndarray shape (6,) [rad], Planes)
+        Each version's setup (its arm: the nominal one with the version's
+        placement errors), its offsets and the planes it predicts with.
     """
     if len(held_out) == 0:
         raise InputError("held-out contacts", "none given: nothing to compare the versions on")
-    problem = Problem.build(setup, held_out)
-    res_c, jac, _ = problem.evaluate(np.asarray(candidate[0], float), candidate[1])
-    res_a, _, _ = problem.evaluate(np.asarray(active[0], float), active[1])
+    setup_c, offsets_c, planes_c = candidate
+    setup_a, offsets_a, planes_a = active
+    res_c, jac, _ = Problem.build(setup_c, held_out).evaluate(
+        np.asarray(offsets_c, float), planes_c
+    )
+    res_a, _, _ = Problem.build(setup_a, held_out).evaluate(np.asarray(offsets_a, float), planes_a)
     sigma = np.sqrt(noise.variances(jac[:, :N_OFFSETS]))
     z_c, z_a = res_c / sigma, res_a / sigma
     return HeldOutComparison(

@@ -55,7 +55,9 @@ def test_the_example_is_trusted_only_to_a_bound_that_suits_its_noise(tmp_path, n
     ("case", "extra", "words"),
     [
         ("moved", NOISE_ARGS, "times the noise model"),
-        ("moved", (), "residual RMS"),
+        # Without a noise model auto takes the geometric level, which absorbs the
+        # plate by moving a placement 13 prior std: refused as no real arm's.
+        ("moved", (), "does not fit the contacts"),
         ("prior", ("--prior-offsets", "3,3,3,3,3,3"), "above the bound 0.01 rad"),
         ("twice", NOISE_ARGS, "rows repeat earlier rows bit for bit (row 100 = row 0"),
     ],

@@ -45,7 +45,8 @@ size = [0.30, 0.30]
 def test_the_three_plate_run_skips_the_pose_that_would_leave_the_limits(tmp_path):
     path = tmp_path / "three.toml"
     path.write_text(THREE_PLATES, encoding="utf-8")
-    outcome = calibrate_sim(path, n=40, seed=1)
+    # The offsets' pose design, which chose the pose that the issue saw crash.
+    outcome = calibrate_sim(path, n=40, seed=1, model="offsets")
     result = outcome.probe.result
     assert result.aborted is None
     assert len(result) == 39 and [f.pose_index for f in result.failures] == [19]

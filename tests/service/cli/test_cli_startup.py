@@ -43,3 +43,13 @@ def test_building_the_parser_imports_no_heavy_module():
     seen = json.loads(ran.stdout)
     assert Path(seen["cli"]).resolve() == ROOT / "service" / "cli" / "main.py"
     assert seen["loaded"] == []
+
+
+def test_the_parsers_model_choices_and_bound_are_the_identifications():
+    """options.py keeps them as literals so that building the parser imports no numpy."""
+    from calibration.identify.kinematic import MODEL_CHOICES
+    from calibration.identify.verdict import MAX_TCP_ERROR_M
+    from service.cli import options
+
+    assert options.MODEL_CHOICES == MODEL_CHOICES
+    assert options.MAX_TCP_ERROR_M == MAX_TCP_ERROR_M

@@ -178,9 +178,9 @@ def test_the_active_version_predicts_with_planes_fitted_for_its_offsets(contacts
     assert not held_out.passed and "nothing to gain" in held_out.reason, held_out.reason
     assert held_out.figures["rms_active_m"] < 2e-5
     _, held = split(contacts)
-    candidate = (result.offsets, solved_planes(result))
+    candidate = (setup, result.offsets, solved_planes(result))
     control = compare_predictions(
-        setup, held, candidate, (OFFSETS, Planes.from_setup(setup)), EMULATED_NOISE
+        held, candidate, (setup, OFFSETS, Planes.from_setup(setup)), EMULATED_NOISE
     )
     assert control.rms_active_m > 5e-4 and control.t > 100
 
@@ -238,7 +238,7 @@ def _trials(setup, candidate_offsets, active_offsets, n=30, seed=0):
             setup, poses, OFFSETS, rng, q_noise=Q_STD, p_noise=P_STD, noise="gauss"
         )
         comparison = compare_predictions(
-            setup, held, (candidate_offsets, planes), (active_offsets, planes), noise
+            held, (setup, candidate_offsets, planes), (setup, active_offsets, planes), noise
         )
         t.append(comparison.t)
         null_std.append(comparison.null_std)
@@ -265,10 +265,10 @@ def test_t_grows_with_the_active_versions_error_as_derived(example):
 def test_the_comparison_does_not_depend_on_the_order_of_the_contacts(example):
     samples, _ = synthesize(example, 20, OFFSETS, np.random.default_rng(5), q_noise=1e-4)
     planes = Planes.from_setup(example)
-    versions = ((OFFSETS, planes), (np.zeros(6), planes))
+    versions = ((example, OFFSETS, planes), (example, np.zeros(6), planes))
     order = np.random.default_rng(6).permutation(20)
-    a = compare_predictions(example, samples, *versions, EMULATED_NOISE)
-    b = compare_predictions(example, samples.subset(order), *versions, EMULATED_NOISE)
+    a = compare_predictions(samples, *versions, EMULATED_NOISE)
+    b = compare_predictions(samples.subset(order), *versions, EMULATED_NOISE)
     for key, value in a.to_json().items():
         assert b.to_json()[key] == pytest.approx(value, rel=1e-12), key
 
@@ -297,6 +297,7 @@ def test_gate_config_defaults_and_round_trip():
         "held_out_every": 5,
         "held_out_margin": 3.0,
         "max_jump_rad": 0.02,
+        "max_tcp_error_m": 5e-4,
     }
     given = {"held_out_every": 4, "held_out_margin": 2, "max_jump_rad": 0.01}
     config = GateConfig.from_thresholds({"gates": given, "filter": {"other": "keys"}})
@@ -318,6 +319,8 @@ def test_gate_config_defaults_and_round_trip():
         ({"gates": {"held_out_margin": "3"}}, "gates.held_out_margin", "number"),
         ({"gates": {"held_out_margin": -0.5}}, "gates.held_out_margin", ">= 0"),
         ({"gates": {"held_out_margin": math.nan}}, "gates.held_out_margin", "finite"),
+        ({"gates": {"max_tcp_error_m": 0.5}}, "gates.max_tcp_error_m", "must be in (0, 0.1]"),
+        ({"gates": {"max_tcp_error_m": 0}}, "gates.max_tcp_error_m", "must be in (0, 0.1]"),
         ({"gates": {"max_jump_rad": 0}}, "gates.max_jump_rad", "(0, pi]"),
         ({"gates": {"max_jump_rad": 4.0}}, "gates.max_jump_rad", "(0, pi]"),
         ({"gates": {"max_jump_rad": None}}, "gates.max_jump_rad", "number"),

@@ -22,19 +22,27 @@ from sqlalchemy import event, func, select
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
 
+from calibration.identify.kinematic import solve_model
 from calibration.io.export import calibrated_urdf
 from service.commands.robot import robot_add, robot_knock
 from service.commands.robot_versions import robot_activate, robot_export, robot_rollback
 from service.drivers.connect import load_stored_setup
 from service.drivers.emulated import arm_state
 from service.runs.context import Store, open_store
-from service.runs.journal import Request
+from service.runs.journal import Request, stored_samples
 from service.runs.operations import Operations
 from service.runs.provenance import resolve_version
 from service.store import registry
-from service.store.models import Contact, OffsetVersion, Requester, Run, VersionState
+from service.store.models import (
+    Contact,
+    ContactRole,
+    OffsetVersion,
+    Requester,
+    Run,
+    VersionState,
+)
 from sim.faults import PlateMissingFault
-from tests.support.cells import EXAMPLE, HORIZONTAL_AXIAL
+from tests.support.cells import EXAMPLE, EXAMPLES, HORIZONTAL_AXIAL
 
 T0 = datetime(2026, 12, 15, 8, 0, tzinfo=UTC)
 OPERATOR = Request(Requester.OPERATOR, "ana", "test calibration")
@@ -175,6 +183,44 @@ def test_a_run_looks_its_robot_up_by_name_once_and_the_monitor_locks_it_by_id(
         assert len(locked) == 1 and "robots.id =" in locked[0], locked
     else:
         assert locked == []  # SQLite's transactions are serial already (BEGIN IMMEDIATE)
+
+
+def test_an_arm_with_wrong_links_gets_a_larger_model_that_its_checks_then_use(
+    sqlite_store: Store, tmp_path: Path
+):
+    """The realistic cell (links off by 0.1-0.2 mm): the offsets alone cannot fit its contacts.
+
+    The calibration chooses a larger level by held-out contacts, stores the
+    whole model, and a check measures with it: within the noise of the
+    contacts, where the offsets-only model leaves tenths of a millimetre.
+    """
+    realistic = EXAMPLES / "cell_realistic.toml"
+    _add(sqlite_store, tmp_path, setup=realistic, config="[calibration]\ncontacts = 40\n")
+    outcome = sqlite_store.operations.run_calibration("arm", request=OPERATOR)
+    assert outcome.result.model is not None and outcome.result.model.level != "offsets"
+    assert outcome.activated, outcome.gates.summary()
+    stored = outcome.candidate.model
+    assert stored.level == outcome.result.model.level
+    np.testing.assert_array_equal(stored.frame_errors, outcome.result.model.frame_errors)
+    after = sqlite_store.operations.run_check("arm", request=OPERATOR)
+    assert after.version == outcome.candidate.version
+    assert after.rms_m < 3e-5, after.residuals_m  # measured with the whole model
+    offsets_only = solve_model(
+        _setup(sqlite_store), _fit(sqlite_store, outcome.run), model="offsets"
+    )
+    assert offsets_only.residual_rms_m > 1e-4  # what the offsets alone would have left
+
+
+def _setup(store: Store):
+    with store.sessions() as session:
+        return load_stored_setup(registry.robot_row(session, "arm"))
+
+
+def _fit(store: Store, run_id: int):
+    setup = _setup(store)
+    with store.sessions() as session:
+        fit, _ = stored_samples(session, run_id, [p.name for p in setup.plates], [ContactRole.FIT])
+    return fit
 
 
 def test_the_check_poses_are_chosen_once_and_reused(sqlite_store: Store, tmp_path: Path):
