@@ -23,7 +23,7 @@ minimises the predicted mean squared TCP error over the working volume,
 ``trace(A C)`` with ``A`` the mean of ``T^T T`` over its configurations and
 ``C`` the level's posterior covariance: the poses that make the arm's model
 good where the arm works, not its parameters one by one. Estimated plates
-first get three contacts each that fix their pose (a single contact on such
+first get seven contacts each (MIN_PLATE_POSES) that fix their pose (one on such
 a plate tells nothing about the arm, so the greedy alone would never start
 on one: a step gauge's faces, for instance).
 
@@ -60,6 +60,7 @@ from calibration.identify.prediction import (
     tcp_weight,
 )
 from calibration.identify.problem import N_OFFSETS, PLANE_PARAMS, identified_columns
+from calibration.identify.verdict import MIN_PLATE_POSES
 from calibration.io.setup import CellSetup
 
 Criterion = Literal["A", "D", "E"]
@@ -326,8 +327,8 @@ def select(
         With ``level``: the configurations of the predicted TCP error [rad]
         (default :func:`calibration.identify.kinematic.working_volume`).
 
-    Every plate whose pose is estimated gets at least three contacts, chosen
-    first to fix it (no single contact on such a plate tells anything about
+    Every plate whose pose is estimated gets at least ``MIN_PLATE_POSES``
+    (7) contacts, chosen first to fix it (no single contact on such a plate tells anything about
     the arm, so a one-at-a-time greedy would never start on it).
 
     Raises
@@ -374,12 +375,12 @@ def select(
         raise InputError(
             "count", f"{n} contacts are fewer than the {x.shape[1]} unknowns of this setup"
         )
-    planes_first = PLANE_PARAMS * len(estimated)
+    planes_first = MIN_PLATE_POSES * len(estimated)
     if n < planes_first:
         raise InputError(
             "count",
             f"{n} contacts are fewer than the {planes_first} that fix the poses of the "
-            f"{len(estimated)} estimated plates",
+            f"{len(estimated)} estimated plates ({MIN_PLATE_POSES} each, as the solve needs)",
         )
     timing = cell_time or CellTime()
     q_sorted = candidates.q[order]
@@ -390,9 +391,9 @@ def select(
 
     def keeps_planes(rows: list[int]) -> bool:
         on = plate_sorted[rows]
-        return all(np.sum(on == plate) >= PLANE_PARAMS for plate in estimated) and fits(rows)
+        return all(np.sum(on == plate) >= MIN_PLATE_POSES for plate in estimated) and fits(rows)
 
-    seeds = _plane_seeds(score, plate_sorted, estimated, x.shape[1] - planes_first)
+    seeds = _plane_seeds(score, plate_sorted, estimated, x.shape[1] - PLANE_PARAMS * len(estimated))
     chosen, info = _greedy(score, n, fits, seeds)
     needed = x.shape[1] if level is None else planes_first
     if len(chosen) < max(needed, 1):
@@ -457,7 +458,11 @@ def _level_scorer(rows: MapRows, order: np.ndarray, weight: np.ndarray, criterio
 def _plane_seeds(
     score: _Scorer, plate_index: np.ndarray, estimated: tuple[int, ...], first_col: int
 ) -> list[int]:
-    """Return three candidates per estimated plate that fix its pose (D-optimal on its own).
+    """Return the candidates per estimated plate that fix its pose (D-optimal on its own).
+
+    :data:`~calibration.identify.verdict.MIN_PLATE_POSES` of them: the solve
+    refuses an estimated plate with fewer distinct poses (its three
+    parameters and a margin), so a design that gave it three would be refused.
 
     ``plate_index`` (m,) is the candidates' plate in the scorer's order; the
     plates' columns start at ``first_col``, three each.
@@ -469,7 +474,7 @@ def _plane_seeds(
         x, w = score.x[on, cols], score.w[on]
         info = RIDGE * float(np.max(np.einsum("ij,ij->i", x, x) * w)) * np.eye(PLANE_PARAMS)
         taken: list[int] = []
-        for _ in range(PLANE_PARAMS):
+        for _ in range(min(MIN_PLATE_POSES, len(on))):
             y = x @ np.linalg.inv(info)
             gains = np.log1p(w * np.einsum("ij,ij->i", y, x))
             gains[taken] = -np.inf

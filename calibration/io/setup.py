@@ -17,6 +17,9 @@ Format (ARCHITECTURE.md)::
     plates = ["gauge_low", "gauge_high"]  # two plates of this setup, parallel
     distance = 0.15                # m, (0, 5]: the second's surface above the first's
     std = 2e-6                     # m, > 0: how well that distance is known
+    [noise]                        # optional: the contacts' noise (std), for the solve
+    q_std = 1e-5                   # rad, [0, 0.01]: each joint reading
+    p_std = 1e-5                   # m, [0, 0.01]: a contact along the plate normal
     [sim]                          # optional: the emulated cell's realism (sim.config)
 
 The extent ``size = [su, sv]`` is centred on ``point`` along the plate's in-plane
@@ -146,6 +149,18 @@ class KnownDistance:
     std: float
 
 
+@dataclass(frozen=True)
+class ContactNoise:
+    """The contacts' noise as the setup declares it (``[noise]``): standard deviations.
+
+    ``q_std`` [rad] of each joint reading, ``p_std`` [m] of a contact along the
+    plate normal; 0 means that noise is absent, not both.
+    """
+
+    q_std: float
+    p_std: float
+
+
 @dataclass(frozen=True, eq=False)
 class CellSetup:
     """Everything about the cell the solver and the sampler need."""
@@ -154,6 +169,9 @@ class CellSetup:
     probe: Probe
     plates: tuple[Plate, ...]
     distances: tuple[KnownDistance, ...] = ()
+    # The noise the cell's contacts have, when the setup says (the solve's
+    # weights and its chi-square test); None: the caller's default.
+    noise: ContactNoise | None = None
     source: str = "<memory>"
     # The optional [sim] table, raw: the emulator's options, read and checked by
     # sim.config (calibration knows nothing of them), with the line of each key
@@ -315,7 +333,7 @@ def parse_setup(
 ) -> CellSetup:
     """Return the cell setup from an already parsed TOML document."""
     reader = _Reader(source, text)
-    reader.keys(doc, {"robot", "probe", "planes", "distances", "sim"}, "the setup", "")
+    reader.keys(doc, {"robot", "probe", "planes", "distances", "noise", "sim"}, "the setup", "")
     for section in ("robot", "probe", "planes"):
         if section not in doc:
             raise reader.fail(f"missing [{section}] section")
@@ -331,12 +349,16 @@ def parse_setup(
             raise reader.fail(f"plate name {plate.name!r} is used twice", ("planes", i), "name")
         seen.add(plate.name)
     distances = _parse_distances(reader, doc.get("distances", []), plates)
+    noise = None
+    if "noise" in doc:
+        noise = _parse_noise(reader, reader.table(doc["noise"], "noise", "[noise]"))
     sim_table, sim_lines = _raw_sim(reader, doc.get("sim", {}))
     return CellSetup(
         robot=robot,
         probe=probe,
         plates=plates,
         distances=distances,
+        noise=noise,
         source=source,
         sim_table=sim_table,
         sim_lines=sim_lines,
@@ -445,6 +467,28 @@ def _key_lines(
         lines[prefix + key] = header if header is not None else reader.line(where, key)
         if isinstance(item, dict):
             _key_lines(reader, inner, item, f"{prefix}{key}.", lines)
+
+
+# The largest declared noise: 0.01 rad (0.6 deg) of a reading, 10 mm of a
+# contact; beyond it a unit slip (mm for m) is likelier than such a cell.
+MAX_NOISE = 0.01
+
+
+def _parse_noise(reader: _Reader, table: dict[str, Any]) -> ContactNoise:
+    reader.keys(table, {"q_std", "p_std"}, "[noise]", "noise")
+    values = {}
+    for key, unit in (("q_std", "rad"), ("p_std", "m")):
+        if key not in table:
+            raise reader.fail(f"noise.{key} is missing [{unit}] (0 if absent)", "noise")
+        value = reader.number(table, key, "noise", "noise")
+        if not 0.0 <= value <= MAX_NOISE:
+            raise reader.fail(
+                f"noise.{key} must be in [0, {MAX_NOISE}] {unit}, got {value}", "noise", key
+            )
+        values[key] = value
+    if values["q_std"] == 0 and values["p_std"] == 0:
+        raise reader.fail("[noise] needs q_std or p_std above 0", "noise")
+    return ContactNoise(q_std=values["q_std"], p_std=values["p_std"])
 
 
 def _parse_probe(reader: _Reader, table: dict[str, Any]) -> Probe:

@@ -102,6 +102,13 @@ class CalibrateOutcome:
         return out
 
 
+def setup_noise(setup: CellSetup) -> NoiseModel:
+    """Return the noise model the setup declares (``[noise]``), else the emulated cell's."""
+    if setup.noise is None:
+        return EMULATED_NOISE
+    return NoiseModel(q_std=setup.noise.q_std, p_std=setup.noise.p_std)
+
+
 def model_tcp_error(emulator: Emulator, result: CalibrationResult, q_read: np.ndarray) -> float:
     """Return the RMS distance [m] between the identified model and the truth at ``q_read``.
 
@@ -149,8 +156,8 @@ def plan_poses(
         candidates,
         n,
         criterion=criterion,
-        q_std=EMULATED_NOISE.q_std,
-        p_std=EMULATED_NOISE.p_std,
+        q_std=setup_noise(setup).q_std,
+        p_std=setup_noise(setup).p_std,
         q_start=q_start,
         level=design_level(setup.robot, model),
     ).poses
@@ -248,7 +255,7 @@ def calibrate_sim(
         probed.setup,
         probed.result.to_samples(),
         model=model,
-        noise=EMULATED_NOISE,
+        noise=setup_noise(probed.setup),
         max_tcp_error_m=max_tcp_error_m,
     )
     emulator = probed.emulator
