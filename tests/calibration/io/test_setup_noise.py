@@ -1,4 +1,4 @@
-"""The setup's [noise] table: the contacts' noise a solve of this cell is weighed and judged with."""
+"""The setup's [noise] table: the contacts' noise a solve of the cell is weighed with."""
 
 from __future__ import annotations
 
