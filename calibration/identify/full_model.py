@@ -144,9 +144,9 @@ class MapProblem:
         """Return the full parameter vector (48,) of the level's parameters ``phi``."""
         return self.level.basis @ phi
 
-    def theta_rows(self, model: RobotModel, q_model: np.ndarray, normals: np.ndarray):
-        """Return the TCPs (n, 3) and ``normal . dTCP/dtheta`` (n, 48)."""
-        frames = placement_frames(model, q_model)
+    def theta_rows(self, frame_errors: np.ndarray, q_model: np.ndarray, normals: np.ndarray):
+        """Return the TCPs (n, 3) and ``normal . dTCP/dtheta`` (n, 48), these errors applied."""
+        frames = placement_frames(self.setup.robot, q_model, frame_errors)
         tcp_flange = self.setup.probe.tcp_in_flange
         tcp = frames[:, -1, :3, :3] @ tcp_flange + frames[:, -1, :3, 3]
         twist = point_along_normals_twist_rows(frames, tcp, normals)  # (n, 7, 6)
@@ -156,10 +156,9 @@ class MapProblem:
     def evaluate(self, phi: np.ndarray, planes: Planes) -> MapState:
         """Return the residuals, rows and variances at ``phi`` and ``planes``."""
         offsets, frame = split_theta(self.theta(phi))
-        model = with_frame_errors(self.setup.robot, frame)
         idx = self.samples.plate_index
         normals = planes.normals[idx]
-        tcp, rows = self.theta_rows(model, self.samples.q_read + offsets, normals)
+        tcp, rows = self.theta_rows(frame, self.samples.q_read + offsets, normals)
         res = np.einsum("ij,ij->i", normals, tcp) - planes.heights[idx]
         jac = np.zeros((len(idx), self.n_params))
         jac[:, : self.level.size] = rows @ self.level.basis

@@ -42,6 +42,7 @@ from calibration.identify.observability import RANK_TOLERANCE, scale_columns
 from calibration.identify.problem import PLANE_PARAMS, Planes
 from calibration.io.samples import ContactSamples
 from calibration.io.setup import CellSetup
+from calibration.models.frames import N_PLACEMENTS, TWIST
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)
@@ -169,7 +170,8 @@ def tcp_jacobian(setup: CellSetup, level: Level, configurations: np.ndarray) -> 
     samples = ContactSamples(plate_index=np.zeros(0, dtype=int), q_read=np.zeros((0, 6)))
     problem = MapProblem(setup, samples, level, None, np.zeros(level.size))
     axes = np.tile(np.eye(3), (k, 1))  # row 3 i + c: configuration i along base axis c
-    _, rows = problem.theta_rows(setup.robot, np.repeat(configurations, 3, axis=0), axes)
+    nominal = np.zeros((N_PLACEMENTS, TWIST))
+    _, rows = problem.theta_rows(nominal, np.repeat(configurations, 3, axis=0), axes)
     return (rows @ level.basis).reshape(k, 3, level.size)
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calibration.models.frames import twist_transform
 from calibration.models.robots import N_JOINTS, RobotModel
 
 
@@ -170,7 +171,9 @@ def tcp_pose_jacobian(
     return tcp, state.flange2base[:, :3, :3], jac
 
 
-def placement_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
+def placement_frames(
+    model: RobotModel, q: np.ndarray, frame_errors: np.ndarray | None = None
+) -> np.ndarray:
     """Return the frame after each of the seven fixed placements, shape (n, 7, 4, 4) [m].
 
     Frame j (0-5) is joint j+1's own frame before it turns (the base
@@ -183,14 +186,21 @@ def placement_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
     ----------
     q : ndarray, shape (n, 6)
         Model joint angles [rad] (readings plus offsets).
+    frame_errors : ndarray, shape (7, 6), optional
+        Placement errors applied on the way (``calibration.models.frames``):
+        the frames of ``with_frame_errors(model, frame_errors)``, without
+        building that model (the identification's inner loop).
     """
     q = check_joints(q)
     n = q.shape[0]
+    fixed = np.concatenate([model.joint_in_parent, model.flange_in_last[None]], axis=0)
+    if frame_errors is not None:
+        fixed = fixed @ np.array([twist_transform(e) for e in frame_errors])
     frames = np.empty((n, N_JOINTS + 1, 4, 4))
     current = np.broadcast_to(np.eye(4), (n, 4, 4))
     axes = model.joint_axes / np.linalg.norm(model.joint_axes, axis=1)[:, None]
     for j in range(N_JOINTS):
-        current = current @ model.joint_in_parent[j]
+        current = current @ fixed[j]
         frames[:, j] = current
         x, y, z = axes[j]
         skew = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
@@ -199,7 +209,7 @@ def placement_frames(model: RobotModel, q: np.ndarray) -> np.ndarray:
         turn[:, :3, :3] = np.eye(3) + sin * skew + (1.0 - cos) * (skew @ skew)
         turn[:, 3, 3] = 1.0
         current = current @ turn
-    frames[:, N_JOINTS] = current @ model.flange_in_last
+    frames[:, N_JOINTS] = current @ fixed[N_JOINTS]
     return frames
 
 
