@@ -66,7 +66,13 @@ from service.runs.journal import (
 )
 from service.runs.monitor import Monitor, MonitorUpdate
 from service.runs.outcomes import CalibrationOutcome, CheckOutcome
-from service.runs.provenance import solve_config, version_payload, version_planes, version_setup
+from service.runs.provenance import (
+    learned_noise,
+    solve_config,
+    version_payload,
+    version_planes,
+    version_setup,
+)
 from service.scheduling.deadline import DeadlineReached
 from service.store import registry
 from service.store.locks import RobotHold, hold_robot
@@ -219,7 +225,10 @@ class Operations:
         ) as hold:
             with self.sessions() as session:
                 active = registry.active_version(session, resolved.stored)
-            settings = solve_config(config.noise, active.offsets, config.calibration_model)
+                noise = learned_noise(session, config.noise, active)
+            # The run weighs, designs and judges with the noise its robot has shown.
+            resolved = replace(resolved, config=replace(config, noise=noise))
+            settings = solve_config(noise, active.offsets, config.calibration_model)
             run_id = begin_run(
                 self.sessions,
                 resolved.id,

@@ -81,6 +81,30 @@ def version_payload(solved: CalibrationResult, report: GateReport) -> dict[str, 
     }
 
 
+def learned_noise(session: Session, configured: NoiseModel, active: VersionRecord) -> NoiseModel:
+    """Return the noise model a robot's next calibration is weighed and judged with.
+
+    Learned from its own accepted residuals: the active version's solve kept
+    the noise it used (its run's ``solve_config``) and its residual scale; a
+    scale above 1 says the contacts are that much noisier than the model, so
+    the model is scaled by it. Never below ``configured`` (the robot's
+    settings), and ``configured`` itself when the active version was not
+    solved here (version 0, an imported one) or kept no solve inputs.
+    """
+    scale = (active.residuals or {}).get("sigma_scale")
+    if active.run is None or not isinstance(scale, int | float) or not np.isfinite(scale):
+        return configured
+    config = session.get_one(Run, active.run).solve_config
+    if not config or config.get("format") != SOLVE_CONFIG_VERSION:
+        return configured
+    used = config["noise"]
+    factor = max(float(scale), 1.0)
+    return NoiseModel(
+        q_std=max(configured.q_std, float(used["q_std_rad"]) * factor),
+        p_std=max(configured.p_std, float(used["p_std_m"]) * factor),
+    )
+
+
 def version_setup(setup: CellSetup, version: VersionRecord) -> CellSetup:
     """Return ``setup`` with ``version``'s arm: the nominal one with its placement errors."""
     robot = version.model.robot_model(setup.robot)

@@ -211,6 +211,27 @@ def test_an_arm_with_wrong_links_gets_a_larger_model_that_its_checks_then_use(
     assert offsets_only.residual_rms_m > 1e-4  # what the offsets alone would have left
 
 
+def test_the_next_calibration_is_weighed_with_the_noise_the_robot_has_shown(
+    sqlite_store: Store, tmp_path: Path
+):
+    """Learned from its accepted residuals: the active version's residual scale and solve noise."""
+    # Settings that claim a little less contact noise than the service's emulated cell shows:
+    # the first calibration is accepted (within the chi-square bound) with a
+    # residual scale above 1, which the next calibration's noise model takes.
+    config = "[calibration]\ncontacts = 40\n[noise]\np_std_m = 2.5e-6\nq_std_rad = 7.5e-6\n"
+    _add(sqlite_store, tmp_path, config=config)
+    first = sqlite_store.operations.run_calibration("arm", request=OPERATOR)
+    assert first.activated, first.gates.summary()
+    scale = first.candidate.residuals["sigma_scale"]
+    assert scale > 1.0  # the residuals say the settings claimed too little
+    second = sqlite_store.operations.run_calibration("arm", request=OPERATOR)
+    with sqlite_store.sessions() as session:
+        used = [session.get_one(Run, run).solve_config["noise"] for run in (first.run, second.run)]
+    assert used[0] == {"q_std_rad": 7.5e-6, "p_std_m": 2.5e-6}
+    assert used[1]["p_std_m"] == pytest.approx(2.5e-6 * scale)
+    assert used[1]["q_std_rad"] == pytest.approx(7.5e-6 * scale)
+
+
 def _setup(store: Store):
     with store.sessions() as session:
         return load_stored_setup(registry.robot_row(session, "arm"))
