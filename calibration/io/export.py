@@ -257,6 +257,15 @@ class URCalibration:
     fit_rms_rad: float
     fit_max_rad: float
 
+    def fit_summary(self) -> str:
+        """Return how well the DH deltas reproduce the model, in mm and mrad, in words."""
+        return (
+            f"UR calibration ({self.family} DH deltas) reproduces the model's flange to "
+            f"{self.fit_rms_m * 1e3:.3f} mm RMS, {self.fit_max_m * 1e3:.3f} mm max "
+            f"({self.fit_rms_rad * 1e3:.3f} mrad RMS, {self.fit_max_rad * 1e3:.3f} mrad max "
+            "in orientation) within the joint limits"
+        )
+
     def robot_model(self) -> RobotModel:
         """Return the controller's model with these deltas, at the joint readings."""
         return ur_controller_model(self.family, self.deltas())

@@ -108,6 +108,13 @@ def add_solve_command(command: AddCommand) -> None:
     solve.add_argument("--export-urdf", type=Path, metavar="FILE", help="write the calibrated URDF")
     solve.add_argument("--export-json", type=Path, metavar="FILE", help="write the offsets JSON")
     solve.add_argument(
+        "--export-ur-calibration",
+        type=Path,
+        metavar="FILE",
+        help="write the model as a UR controller's calibration.conf (DH deltas fitted to it; "
+        "the fit is printed); refused for an arm that is not a UR",
+    )
+    solve.add_argument(
         "--export-anyway",
         action="store_true",
         help="export even a result whose verdict is not ok (the exit code is still 9)",
@@ -129,12 +136,19 @@ def _solve(args: argparse.Namespace, console: Console) -> bool:
         max_tcp_error_m=args.max_tcp_error,
         export_urdf=args.export_urdf,
         export_json=args.export_json,
+        export_ur=args.export_ur_calibration,
         export_anyway=args.export_anyway,
     )
     if args.json:
-        console.json(outcome.result.to_json())
+        out = outcome.result.to_json()
+        if outcome.ur is not None:
+            out["ur_calibration"] = outcome.ur.to_json()
+        console.json(out)
     else:
-        console.result(format_result(outcome.result, len(outcome.samples)))
+        text = format_result(outcome.result, len(outcome.samples))
+        if outcome.ur is not None:
+            text += "\n" + outcome.ur.fit_summary()
+        console.result(text)
     return trusted(console, outcome.result, bool(outcome.exported))
 
 

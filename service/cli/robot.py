@@ -38,7 +38,6 @@ from service.store.intervals import parse_every
 if TYPE_CHECKING:
     import numpy as np
 
-    from calibration.io.export import URCalibration
     from service.commands.robot import RobotDetail
     from service.drivers.emulated import ArmState
     from service.runs import context
@@ -488,19 +487,9 @@ def _export(store: context.Store, args: argparse.Namespace, console: Console) ->
         str(p) for p in outcome.written
     )
     if outcome.ur is not None:
-        text += "\n" + ur_fit_text(outcome.ur)
+        text += "\n" + outcome.ur.fit_summary()
     console.show(args.json_file is not None, outcome.to_json(), text)
     return True
-
-
-def ur_fit_text(ur: URCalibration) -> str:
-    """Return how well a UR calibration's DH deltas reproduce the model, in mm and mrad."""
-    return (
-        f"UR calibration ({ur.family} DH deltas) reproduces the model's flange to "
-        f"{ur.fit_rms_m * 1e3:.3f} mm RMS, {ur.fit_max_m * 1e3:.3f} mm max "
-        f"({ur.fit_rms_rad * 1e3:.3f} mrad RMS, {ur.fit_max_rad * 1e3:.3f} mrad max "
-        "in orientation) within the joint limits"
-    )
 
 
 def _knock(store: context.Store, args: argparse.Namespace, console: Console) -> bool:

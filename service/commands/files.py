@@ -24,7 +24,7 @@ from calibration.identify.kinematic import solve_model
 from calibration.identify.solver import CalibrationResult, NoiseModel, SolveOptions
 from calibration.identify.verdict import MAX_TCP_ERROR_M
 from calibration.io.atomic import write_all, write_text
-from calibration.io.export import calibrated_urdf, offsets_json
+from calibration.io.export import URCalibration, calibrated_urdf, offsets_json, ur_calibration
 from calibration.io.samples import ContactSamples, load_samples, write_poses, write_samples
 from calibration.io.setup import CellSetup, load_setup
 from calibration.models.robots import RobotModel
@@ -48,6 +48,7 @@ class SolveOutcome:
     samples: ContactSamples
     result: CalibrationResult
     exported: tuple[Path, ...]
+    ur: URCalibration | None = None  # the UR calibration written, with its fit
 
 
 def noise_model(q_noise: float | None, p_noise: float | None, kind: NoiseKind) -> NoiseModel | None:
@@ -77,6 +78,7 @@ def solve_files(
     max_tcp_error_m: float = MAX_TCP_ERROR_M,
     export_urdf: Path | None = None,
     export_json: Path | None = None,
+    export_ur: Path | None = None,
     export_anyway: bool = False,
 ) -> SolveOutcome:
     """Return the identification from a setup file and a samples file.
@@ -88,7 +90,7 @@ def solve_files(
     neither, and only after the solve succeeded with a verdict that is ok (or
     ``export_anyway``); neither may be an input.
     """
-    _distinct_exports(export_urdf, export_json)
+    _distinct_exports(export_urdf, export_json, export_ur)
     setup = load_setup(setup_path)
     samples = load_samples(samples_path, setup)
     result = solve_model(
@@ -101,29 +103,34 @@ def solve_files(
         options=SolveOptions(loss=loss),
     )
     exports: dict[Path, str] = {}
+    ur = None
     if result.verdict.ok or export_anyway:
         kinematics = result.kinematic_model()
+        if export_ur is not None:  # a non-UR arm is refused before anything is written
+            ur = ur_calibration(setup.robot, kinematics)
+            exports[export_ur] = ur.conf_text()
         if export_urdf is not None:
             exports[export_urdf] = calibrated_urdf(setup.robot, kinematics)
         if export_json is not None:
             exports[export_json] = offsets_json(
-                setup.robot, kinematics, result.std, result.identifiable
+                setup.robot, kinematics, result.std, result.identifiable, ur=ur
             )
     if exports:
         write_all(exports, inputs=(setup_path, samples_path, setup.robot.urdf_path))
-    return SolveOutcome(setup=setup, samples=samples, result=result, exported=tuple(exports))
+    return SolveOutcome(setup=setup, samples=samples, result=result, exported=tuple(exports), ur=ur)
 
 
-def _distinct_exports(urdf: Path | None, offsets: Path | None) -> None:
+def _distinct_exports(*paths: Path | None) -> None:
     """Refuse two exports to one file: the second would silently replace the first."""
-    if urdf is None or offsets is None:
-        return
+    given = [p for p in paths if p is not None]
     # realpath: "a.json", "./a.json" and a link to it are all the same file.
-    if os.path.realpath(urdf) == os.path.realpath(offsets):
-        raise InputError(
-            "--export-urdf/--export-json",
-            f"both name the same file ({offsets}); give each export its own file",
-        )
+    real = [os.path.realpath(p) for p in given]
+    for k, path in enumerate(real):
+        if path in real[:k]:
+            raise InputError(
+                "--export-urdf/--export-json/--export-ur-calibration",
+                f"two exports name the same file ({given[k]}); give each export its own file",
+            )
 
 
 @dataclass(frozen=True, eq=False, kw_only=True)

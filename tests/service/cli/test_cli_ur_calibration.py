@@ -38,6 +38,7 @@ from service.store.engine import make_engine
 from tests.calibration.io.test_export import HAND_URDF, geometric_model
 from tests.service.cli.test_cli_robot import CELL, Cli, strict_json
 from tests.service.store.test_registry import Ticks
+from tests.support.cells import EXAMPLE as EXAMPLE_CELL
 
 MARGIN = 1.25
 
@@ -241,3 +242,26 @@ def test_the_versions_listing_shows_the_level(cli: Cli):
     assert listed[0]["frame_errors"] == [[0.0] * 6] * 7
     text = cli("versions", "arm").out
     assert "level" in text.splitlines()[0] and " geometric " in text
+
+
+def test_solve_writes_the_ur_calibration_of_its_model_with_the_fit(tmp_path: Path, capsys):
+    """``solve --export-ur-calibration``: the conf parses, its fit is printed and in the JSON."""
+    samples = tmp_path / "s.csv"
+    assert run(["synth", str(EXAMPLE_CELL), "-n", "60", "--seed", "3", "-o", str(samples)]) == 0
+    capsys.readouterr()  # the synth's own line
+    conf, doc = tmp_path / "calibration.conf", tmp_path / "o.json"
+    code = run(
+        [
+            "solve", str(EXAMPLE_CELL), str(samples), "--q-noise", "1e-6", "--p-noise", "1e-6",
+            "--export-ur-calibration", str(conf), "--export-json", str(doc), "--json",
+        ]
+    )  # fmt: skip
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0, out["verdict"]
+    deltas = parse_ur_calibration(conf.read_text(encoding="utf-8"), conf)
+    assert set(deltas) == {"delta_theta", "delta_a", "delta_d", "delta_alpha"}
+    assert out["ur_calibration"]["fit_rms_m"] < 1e-6  # offsets only: exact in DH deltas
+    assert json.loads(doc.read_text(encoding="utf-8"))["ur_calibration"] == out["ur_calibration"]
+    same = ["solve", str(EXAMPLE_CELL), str(samples), "--export-ur-calibration", str(conf)]
+    assert run([*same, "--export-json", str(conf)]) == 2  # one file for two exports
+    assert "give each export its own file" in capsys.readouterr().err
