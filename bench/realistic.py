@@ -1,11 +1,16 @@
 """TCP error after calibration on the emulated cells, offsets-only against the level chosen.
 
-Each row probes its cell once on the MuJoCo emulator (plan by optimal design,
-:func:`service.commands.cell.probe_sim`) and solves the same contacts twice
-with :func:`calibration.identify.kinematic.solve_model`: ``model="offsets"``
-(the baseline, the paper's model) and ``model="auto"`` (the level chosen by
-held-out contacts, what ``zerocal calibrate`` runs). The emulator's options
-come from each setup's ``[sim]`` table (:func:`sim.config.emulator_config`).
+Each row probes its cell once on the MuJoCo emulator at the poses
+``zerocal calibrate`` designs for ``auto`` (:func:`service.commands.cell.probe_sim`
+with ``model="auto"``: the design serves the geometric level) and solves the
+same contacts twice with :func:`calibration.identify.kinematic.solve_model`:
+``model="offsets"`` (the baseline, the paper's model) and ``model="auto"`` (the
+level chosen by held-out contacts, what ``zerocal calibrate`` runs). Both
+solves, the floor's and the design weigh the contacts with the noise the
+setup declares (``[noise]``, :func:`service.commands.cell.setup_noise`; the
+emulated e-Series default when it declares none), as ``zerocal calibrate``
+does. The emulator's options come from each setup's ``[sim]`` table
+(:func:`sim.config.emulator_config`).
 
 Figures per row, mean and worst over seeds (each seed its own poses, sensor
 noise, workspace and task region):
@@ -27,7 +32,8 @@ Rows (issue 22's table; ``--rows`` picks, comma-separated):
 
 * ``ideal``: ``examples/cell.toml``, no ``[sim]``, 40 contacts;
 * ``realistic-exact``: ``examples/cell_realistic.toml`` with its
-  ``link_errors`` removed (CB-series sensing and compliance only), 40;
+  ``link_errors`` removed (CB-series sensing and compliance only), its own
+  ``[noise]``, 40;
 * ``realistic``: the example as it is (0.1-0.2 mm link-length errors), 40;
 * ``frames-1``: the realistic cell's one plate with the ``[sim]`` of
   ``examples/cell_three_plates.toml`` (``frame_errors`` of 0.1-0.25 mm and
@@ -36,10 +42,14 @@ Rows (issue 22's table; ``--rows`` picks, comma-separated):
 * ``gauge-60``, ``gauge-120``: ``examples/cell_gauge.toml`` (the three plates
   plus a step gauge of two estimated faces at a known 0.150 m). Should the
   pose design fail on a seed (``LinAlgError``), or give an estimated plate
-  too few contacts to solve (``InsufficientSamples``), that seed is probed
-  again at random poses and says so.
+  too few contacts to solve (``InsufficientSamples``), or lead the arm into a
+  robot error that aborts the run (a ``ProtectiveStop``), that seed is probed
+  again at random poses and says why (the design gives every estimated plate
+  seven poses since ``97af1bb``: the first two should no longer happen).
+  Any row does the same.
 * ``key:NAME``: each ``[sim]`` key of the realistic cell that differs from
-  the ideal cell's, alone on the ideal cell, 40: what each realism term costs.
+  the ideal cell's, alone on the ideal cell (whose noise is the emulated
+  default: no ``[noise]``), 40: what each realism term costs.
 
 Then the targets of the issue per row, MET or MISSED (the TCP target judged on
 the worst seed), and the solve time of a full-model (``geometric``) solve of
@@ -52,7 +62,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
@@ -62,7 +72,7 @@ import numpy as np
 
 from calibration.design.advise import workspace_configurations
 from calibration.design.design import candidate_pool
-from calibration.errors import InsufficientSamples
+from calibration.errors import InsufficientSamples, RobotError
 from calibration.identify.kinematic import solve_model
 from calibration.identify.solver import CalibrationResult
 from calibration.identify.verdict import MAX_TCP_ERROR_M
@@ -70,10 +80,10 @@ from calibration.io.setup import CellSetup, load_setup
 from calibration.models.kinematics import tcp_positions
 from service.commands.cell import (
     DEFAULT_TRUE_OFFSETS,
-    EMULATED_NOISE,
     ProbeOutcome,
     model_tcp_error,
     probe_sim,
+    setup_noise,
 )
 from sim.config import DEFAULT, emulator_config
 from sim.emulator import Emulator, EmulatorConfig
@@ -192,11 +202,12 @@ class SeedFigures:
 def _probe(
     row: Row, seed: int, contacts: int, config: EmulatorConfig, *, design: bool
 ) -> tuple[ProbeOutcome, dict[str, CalibrationResult]]:
-    """Probe the row's cell once and solve its contacts offsets-only and auto."""
-    probed = probe_sim(row.path, n=contacts, seed=seed, config=config, design=design)
+    """Probe the row's cell once at auto's poses and solve its contacts offsets-only and auto."""
+    probed = probe_sim(row.path, n=contacts, seed=seed, config=config, design=design, model="auto")
     samples = probed.result.to_samples()
+    noise = setup_noise(probed.setup)
     solved = {
-        model: solve_model(probed.setup, samples, model=model, noise=EMULATED_NOISE)
+        model: solve_model(probed.setup, samples, model=model, noise=noise)
         for model in ("offsets", "auto")
     }
     return probed, solved
@@ -215,7 +226,7 @@ def _floor(
     """Return the floor's TCP RMS [m] at each of ``q`` ((k, 6) arrays of readings [rad])."""
     setup, emulator, samples = probed.setup, probed.emulator, probed.result.to_samples()
     true_setup = _true_setup(setup, emulator, config)
-    result = solve_model(true_setup, samples, model="offsets", noise=EMULATED_NOISE)
+    result = solve_model(true_setup, samples, model="offsets", noise=setup_noise(setup))
     out = []
     for configurations in q:
         model = tcp_positions(
@@ -229,15 +240,16 @@ def _floor(
 def run(row: Row, seed: int, contacts: int | None = None) -> SeedFigures:
     """Probe the row's cell once at ``seed`` and return the figures of both solves and the floor.
 
-    Should the pose design fail, or give an estimated plate too few contacts
-    to solve, the row is probed again at random poses and says why.
+    Should the pose design fail, give an estimated plate too few contacts to
+    solve, or lead the arm into a robot error that aborts the run, the row is
+    probed again at random poses and says why.
     """
     n = contacts or row.contacts
     config = row.config() if row.config is not None else emulator_config(load_setup(row.path))
     fallback = ""
     try:
         probed, solved = _probe(row, seed, n, config, design=True)
-    except (np.linalg.LinAlgError, InsufficientSamples) as error:
+    except (np.linalg.LinAlgError, InsufficientSamples, RobotError) as error:
         fallback = f"{type(error).__name__}: {error}"
         probed, solved = _probe(row, seed, n, config, design=False)
     setup, emulator = probed.setup, probed.emulator
@@ -268,6 +280,20 @@ def run(row: Row, seed: int, contacts: int | None = None) -> SeedFigures:
 
 
 # -- printing ---------------------------------------------------------------
+
+
+def noise_line(rows: Iterable[Row]) -> str:
+    """Return the noise each row's setup is solved with, per setup file."""
+    seen: dict[str, str] = {}
+    for row in rows:
+        setup = load_setup(row.path)
+        noise = setup_noise(setup)
+        origin = "its [noise]" if setup.noise is not None else "no [noise]: the emulated default"
+        seen.setdefault(
+            row.path.name,
+            f"{row.path.name} q_std {noise.q_std:.2g} rad, p_std {noise.p_std:.2g} m ({origin})",
+        )
+    return "noise of the solves: " + "; ".join(seen.values())
 
 
 def _mm(x: float) -> str:
@@ -366,18 +392,19 @@ def targets_line(row: Row, figures: list[SeedFigures]) -> str | None:
 
 def solve_times(seed: int = 0, contacts: int = 100, rounds: int = 20) -> None:
     """Print the median time of a geometric and an offsets solve of the same contacts."""
-    probed = probe_sim(THREE_PLATES, n=contacts, seed=seed)
+    probed = probe_sim(THREE_PLATES, n=contacts, seed=seed, model="auto")
     setup, samples = probed.setup, probed.result.to_samples()
+    noise = setup_noise(setup)
     times: dict[str, list[float]] = {"geometric": [], "offsets": []}
     for _ in range(rounds):  # alternately, so that both see the same machine state
         for model in times:
             start = time.perf_counter()
-            solve_model(setup, samples, model=model, noise=EMULATED_NOISE)
+            solve_model(setup, samples, model=model, noise=noise)
             times[model].append(time.perf_counter() - start)
     auto = []
     for _ in range(5):
         start = time.perf_counter()
-        solve_model(setup, samples, model="auto", noise=EMULATED_NOISE)
+        solve_model(setup, samples, model="auto", noise=noise)
         auto.append(time.perf_counter() - start)
     geometric, offsets = (np.array(times[m]) for m in ("geometric", "offsets"))
     print(
@@ -415,6 +442,7 @@ def main(argv: list[str] | None = None) -> None:
         f"true arm and plates; pred: auto's tcp_error_predicted_mm; ratio: pred / auto vol",
         flush=True,
     )
+    print(noise_line(rows[name] for name in chosen), flush=True)
     print(SEED_HEADER, flush=True)
     results: dict[str, list[SeedFigures]] = {}
     started = time.perf_counter()

@@ -8,12 +8,30 @@ of the paper looks like. Figures: medians over rounds in ms, the two timed
 alternately round by round; the speed-up is the median of the per-round
 ratios.
 
+Then the full model (issue 22): 100 synthetic contacts on
+``examples/cell_three_plates.toml`` from the arm its ``[sim]`` hides (the
+hidden offsets plus its ``frame_errors`` on all seven placements, Gaussian
+noise of the setup's ``[noise]``), solved on the nominal arm with that noise.
+Timed alternately round by round, one run each per round: the geometric
+level's MAP solve alone (``calibration.identify.full_model.fit_level``), the
+whole geometric solve as ``zerocal solve --model geometric`` runs it
+(``calibration.identify.kinematic.solve_model(model="geometric")``: the
+offsets solve it starts from, the MAP solve, the identified set, the
+predicted TCP error and the verdict) and, the baseline of the ratios, the
+offsets solve of the same contacts (``solve_model(model="offsets")``). The
+BLAS thread settings are printed: the solve's matrices are small, so threads
+may cost more than they give on a loaded machine; run it once more with
+``OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1`` to see. Target: a full-model
+solve of 100 contacts under 10 ms.
+
     .venv/bin/python bench/solve.py
 """
 
 from __future__ import annotations
 
+import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,12 +39,20 @@ import pinocchio as pin
 from scipy.optimize import least_squares
 
 from calibration.design.synthetic import synthesize
+from calibration.identify.full_model import fit_level
+from calibration.identify.kinematic import solve_model
+from calibration.identify.levels import level
 from calibration.identify.noise import NoiseModel
 from calibration.identify.solver import solve
 from calibration.io.setup import load_setup
+from calibration.models.frames import with_frame_errors
 
 TRUE = np.array([0.004, -0.003, 0.005, -0.002, 0.003, -0.004])
 SETUP = Path(__file__).resolve().parents[1] / "examples" / "cell.toml"
+THREE_PLATES = SETUP.with_name("cell_three_plates.toml")
+FULL_MODEL_CONTACTS = 100
+FULL_MODEL_ROUNDS = 30
+FULL_MODEL_TARGET_MS = 10.0
 
 
 def baseline(setup, samples):
@@ -106,6 +132,82 @@ def main():
         print(f"{n:>8} {t_ours:>11.2f} {t_base:>12.1f} {ratio:>8.1f}x {diff:>15.2e}")
         del ours
     print("target: 300 contacts under 2 ms and at least 5x faster than the baseline")
+    print()
+    full_model_times()
+
+
+def threads_line():
+    """Return the BLAS thread settings of this process, in words."""
+    settings = ", ".join(
+        f"{name}={os.environ.get(name, 'unset')}"
+        for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    )
+    return f"threads: {settings}; {os.cpu_count()} CPUs"
+
+
+def full_model_times(rounds=FULL_MODEL_ROUNDS):
+    """Print the median times of the geometric solve and the offsets solve of the same contacts."""
+    setup = load_setup(THREE_PLATES)
+    # Run as a file, bench/sim.py shadows the sim package (and service.commands.cell,
+    # which imports it): the hidden frame errors are read from the raw [sim] table
+    # (the setup has no link_errors) and the noise from [noise], as
+    # service.commands.cell.setup_noise does and sim.mjcf.true_model applies them.
+    true_arm = with_frame_errors(setup.robot, np.array(setup.sim_table["frame_errors"], float))
+    assert setup.noise is not None  # the example declares it
+    noise = NoiseModel(q_std=setup.noise.q_std, p_std=setup.noise.p_std)
+    samples, _ = synthesize(
+        replace(setup, robot=true_arm),
+        FULL_MODEL_CONTACTS,
+        TRUE,
+        np.random.default_rng(FULL_MODEL_CONTACTS),
+        q_noise=noise.q_std,
+        p_noise=noise.p_std,
+        noise="gauss",
+    )
+    geometric_level = level(setup.robot, "geometric")
+    runs = {
+        "fit_level": lambda: fit_level(
+            setup, samples, geometric_level, noise=noise, start_offsets=np.zeros(6)
+        ),
+        "geometric": lambda: solve_model(setup, samples, model="geometric", noise=noise),
+        "offsets": lambda: solve_model(setup, samples, model="offsets", noise=noise),
+    }
+    for run in runs.values():  # warm up: imports, caches
+        run()
+    times = {name: [] for name in runs}
+    for _ in range(rounds):  # alternately, so that all see the same machine state
+        for name, run in runs.items():
+            start = time.perf_counter()
+            run()
+            times[name].append(time.perf_counter() - start)
+    ms = {name: 1e3 * np.array(t) for name, t in times.items()}
+    result = runs["geometric"]()
+    print(
+        f"full model, {len(samples)} synthetic contacts on {THREE_PLATES.name} (the hidden "
+        f"offsets and frame errors, noise q_std {noise.q_std:g} rad, p_std {noise.p_std:g} m), "
+        f"median of {rounds} alternate rounds; {threads_line()}"
+    )
+    print(f"{'solve':<44} {'median ms':>9} {'min ms':>7} {'/ offsets':>9}")
+    labels = {
+        "fit_level": "geometric MAP solve (full_model.fit_level)",
+        "geometric": 'solve_model(model="geometric")',
+        "offsets": 'solve_model(model="offsets") (baseline)',
+    }
+    for name, label in labels.items():
+        ratio = np.median(ms[name] / ms["offsets"])
+        print(f"{label:<44} {np.median(ms[name]):>9.2f} {ms[name].min():>7.2f} {ratio:>8.1f}x")
+    assert result.model is not None  # solve_model always sets it
+    print(
+        f"(geometric: {len(result.model.identified)} parameters identified, verdict "
+        f"{'ok' if result.verdict.ok else 'NOT ok'}, predicted TCP error "
+        f"{result.model.tcp_error_predicted_m * 1e3:.3f} mm)"
+    )
+    median = float(np.median(ms["geometric"]))
+    print(
+        f"target: a full-model solve of {FULL_MODEL_CONTACTS} contacts under "
+        f"{FULL_MODEL_TARGET_MS:g} ms: {'MET' if median < FULL_MODEL_TARGET_MS else 'MISSED'} "
+        f'(solve_model(model="geometric") {median:.2f} ms)'
+    )
 
 
 if __name__ == "__main__":

@@ -2,8 +2,9 @@
 
 One short row on the ideal cell (20 designed contacts): every figure is
 finite, and the floor (offsets refitted with the true arm, which on the ideal
-cell is the nominal one) equals the offsets-only solve. FIGAROH is not a
-dependency: its script without it says how to get it and exits 2.
+cell is the nominal one) equals the offsets-only solve. The realistic row with
+exact links weighs every solve with the example's own ``[noise]``. FIGAROH is
+not a dependency: its script without it says how to get it and exits 2.
 """
 
 from __future__ import annotations
@@ -14,6 +15,9 @@ import math
 import pytest
 
 from bench import figaroh_compare, realistic
+from calibration.identify.noise import NoiseModel
+from calibration.io.setup import load_setup
+from service.commands.cell import EMULATED_NOISE
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +51,28 @@ def test_each_realistic_key_that_the_ideal_cell_lacks_is_a_row():
     assert {"key:sensing_rate", "key:force_noise", "key:joint_compliance"} <= names
     assert "key:link_errors" in names
     assert "key:encoder_noise" not in names  # the ideal cell's value already
+
+
+def test_the_realistic_exact_row_solves_with_the_examples_own_noise(monkeypatch):
+    declared = load_setup(realistic.REALISTIC).noise
+    assert declared is not None  # examples/cell_realistic.toml declares [noise]
+    expected = NoiseModel(q_std=declared.q_std, p_std=declared.p_std)
+    assert expected != EMULATED_NOISE
+    seen = []
+
+    def recording(*args, **kwargs):
+        seen.append(kwargs["noise"])
+        return realistic_solve(*args, **kwargs)
+
+    realistic_solve = realistic.solve_model
+    monkeypatch.setattr(realistic, "solve_model", recording)
+    f = realistic.run(realistic.ROWS["realistic-exact"], seed=0, contacts=20)
+    assert len(seen) == 3  # offsets, auto, the floor
+    assert all(noise == expected for noise in seen)
+    assert not f.fallback
+    assert "cell_realistic.toml q_std 1e-05 rad, p_std 2e-05 m (its [noise])" in (
+        realistic.noise_line([realistic.ROWS["realistic-exact"]])
+    )
 
 
 def test_the_figaroh_script_without_figaroh_says_how_to_get_it_and_exits_2(monkeypatch, capsys):
