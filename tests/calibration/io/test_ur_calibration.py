@@ -29,11 +29,11 @@ from calibration.io.export import (
     ur_controller_model,
     ur_family,
 )
-from calibration.models.frames import placements
 from calibration.models.kinematic_model import N_PARAMETERS, KinematicModel
 from calibration.models.kinematics import chain_state
-from calibration.models.robots import DHTable, RobotModel, dh_model, from_dh, from_urdf
+from calibration.models.robots import RobotModel, dh_model, from_urdf
 from tests.calibration.io.test_export import HAND_URDF, geometric_model
+from tests.support.kinematics import dh_frame_errors
 
 MARGIN = 1.25
 
@@ -47,33 +47,6 @@ def _model(offsets: np.ndarray, frame_errors: np.ndarray) -> KinematicModel:
         covariance=None,
         prior_std=np.full(N_PARAMETERS, 2.5e-4),
     )
-
-
-def _dh_errors(nominal: RobotModel, deltas: np.ndarray) -> tuple[RobotModel, np.ndarray]:
-    """Return the DH model with ``deltas`` (4, 6: theta, a, d, alpha) and its frame errors.
-
-    Each frame error row is the log of the nominal placement's inverse times
-    the perturbed one, so the nominal with those errors is the perturbed table.
-    """
-    table = nominal.dh
-    assert table is not None
-    perturbed = from_dh(
-        "perturbed",
-        DHTable(
-            d=table.d + deltas[2],
-            a=table.a + deltas[1],
-            alpha=table.alpha + deltas[3],
-            theta=deltas[0],
-        ),
-        nominal.lower,
-        nominal.upper,
-        nominal.joint_names,
-    )
-    rows = [
-        pin.log6(pin.SE3(np.linalg.inv(p) @ c)).vector
-        for p, c in zip(placements(nominal), placements(perturbed), strict=True)
-    ]
-    return perturbed, np.array(rows)
 
 
 def _controller(text: str) -> RobotModel:
@@ -101,7 +74,7 @@ def test_dh_expressible_errors_round_trip_exactly():
     deltas = np.vstack(
         [rng.normal(0, 5e-4, (1, 6)), rng.normal(0, 3e-4, (2, 6)), rng.normal(0, 5e-4, (1, 6))]
     )
-    perturbed, frame_errors = _dh_errors(nominal, deltas)
+    perturbed, frame_errors = dh_frame_errors(nominal, deltas)
     model = _model(rng.normal(0, 2e-3, 6), frame_errors)
     q = _q(nominal, 1)
     # The construction: the nominal with these errors is the perturbed table.
@@ -161,7 +134,7 @@ def test_a_urdf_of_the_controller_kinematics_is_its_family_and_round_trips(tmp_p
     factory = np.vstack(
         [rng.normal(0, 4e-4, (1, 6)), rng.normal(0, 2e-4, (2, 6)), rng.normal(0, 4e-4, (1, 6))]
     )
-    controller, _ = _dh_errors(nominal, factory)
+    controller, _ = dh_frame_errors(nominal, factory)
     path = tmp_path / "controller.urdf"
     path.write_text(calibrated_urdf(controller, np.zeros(6)), encoding="utf-8")
     robot = from_urdf(path, "tool0")

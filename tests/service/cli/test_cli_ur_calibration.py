@@ -28,10 +28,9 @@ import pytest
 from sqlalchemy.orm import Session
 
 from calibration.io.export import parse_ur_calibration
-from calibration.models.frames import placements
 from calibration.models.kinematic_model import N_PARAMETERS, KinematicModel
 from calibration.models.kinematics import chain_state
-from calibration.models.robots import DHTable, RobotModel, dh_model, from_dh, from_urdf
+from calibration.models.robots import RobotModel, dh_model, from_urdf
 from service.cli.main import run
 from service.store import registry
 from service.store.engine import make_engine
@@ -39,6 +38,7 @@ from tests.calibration.io.test_export import HAND_URDF, geometric_model
 from tests.service.cli.test_cli_robot import CELL, Cli, strict_json
 from tests.service.store.test_registry import Ticks
 from tests.support.cells import EXAMPLE as EXAMPLE_CELL
+from tests.support.kinematics import dh_frame_errors
 
 MARGIN = 1.25
 
@@ -81,29 +81,11 @@ def _store(cli: Cli, model: KinematicModel, robot: str = "arm") -> int:
 def _dh_expressible(rng: np.random.Generator) -> KinematicModel:
     """Return a geometric model whose errors are UR5 DH deltas (theta, a, d, alpha)."""
     nominal = dh_model("ur5")
-    table = nominal.dh
-    assert table is not None
-    deltas = rng.normal(0, 3e-4, (4, 6))
-    perturbed = from_dh(
-        "perturbed",
-        DHTable(
-            d=table.d + deltas[2],
-            a=table.a + deltas[1],
-            alpha=table.alpha + deltas[3],
-            theta=deltas[0],
-        ),
-        nominal.lower,
-        nominal.upper,
-        nominal.joint_names,
-    )
-    rows = [
-        pin.log6(pin.SE3(np.linalg.inv(p) @ c)).vector
-        for p, c in zip(placements(nominal), placements(perturbed), strict=True)
-    ]
+    _, rows = dh_frame_errors(nominal, rng.normal(0, 3e-4, (4, 6)))
     return KinematicModel(
         level="geometric",
         offsets=rng.normal(0, 2e-3, 6),
-        frame_errors=np.array(rows),
+        frame_errors=rows,
         compliance=np.zeros(6),
         covariance=None,
         prior_std=np.full(N_PARAMETERS, 2.5e-4),
