@@ -31,7 +31,13 @@ from calibration.identify.repeats import find_repeats
 from calibration.identify.result import CalibrationResult, ModelEstimate, PlaneEstimate
 from calibration.identify.selection import held_out_better, score_levels
 from calibration.identify.solver import SolveOptions, solve
-from calibration.identify.verdict import MAX_TCP_ERROR_M, Verdict, judge, tcp_coverage_reason
+from calibration.identify.verdict import (
+    MAX_TCP_ERROR_M,
+    Verdict,
+    chi2_scale_limit,
+    judge,
+    tcp_coverage_reason,
+)
 from calibration.io.samples import ContactSamples
 from calibration.io.setup import CellSetup
 from calibration.models.frames import N_PLACEMENTS, TWIST
@@ -127,11 +133,16 @@ def solve_model(
         inliers=offsets_fit.inliers,
         variance=offsets_fit.variance,
     )
-    # A larger level must predict unseen contacts better (held out) and the
-    # working volume better (its predicted TCP error, its own misfit included).
+    # A larger level must predict unseen contacts better (held out), and then
+    # either the smaller one does not fit its own contacts (its residuals fail
+    # the chi-square test: its covariance, and so its predicted TCP error, is
+    # no measure of anything), or the larger one predicts the working volume
+    # better (lower predicted TCP error): held-out contacts lie on the plates
+    # and cannot see a model that explains them with the wrong parameters.
     best = _offsets_result(base, setup, prior, workspace, max_tcp_error_m, (), chosen_by)
     assert best.model is not None
     best_score, predicted = scores[0], {"offsets": best.model.tcp_error_predicted_m}
+    best_fits = _fits_its_noise(base.sigma_scale, int(base.inliers.sum()) - _free(base))
     for candidate in scores[1:]:
         if not held_out_better(candidate, best_score):
             continue
@@ -141,14 +152,27 @@ def solve_model(
         )
         assert result.model is not None
         predicted[candidate.level] = result.model.tcp_error_predicted_m
-        if result.model.tcp_error_predicted_m < predicted[best.model.level]:
+        if not best_fits or result.model.tcp_error_predicted_m < predicted[best.model.level]:
             best, best_score = result, candidate
+            best_fits = _fits_its_noise(fit.sigma_scale, fit.dof)
     scores = tuple(
         replace(score, tcp_error_predicted_m=predicted.get(score.level, float("nan")))
         for score in scores
     )
     assert best.model is not None
     return replace(best, model=replace(best.model, scores=scores))
+
+
+def _fits_its_noise(sigma_scale: float, dof: float) -> bool:
+    """Return True when residuals of this scale pass the verdict's chi-square test."""
+    if not (dof >= 1 and np.isfinite(sigma_scale)):
+        return False
+    return sigma_scale <= chi2_scale_limit(max(round(dof), 1))
+
+
+def _free(result: CalibrationResult) -> int:
+    """Return the offsets solve's free parameters: identified offsets, 3 per estimated plate."""
+    return int(result.identifiable.sum()) + PLANE_PARAMS * sum(p.estimated for p in result.planes)
 
 
 def _offsets_result(

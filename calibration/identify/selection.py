@@ -6,9 +6,9 @@ distinct poses are split into :data:`FOLDS` folds (every copy of a pose in
 the same fold); each level is fitted without a fold and scored by the
 noise-normalised squared residuals of that fold's contacts, summed over the
 folds. A larger level is better by held-out contacts (:func:`held_out_better`)
-only when its score is lower by at least :data:`MIN_IMPROVEMENT` and by more
-than :data:`SIGNIFICANCE` standard errors of the paired per-contact
-differences. With 40 contacts the score alone moves by about 20 % from one
+only when its score is lower by at least :data:`MIN_IMPROVEMENT` and the
+paired per-contact gain in the normalised residuals' size is more than
+:data:`SIGNIFICANCE` standard errors. With 40 contacts the score alone moves by about 20 % from one
 split of the noise to another, which without the paired test let a larger
 model in on chance (seen on the ideal cell: lengths taken at 0.58 against
 0.79, then 0.1 mm off in the workspace where the offsets alone were 0.006 mm).
@@ -182,9 +182,15 @@ def held_out_better(candidate: LevelScore, best: LevelScore) -> bool:
     if not np.isfinite(best.score):
         return True
     both = np.isfinite(candidate.terms) & np.isfinite(best.terms)
-    gain = best.terms[both] - candidate.terms[both]
-    if len(gain) < 2:
+    if np.count_nonzero(both) < 2:
         return False
+    relative = float(np.mean(best.terms[both] - candidate.terms[both]))
+    # The paired test on the normalised residuals' sizes |z|, not on z^2:
+    # squares of a misfit are heavy-tailed (one contact at z^2 = 300 beside a
+    # mean of 30), and their spread hid a gain of 30 to 0.3.
+    gain = np.sqrt(best.terms[both]) - np.sqrt(candidate.terms[both])
     standard_error = float(np.std(gain, ddof=1)) / np.sqrt(len(gain))
-    mean = float(np.mean(gain))
-    return mean > MIN_IMPROVEMENT * best.score and mean > SIGNIFICANCE * standard_error
+    return (
+        relative > MIN_IMPROVEMENT * best.score
+        and float(np.mean(gain)) > SIGNIFICANCE * standard_error
+    )
