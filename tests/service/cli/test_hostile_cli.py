@@ -264,7 +264,7 @@ def test_two_exports_to_one_file_are_refused(tmp_path):
             "solve", CELL, SAMPLES, *NOISE, "--export-json", "o.json", "--export-urdf", urdf,
             cwd=tmp_path,
         )  # fmt: skip
-        assert run.returncode == 2 and "both name the same file" in error_line(run, "solve")
+        assert run.returncode == 2 and "two exports name the same file" in error_line(run, "solve")
     assert files_in(tmp_path) == {"link.json"}
 
 
