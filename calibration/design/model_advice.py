@@ -227,7 +227,7 @@ def model_advice(
     InputError
         An unknown level, or ``contacts`` more than the pool holds.
     """
-    lv = level(setup.robot, level_name, prior)
+    lv = level(setup.robot, level_name, prior or Prior.of_setup(setup))
     workspace = working_volume(setup.robot)
     workspace_jac = tcp_jacobian(setup, lv, workspace)
     motions = _motions(setup, lv, workspace)

@@ -83,7 +83,8 @@ def solve_model(
     prior_offsets : ndarray, shape (6,), optional
         The offsets in use [rad]: the start, and the centre of their prior.
     prior : Prior, optional
-        The prior std per parameter class (default :class:`Prior`).
+        The prior std per parameter class (default: the setup's ``[prior]``,
+        else :class:`Prior`'s defaults).
     max_tcp_error_m : float
         The predicted TCP error RMS over the working volume above which the
         verdict says the contacts do not cover the workspace [m].
@@ -97,7 +98,7 @@ def solve_model(
     """
     if model not in MODEL_CHOICES:
         raise InputError("--model", f"{model!r} is not one of {', '.join(MODEL_CHOICES)}")
-    prior = prior or Prior()
+    prior = prior or Prior.of_setup(setup)
     workspace = working_volume(setup.robot) if workspace is None else workspace
     base = solve(setup, samples, noise=noise, prior_offsets=prior_offsets, options=options)
     start = np.zeros(N_OFFSETS) if prior_offsets is None else np.asarray(prior_offsets, float)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration.errors import InputError
+from calibration.io.setup import CellSetup
 from calibration.models.frames import N_PLACEMENTS, TWIST, placements
 from calibration.models.robots import N_JOINTS, RobotModel
 
@@ -60,6 +61,15 @@ class Prior:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and np.isfinite(value) and value > 0):
                 raise InputError(f"prior {name}", f"must be a positive number, got {value!r}")
+
+    @classmethod
+    def of_setup(cls, setup: CellSetup) -> Prior:
+        """Return the prior the setup states (``[prior]``), the defaults where it is silent."""
+        stated = setup.prior
+        if stated is None:
+            return cls()
+        given = {k: v for k, v in vars(stated).items() if v is not None}
+        return cls(**given)
 
     def theta_std(self) -> np.ndarray:
         """Return the prior std of each of the 48 entries of ``theta``."""

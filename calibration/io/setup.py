@@ -17,6 +17,9 @@ Format (ARCHITECTURE.md)::
     plates = ["gauge_low", "gauge_high"]  # two plates of this setup, parallel
     distance = 0.15                # m, (0, 5]: the second's surface above the first's
     std = 2e-6                     # m, > 0: how well that distance is known
+    [prior]                        # optional: prior std per class, for levels past offsets
+    translation_m = 2.5e-4         # m, (0, 0.01]: each component of a placement's error
+    rotation_rad = 5e-4            # rad, (0, 0.1]; offset_rad (0, 0.1] a joint offset's
     [noise]                        # optional: the contacts' noise (std), for the solve
     q_std = 1e-5                   # rad, [0, 0.01]: each joint reading
     p_std = 1e-5                   # m, [0, 0.01]: a contact along the plate normal
@@ -161,6 +164,19 @@ class ContactNoise:
     p_std: float
 
 
+@dataclass(frozen=True)
+class ModelPrior:
+    """The prior std per parameter class the setup states (``[prior]``), for levels past offsets.
+
+    ``offset_rad`` of a joint offset, ``translation_m`` and ``rotation_rad``
+    of each component of a fixed placement's error; None: the default.
+    """
+
+    offset_rad: float | None = None
+    translation_m: float | None = None
+    rotation_rad: float | None = None
+
+
 @dataclass(frozen=True, eq=False)
 class CellSetup:
     """Everything about the cell the solver and the sampler need."""
@@ -172,6 +188,9 @@ class CellSetup:
     # The noise the cell's contacts have, when the setup says (the solve's
     # weights and its chi-square test); None: the caller's default.
     noise: ContactNoise | None = None
+    # The prior std per parameter class when the setup states it (how far this
+    # arm may be from its nominal table); None: the identification's defaults.
+    prior: ModelPrior | None = None
     source: str = "<memory>"
     # The optional [sim] table, raw: the emulator's options, read and checked by
     # sim.config (calibration knows nothing of them), with the line of each key
@@ -333,7 +352,9 @@ def parse_setup(
 ) -> CellSetup:
     """Return the cell setup from an already parsed TOML document."""
     reader = _Reader(source, text)
-    reader.keys(doc, {"robot", "probe", "planes", "distances", "noise", "sim"}, "the setup", "")
+    reader.keys(
+        doc, {"robot", "probe", "planes", "distances", "noise", "prior", "sim"}, "the setup", ""
+    )
     for section in ("robot", "probe", "planes"):
         if section not in doc:
             raise reader.fail(f"missing [{section}] section")
@@ -352,6 +373,9 @@ def parse_setup(
     noise = None
     if "noise" in doc:
         noise = _parse_noise(reader, reader.table(doc["noise"], "noise", "[noise]"))
+    prior = None
+    if "prior" in doc:
+        prior = _parse_prior(reader, reader.table(doc["prior"], "prior", "[prior]"))
     sim_table, sim_lines = _raw_sim(reader, doc.get("sim", {}))
     return CellSetup(
         robot=robot,
@@ -359,6 +383,7 @@ def parse_setup(
         plates=plates,
         distances=distances,
         noise=noise,
+        prior=prior,
         source=source,
         sim_table=sim_table,
         sim_lines=sim_lines,
@@ -489,6 +514,26 @@ def _parse_noise(reader: _Reader, table: dict[str, Any]) -> ContactNoise:
     if values["q_std"] == 0 and values["p_std"] == 0:
         raise reader.fail("[noise] needs q_std or p_std above 0", "noise")
     return ContactNoise(q_std=values["q_std"], p_std=values["p_std"])
+
+
+# The widest prior a class may state: 0.1 rad of an offset, 10 mm of a
+# placement, 0.1 rad of its tilt; past that the linearisation of the solve
+# is no longer small, and a unit slip (mm for m) is likelier.
+PRIOR_BOUNDS = {"offset_rad": 0.1, "translation_m": 0.01, "rotation_rad": 0.1}
+
+
+def _parse_prior(reader: _Reader, table: dict[str, Any]) -> ModelPrior:
+    reader.keys(table, set(PRIOR_BOUNDS), "[prior]", "prior")
+    values = {}
+    for key, high in PRIOR_BOUNDS.items():
+        if key in table:
+            value = reader.number(table, key, "prior", "prior")
+            if not 0.0 < value <= high:
+                raise reader.fail(
+                    f"prior.{key} must be in (0, {high:g}], got {value}", "prior", key
+                )
+            values[key] = value
+    return ModelPrior(**values)
 
 
 def _parse_probe(reader: _Reader, table: dict[str, Any]) -> Probe:

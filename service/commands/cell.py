@@ -26,7 +26,7 @@ from calibration.design.design import Criterion, candidate_pool, select
 from calibration.design.sampler import ContactPoses, poses_from_joints, sample_contact_poses
 from calibration.errors import InputError
 from calibration.identify.kinematic import solve_model
-from calibration.identify.levels import design_level
+from calibration.identify.levels import Prior, design_level
 from calibration.identify.solver import CalibrationResult, NoiseModel
 from calibration.identify.verdict import MAX_TCP_ERROR_M
 from calibration.io.atomic import check_outputs
@@ -159,7 +159,7 @@ def plan_poses(
         q_std=setup_noise(setup).q_std,
         p_std=setup_noise(setup).p_std,
         q_start=q_start,
-        level=design_level(setup.robot, model),
+        level=design_level(setup.robot, model, Prior.of_setup(setup)),
     ).poses
     return chosen, candidates.skipped_summary()
 

@@ -40,7 +40,7 @@ from calibration.design.design import candidate_pool, select
 from calibration.design.sampler import ContactPoses, poses_from_joints
 from calibration.errors import ZerocalError
 from calibration.identify.kinematic import solve_model
-from calibration.identify.levels import design_level
+from calibration.identify.levels import Prior, design_level
 from calibration.identify.problem import Planes, Problem
 from calibration.identify.result import CalibrationResult
 from calibration.io.samples import ContactSamples
@@ -269,7 +269,7 @@ class Operations:
             q_std=config.noise.q_std,
             p_std=config.noise.p_std,
             time_budget_s=budget_s,
-            level=design_level(setup.robot, config.calibration_model),
+            level=design_level(setup.robot, config.calibration_model, Prior.of_setup(setup)),
         )
         held = held_out_mask(len(design.poses), config.gates.held_out_every)
         roles = lambda k: ContactRole.HELD_OUT if k < len(held) and held[k] else ContactRole.FIT  # noqa: E731

@@ -158,3 +158,15 @@ def test_an_unknown_model_level_is_refused_by_name():
     samples, _ = _contacts(setup, np.zeros((N_PLACEMENTS, 6)), 20, seed=5)
     with pytest.raises(InputError, match=r"--model.*'elastic2' is not one of auto, offsets"):
         solve_model(setup, samples, model="elastic2")
+
+
+def test_the_setup_s_stated_prior_is_the_one_the_solve_holds_with():
+    setup = setup_from_text(
+        TILTED_OFF_AXIS + "\n[prior]\ntranslation_m = 1e-3\nrotation_rad = 2e-3\n"
+    )
+    samples, _ = _contacts(setup, np.zeros((N_PLACEMENTS, 6)), 30, seed=6)
+    result = solve_model(setup, samples, model="geometric", noise=NOISE)
+    assert result.model is not None
+    std = result.model.prior_std.reshape(-1)[6:].reshape(N_PLACEMENTS, 6)
+    np.testing.assert_array_equal(std[:, :3], 1e-3)
+    np.testing.assert_array_equal(std[:, 3:], 2e-3)
