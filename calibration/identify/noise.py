@@ -17,6 +17,7 @@ import numpy as np
 
 from calibration.errors import InputError
 from calibration.identify.bounds import P_STD_RANGE_M, Q_STD_RANGE_RAD
+from calibration.io.setup import CellSetup
 
 # The resolution of the joint readings [rad]: one count of a 17-bit-per-turn
 # encoder (2 pi / 2^17 = 4.8e-5 rad). UR arms report their joints through
@@ -97,3 +98,10 @@ class NoiseModel:
 # exact offset. (It binds only for data cleaner than any real cell's: the
 # contact noise of a real probe is far larger.)
 QUANTISATION_NOISE = NoiseModel(q_std=QUANTISATION_STD_RAD, p_std=0.0)
+
+
+def declared_noise(setup: CellSetup) -> NoiseModel | None:
+    """Return the noise model the setup declares (its ``[noise]`` table), or None."""
+    if setup.noise is None:
+        return None
+    return NoiseModel(q_std=setup.noise.q_std, p_std=setup.noise.p_std)

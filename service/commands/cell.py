@@ -27,6 +27,7 @@ from calibration.design.sampler import ContactPoses, poses_from_joints, sample_c
 from calibration.errors import InputError
 from calibration.identify.kinematic import solve_model
 from calibration.identify.levels import Prior, design_level
+from calibration.identify.noise import declared_noise
 from calibration.identify.solver import CalibrationResult, NoiseModel
 from calibration.identify.verdict import MAX_TCP_ERROR_M
 from calibration.io.atomic import check_outputs
@@ -104,9 +105,7 @@ class CalibrateOutcome:
 
 def setup_noise(setup: CellSetup) -> NoiseModel:
     """Return the noise model the setup declares (``[noise]``), else the emulated cell's."""
-    if setup.noise is None:
-        return EMULATED_NOISE
-    return NoiseModel(q_std=setup.noise.q_std, p_std=setup.noise.p_std)
+    return declared_noise(setup) or EMULATED_NOISE
 
 
 def model_tcp_error(emulator: Emulator, result: CalibrationResult, q_read: np.ndarray) -> float:

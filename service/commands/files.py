@@ -21,6 +21,7 @@ from calibration.design.model_advice import CELL_NOISE
 from calibration.design.synthetic import synthesize_chunks
 from calibration.errors import InputError
 from calibration.identify.kinematic import solve_model
+from calibration.identify.noise import declared_noise
 from calibration.identify.solver import CalibrationResult, NoiseModel, SolveOptions
 from calibration.identify.verdict import MAX_TCP_ERROR_M
 from calibration.io.atomic import write_all, write_text
@@ -278,10 +279,10 @@ def advise_file(
     """Return what the setup in ``setup_path`` can identify, how well, and what would help.
 
     Without noise levels the offsets' advice takes the paper's (+-0.0005 rad,
-    +-0.001 m uniform) and the model level's a calibrated cell's
-    (:data:`calibration.design.model_advice.CELL_NOISE`); with either given,
-    both take the given ones (the other the paper's). ``model``: the level
-    to advise for beyond the offsets (None for none).
+    +-0.001 m uniform) and the model level's the setup's ``[noise]``, else a
+    calibrated cell's (:data:`calibration.design.model_advice.CELL_NOISE`);
+    with either given, both take the given ones (the other the paper's).
+    ``model``: the level to advise for beyond the offsets (None for none).
     """
     setup = load_setup(setup_path)
     given = q_noise is not None or p_noise is not None
@@ -296,7 +297,7 @@ def advise_file(
         q_std=offsets_noise.q_std,
         p_std=offsets_noise.p_std,
         model=model,
-        model_noise=offsets_noise if given else CELL_NOISE,
+        model_noise=offsets_noise if given else declared_noise(setup) or CELL_NOISE,
     )
 
 

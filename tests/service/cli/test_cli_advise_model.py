@@ -24,7 +24,7 @@ def test_advise_json_says_a_gauge_would_identify_the_scale_of_three_plates(capsy
     assert advice["identifiable"] == [True] * 6  # the offsets' advice stays
     model = advice["model"]
     assert model["level"] == "geometric"
-    assert model["noise"] == {"q_std_rad": 1.2e-5, "p_std_m": 5e-6}  # a calibrated cell's
+    assert model["noise"] == {"q_std_rad": 1e-5, "p_std_m": 2e-5}  # the setup's [noise]
     assert (model["parameters"], model["identified"], model["contacts"]) == (42, 26, 60)
     assert [p["contacts"] for p in model["predicted"]] == [30, 60, 120]
     for p in model["predicted"]:
@@ -36,7 +36,9 @@ def test_advise_json_says_a_gauge_would_identify_the_scale_of_three_plates(capsy
     assert gauge["change"].startswith("a known distance (a step gauge of 150 mm, std 2 um")
     assert gauge["identified"] == 27
     assert "would identify the arm's scale" in gauge["gains"]
-    assert gauge["tcp_error_m"] < model["tcp_error_predicted_m"] / 2
+    # With this cell's 20 um contacts the gauge's faces fix the scale to about
+    # 1e-4: 0.28 -> 0.19 mm (with 5 um contacts it was 0.26 -> 0.09).
+    assert gauge["tcp_error_m"] < 0.8 * model["tcp_error_predicted_m"]
     classes = {c["class"]: c for c in model["classes"]}
     assert classes["joint offsets"]["held_by_prior"] == []
     assert all(len(c["prior_std"]) == len(c["held_by_prior"]) for c in model["classes"])
@@ -61,3 +63,13 @@ def test_advise_text_for_the_offsets_level_with_the_noise_given(tmp_path, capsys
         run(["advise", str(setup), "--model", "elastic"])
     assert refused.value.code == 2
     assert "--model: invalid choice: 'elastic'" in capsys.readouterr().err
+
+
+def test_the_model_advice_takes_the_noise_the_setup_declares():
+    """examples/cell_three_plates.toml declares its controller's [noise]: advise weighs with it."""
+    from service.commands.files import advise_file
+    from tests.support.cells import EXAMPLES
+
+    advice = advise_file(EXAMPLES / "cell_three_plates.toml", model="geometric")
+    assert advice.model is not None
+    assert (advice.model.noise.q_std, advice.model.noise.p_std) == (1e-5, 2e-5)
