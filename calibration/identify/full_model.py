@@ -93,6 +93,11 @@ class ModelFit:
         return split_theta(self.theta)[1]
 
     @property
+    def identified_names(self) -> tuple[str, ...]:
+        """Return the names of the parameters the contacts identify."""
+        return tuple(n for n, ok in zip(self.level.names, self.identified, strict=True) if ok)
+
+    @property
     def held_by_prior(self) -> tuple[str, ...]:
         """Return the names of the parameters the prior holds (not the contacts)."""
         return tuple(n for n, ok in zip(self.level.names, self.identified, strict=True) if not ok)

@@ -17,7 +17,7 @@ never left out of the figure.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -25,9 +25,9 @@ from calibration.errors import InputError
 from calibration.identify.full_model import ModelFit, fit_level, tcp_error_prediction
 from calibration.identify.levels import LEVELS, N_THETA, Prior, level
 from calibration.identify.noise import NoiseModel
-from calibration.identify.observability import indices
+from calibration.identify.observability import Observability, indices
 from calibration.identify.problem import N_OFFSETS, PLANE_PARAMS, Problem
-from calibration.identify.repeats import find_repeats
+from calibration.identify.repeats import Repeats, find_repeats
 from calibration.identify.result import CalibrationResult, ModelEstimate, PlaneEstimate
 from calibration.identify.selection import held_out_better, score_levels
 from calibration.identify.solver import SolveOptions, solve
@@ -98,59 +98,85 @@ def solve_model(
     """
     if model not in MODEL_CHOICES:
         raise InputError("--model", f"{model!r} is not one of {', '.join(MODEL_CHOICES)}")
-    prior = prior or Prior.of_setup(setup)
-    workspace = working_volume(setup.robot) if workspace is None else workspace
+    task = _Task(
+        setup=setup,
+        samples=samples,
+        noise=noise,
+        prior=prior or Prior.of_setup(setup),
+        workspace=working_volume(setup.robot) if workspace is None else workspace,
+        bound=max_tcp_error_m,
+        start=np.zeros(N_OFFSETS) if prior_offsets is None else np.asarray(prior_offsets, float),
+        outlier_threshold=(options or SolveOptions()).outlier_threshold,
+    )
     base = solve(setup, samples, noise=noise, prior_offsets=prior_offsets, options=options)
-    start = np.zeros(N_OFFSETS) if prior_offsets is None else np.asarray(prior_offsets, float)
-    chosen_by = "auto" if model == "auto" else "requested"
-    outlier_threshold = (options or SolveOptions()).outlier_threshold
+    if model == "auto":
+        return _chosen_by_data(task, base)
+    result = _offsets_result(task, base) if model == "offsets" else task.solved(model)[1]
+    assert result.model is not None
+    return replace(result, model=replace(result.model, chosen_by="requested"))
 
-    def at_level(name: str) -> ModelFit:
-        return fit_level(
-            setup,
-            samples,
-            level(setup.robot, name, prior),
-            noise=noise,
-            start_offsets=start,
-            outlier_threshold=outlier_threshold,
-        )
 
-    if model == "offsets":
-        return _offsets_result(base, setup, prior, workspace, max_tcp_error_m, (), chosen_by)
-    if model != "auto":
-        return _level_result(
-            at_level(model), setup, samples, noise, prior, workspace, max_tcp_error_m, (), chosen_by
+@dataclass(frozen=True, eq=False, kw_only=True)
+class _Task:
+    """What one :func:`solve_model` call solves with, shared by its levels."""
+
+    setup: CellSetup
+    samples: ContactSamples
+    noise: NoiseModel | None
+    prior: Prior
+    workspace: np.ndarray  # (k, 6) the configurations of the predicted TCP error
+    bound: float  # the largest predicted TCP error the verdict accepts [m]
+    start: np.ndarray  # (6,) the offsets in use [rad]
+    outlier_threshold: float
+
+    def solved(self, name: str) -> tuple[ModelFit, CalibrationResult]:
+        """Return level ``name``'s MAP fit and its result, diagnosed and judged."""
+        fit = fit_level(
+            self.setup,
+            self.samples,
+            level(self.setup.robot, name, self.prior),
+            noise=self.noise,
+            start_offsets=self.start,
+            outlier_threshold=self.outlier_threshold,
         )
-    judged_by = noise or NoiseModel(q_std=0.0, p_std=max(base.sigma_scale, 1e-7))
+        return fit, _level_result(self, fit)
+
+
+def _chosen_by_data(task: _Task, base: CalibrationResult) -> CalibrationResult:
+    """Return the level the contacts choose, with every level's score in its estimate.
+
+    A larger level must predict unseen contacts better (held out), and then
+    either the smaller one does not fit its own contacts (its residuals fail
+    the chi-square test: its covariance, and so its predicted TCP error, is no
+    measure of anything), or the larger one predicts the working volume better
+    (lower predicted TCP error): held-out contacts lie on the plates and cannot
+    see a model that explains them with the wrong parameters.
+    """
+    judged_by = task.noise or NoiseModel(q_std=0.0, p_std=max(base.sigma_scale, 1e-7))
     offsets_fit = fit_level(
-        setup, samples, level(setup.robot, "offsets", prior), noise=judged_by, start_offsets=start
+        task.setup,
+        task.samples,
+        level(task.setup.robot, "offsets", task.prior),
+        noise=judged_by,
+        start_offsets=task.start,
     )
     scores = score_levels(
-        setup,
-        samples,
+        task.setup,
+        task.samples,
         noise=judged_by,
-        start_offsets=start,
-        prior=prior,
+        start_offsets=task.start,
+        prior=task.prior,
         inliers=offsets_fit.inliers,
         variance=offsets_fit.variance,
     )
-    # A larger level must predict unseen contacts better (held out), and then
-    # either the smaller one does not fit its own contacts (its residuals fail
-    # the chi-square test: its covariance, and so its predicted TCP error, is
-    # no measure of anything), or the larger one predicts the working volume
-    # better (lower predicted TCP error): held-out contacts lie on the plates
-    # and cannot see a model that explains them with the wrong parameters.
-    best = _offsets_result(base, setup, prior, workspace, max_tcp_error_m, (), chosen_by)
+    best = _offsets_result(task, base)
     assert best.model is not None
     best_score, predicted = scores[0], {"offsets": best.model.tcp_error_predicted_m}
     best_fits = _fits_its_noise(base.sigma_scale, int(base.inliers.sum()) - _free(base))
     for candidate in scores[1:]:
         if not held_out_better(candidate, best_score):
             continue
-        fit = at_level(candidate.level)
-        result = _level_result(
-            fit, setup, samples, noise, prior, workspace, max_tcp_error_m, (), chosen_by
-        )
+        fit, result = task.solved(candidate.level)
         assert result.model is not None
         predicted[candidate.level] = result.model.tcp_error_predicted_m
         if not best_fits or result.model.tcp_error_predicted_m < predicted[best.model.level]:
@@ -176,22 +202,17 @@ def _free(result: CalibrationResult) -> int:
     return int(result.identifiable.sum()) + PLANE_PARAMS * sum(p.estimated for p in result.planes)
 
 
-def _offsets_result(
-    base: CalibrationResult,
-    setup: CellSetup,
-    prior: Prior,
-    workspace: np.ndarray,
-    bound: float,
-    scores: tuple,
-    chosen_by: str,
-) -> CalibrationResult:
+def _offsets_result(task: _Task, base: CalibrationResult) -> CalibrationResult:
     """Return the offsets solve with its model estimate and the coverage judged."""
+    setup, prior = task.setup, task.prior
     covariance = np.zeros((N_THETA, N_THETA))
     offsets_cov = base.covariance.copy()
     unseen = np.flatnonzero(~base.identifiable)
     offsets_cov[unseen, unseen] = prior.offset_rad**2
     covariance[:N_OFFSETS, :N_OFFSETS] = offsets_cov
-    _, jac = tcp_position_jacobian(setup.robot, workspace + base.offsets, setup.probe.tcp_in_flange)
+    _, jac = tcp_position_jacobian(
+        setup.robot, task.workspace + base.offsets, setup.probe.tcp_in_flange
+    )
     per_config = np.sqrt(np.einsum("nij,jk,nik->n", jac, offsets_cov, jac))
     names = tuple(f"joint {j + 1} offset" for j in range(N_OFFSETS))
     held = tuple(names[j] for j in unseen)
@@ -205,91 +226,49 @@ def _offsets_result(
         held_by_prior=held,
         tcp_error_predicted_m=predicted,
         tcp_error_predicted_max_m=float(per_config.max()),
-        scores=scores,
-        chosen_by=chosen_by,
     )
     reasons = base.verdict.reasons
-    coverage = tcp_coverage_reason(predicted, bound, held)
+    coverage = tcp_coverage_reason(predicted, task.bound, held)
     if coverage:
         reasons = (*reasons, coverage)
     return replace(base, model=estimate, verdict=Verdict(ok=not reasons, reasons=reasons))
 
 
-def _level_result(
-    fit: ModelFit,
-    setup: CellSetup,
-    samples: ContactSamples,
-    noise: NoiseModel | None,
-    prior: Prior,
-    workspace: np.ndarray,
-    bound: float,
-    scores: tuple,
-    chosen_by: str,
-) -> CalibrationResult:
+def _level_result(task: _Task, fit: ModelFit) -> CalibrationResult:
     """Return a MAP level's fit as a result, diagnosed and judged like the offsets solve."""
+    setup, samples = task.setup, task.samples
     theta_cov = fit.theta_covariance()
     offsets_cov = theta_cov[:N_OFFSETS, :N_OFFSETS]
-    names = fit.level.names
-    free = np.array([name in _identified_names(fit) for name in names[:N_OFFSETS]])
+    free = np.array([name in fit.identified_names for name in fit.level.names[:N_OFFSETS]])
     std = np.where(free, np.sqrt(np.maximum(np.diag(offsets_cov), 0.0)), np.nan)
-    inliers = fit.inliers
     repeats = find_repeats(samples.plate_index, samples.q_read)
-    # Lind's O3 and the other indices on the offsets (and planes) at the identified model.
-    model_setup = replace(setup, robot=fit.model(setup.robot))
-    problem = Problem.build(model_setup, samples)
-    _, jac, _ = problem.evaluate(fit.offsets, fit.planes)
-    weights = 1.0 / fit.variance
-    observability = indices(jac[inliers], free, weights[inliers])
-    predicted, worst = tcp_error_prediction(fit, setup, workspace)
-    residual_rms = float(np.sqrt(np.mean(fit.residuals[inliers] ** 2)))
-    n_inliers = int(inliers.sum())
-    verdict = judge(
-        converged=fit.converged,
-        stop=fit.stop,
-        n_rows=len(samples),
-        n_inliers=n_inliers,
-        inlier_poses=repeats.n_poses_in(inliers),
-        n_free=int(np.ceil(n_inliers - fit.dof)),
-        o3=observability.o3,
-        std=std,
-        identifiable=free,
-        noise_known=noise is not None,
-        sigma_scale=fit.sigma_scale,
-        residual_rms_m=residual_rms,
-        copies=repeats.copies,
-        tcp_error_predicted_m=predicted,
-        max_tcp_error_m=bound,
-        held_by_prior=fit.held_by_prior,
-    )
-    implausible = _implausible(fit)
-    if implausible:
-        verdict = Verdict(ok=False, reasons=(*verdict.reasons, implausible))
-    reasons = tuple(
-        f"joint {j + 1}: the contacts do not see its offset; the prior holds it at "
-        f"{fit.offsets[j]:.4g} rad (std {prior.offset_rad:g} rad)"
-        for j in np.flatnonzero(~free)
-    )
+    observability = _observability(fit, setup, samples, free)
+    predicted, worst = tcp_error_prediction(fit, setup, task.workspace)
+    residual_rms = float(np.sqrt(np.mean(fit.residuals[fit.inliers] ** 2)))
+    verdict = _judged(task, fit, repeats, observability.o3, std, free, residual_rms, predicted)
     estimate = ModelEstimate(
         level=fit.level.name,
         frame_errors=fit.frame_errors,
         covariance=theta_cov,
-        prior_std=prior.theta_std(),
-        identified=_identified_names(fit),
+        prior_std=task.prior.theta_std(),
+        identified=fit.identified_names,
         held_by_prior=fit.held_by_prior,
         tcp_error_predicted_m=predicted,
         tcp_error_predicted_max_m=worst,
-        scores=scores,
-        chosen_by=chosen_by,
     )
     return CalibrationResult(
         offsets=fit.offsets,
         std=std,
         covariance=np.where(np.outer(free, free), offsets_cov, 0.0),
         identifiable=free,
-        reasons=reasons,
+        reasons=tuple(
+            f"joint {j + 1}: the contacts do not see its offset; the prior holds it at "
+            f"{fit.offsets[j]:.4g} rad (std {task.prior.offset_rad:g} rad)"
+            for j in np.flatnonzero(~free)
+        ),
         observability=observability,
         residuals=fit.residuals,
-        inliers=inliers,
+        inliers=fit.inliers,
         residual_rms_m=residual_rms,
         sigma_scale=fit.sigma_scale,
         iterations=fit.iterations,
@@ -299,6 +278,52 @@ def _level_result(
         verdict=verdict,
         model=estimate,
     )
+
+
+def _observability(
+    fit: ModelFit, setup: CellSetup, samples: ContactSamples, free: np.ndarray
+) -> Observability:
+    """Return Lind's O3 and the other indices on the offsets (and planes) at the identified arm."""
+    problem = Problem.build(replace(setup, robot=fit.model(setup.robot)), samples)
+    _, jac, _ = problem.evaluate(fit.offsets, fit.planes)
+    weights = 1.0 / fit.variance
+    return indices(jac[fit.inliers], free, weights[fit.inliers])
+
+
+def _judged(
+    task: _Task,
+    fit: ModelFit,
+    repeats: Repeats,
+    o3: float,
+    std: np.ndarray,
+    free: np.ndarray,
+    residual_rms: float,
+    predicted: float,
+) -> Verdict:
+    """Return the verdict on a MAP level's fit: the offsets solve's, and its plausibility."""
+    n_inliers = int(fit.inliers.sum())
+    verdict = judge(
+        converged=fit.converged,
+        stop=fit.stop,
+        n_rows=len(task.samples),
+        n_inliers=n_inliers,
+        inlier_poses=repeats.n_poses_in(fit.inliers),
+        n_free=int(np.ceil(n_inliers - fit.dof)),
+        o3=o3,
+        std=std,
+        identifiable=free,
+        noise_known=task.noise is not None,
+        sigma_scale=fit.sigma_scale,
+        residual_rms_m=residual_rms,
+        copies=repeats.copies,
+        tcp_error_predicted_m=predicted,
+        max_tcp_error_m=task.bound,
+        held_by_prior=fit.held_by_prior,
+    )
+    implausible = _implausible(fit)
+    if implausible:
+        verdict = Verdict(ok=False, reasons=(*verdict.reasons, implausible))
+    return verdict
 
 
 # A placement error this many prior std from the nominal model is not a real
@@ -328,10 +353,6 @@ def _implausible(fit: ModelFit) -> str | None:
 
 
 LISTED = 4
-
-
-def _identified_names(fit: ModelFit) -> tuple[str, ...]:
-    return tuple(n for n, ok in zip(fit.level.names, fit.identified, strict=True) if ok)
 
 
 def _planes(fit: ModelFit, setup: CellSetup, samples: ContactSamples) -> tuple[PlaneEstimate, ...]:
