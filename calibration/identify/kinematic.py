@@ -316,14 +316,10 @@ def _judged(
         sigma_scale=fit.sigma_scale,
         residual_rms_m=residual_rms,
         copies=repeats.copies,
-        tcp_error_predicted_m=predicted,
-        max_tcp_error_m=task.bound,
-        held_by_prior=fit.held_by_prior,
     )
-    implausible = _implausible(fit)
-    if implausible:
-        verdict = Verdict(ok=False, reasons=(*verdict.reasons, implausible))
-    return verdict
+    extra = (tcp_coverage_reason(predicted, task.bound, fit.held_by_prior), _implausible(fit))
+    reasons = (*verdict.reasons, *(reason for reason in extra if reason))
+    return Verdict(ok=not reasons, reasons=reasons)
 
 
 # A placement error this many prior std from the nominal model is not a real

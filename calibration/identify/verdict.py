@@ -103,9 +103,6 @@ def judge(
     sigma_scale: float,
     residual_rms_m: float,
     copies: tuple[tuple[int, int], ...],
-    tcp_error_predicted_m: float | None = None,
-    max_tcp_error_m: float | None = None,
-    held_by_prior: tuple[str, ...] = (),
 ) -> Verdict:
     """Return the verdict on a solve from its diagnostics.
 
@@ -121,11 +118,9 @@ def judge(
         Offset std [rad], NaN where not identifiable.
     sigma_scale : float
         sqrt of the weighted residual sum over its degrees of freedom.
-    tcp_error_predicted_m, max_tcp_error_m : float, optional
-        The predicted TCP error RMS over the working volume [m] and the
-        largest acceptable; judged when both are given.
-    held_by_prior : tuple of str
-        The parameters the prior holds, named when the TCP bound is missed.
+
+    The coverage of the workspace (:func:`tcp_coverage_reason`) is judged by
+    the caller that predicts the TCP error (``calibration.identify.kinematic``).
     """
     reasons = []
     if not converged:
@@ -147,19 +142,7 @@ def judge(
             f"joint {j + 1}: offset std {std[j]:.3g} rad is above the bound "
             f"{MAX_OFFSET_STD_RAD:g} rad"
         )
-    dof = n_inliers - n_free
-    if noise_known and dof > 0 and sigma_scale > chi2_scale_limit(dof):
-        reasons.append(
-            f"the residuals are {sigma_scale:.3g} times the noise model (limit "
-            f"{chi2_scale_limit(dof):.3g} for {dof} degrees of freedom at the "
-            f"{CHI2_LEVEL:.1%} level): the model of the cell or of the noise does not fit"
-        )
-    if not noise_known and residual_rms_m > MAX_RESIDUAL_RMS_M:
-        reasons.append(
-            f"residual RMS {residual_rms_m * 1e3:.3g} mm is above "
-            f"{MAX_RESIDUAL_RMS_M * 1e3:g} mm, more than any plausible contact noise: "
-            "the setup (plate poses, probe) does not fit the contacts"
-        )
+    reasons += _residual_reasons(n_inliers - n_free, noise_known, sigma_scale, residual_rms_m)
     rejected = n_rows - n_inliers
     if rejected > MAX_OUTLIER_FRACTION * n_rows:
         reasons.append(
@@ -173,11 +156,26 @@ def judge(
             f"{len(copies)} rows repeat earlier rows bit for bit ({listed}{more}; 0-based "
             "rows): copies are not new contacts, so the std is too small"
         )
-    if tcp_error_predicted_m is not None and max_tcp_error_m is not None:
-        coverage = tcp_coverage_reason(tcp_error_predicted_m, max_tcp_error_m, held_by_prior)
-        if coverage:
-            reasons.append(coverage)
     return Verdict(ok=not reasons, reasons=tuple(reasons))
+
+
+def _residual_reasons(
+    dof: int, noise_known: bool, sigma_scale: float, residual_rms_m: float
+) -> list[str]:
+    """Return why the residuals are more than the noise explains (empty when they are not)."""
+    if noise_known and dof > 0 and sigma_scale > chi2_scale_limit(dof):
+        return [
+            f"the residuals are {sigma_scale:.3g} times the noise model (limit "
+            f"{chi2_scale_limit(dof):.3g} for {dof} degrees of freedom at the "
+            f"{CHI2_LEVEL:.1%} level): the model of the cell or of the noise does not fit"
+        ]
+    if not noise_known and residual_rms_m > MAX_RESIDUAL_RMS_M:
+        return [
+            f"residual RMS {residual_rms_m * 1e3:.3g} mm is above "
+            f"{MAX_RESIDUAL_RMS_M * 1e3:g} mm, more than any plausible contact noise: "
+            "the setup (plate poses, probe) does not fit the contacts"
+        ]
+    return []
 
 
 def tcp_coverage_reason(
