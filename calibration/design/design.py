@@ -338,50 +338,16 @@ def select(
         (after the sampler skipped what it could not reach), fewer than the
         unknowns, or ``criterion`` is ``"E"`` with a ``level``.
     """
-    if criterion not in ("A", "D", "E"):
-        raise ValueError(f"criterion must be 'A', 'D' or 'E', got {criterion!r}")
-    if level is not None and criterion == "E":
-        raise InputError(
-            "criterion",
-            "E (the offsets' smallest eigenvalue) is for the offsets alone; a level's design "
-            "takes A (its predicted TCP error) or D",
-        )
-    check_counts(n_contacts=n)
+    _check_request(criterion, level, n, candidates)
     noise = NoiseModel(q_std, p_std)
-    if not 1 <= n <= len(candidates):
-        raise InputError(
-            "count",
-            f"{n} contacts asked for, but the candidate pool holds {len(candidates)} "
-            f"(the pool size; {candidates.n_skipped} candidates were skipped as unreachable)",
-        )
     order = canonical_order(candidates.q)
-    if level is None:
-        jac, weights, problem = nominal_information(
-            setup, candidates.plate_index, candidates.q, noise
-        )
-        free = free_offsets(jac * np.sqrt(weights)[:, None], problem.estimated_planes, setup)
-        keep = identified_columns(free, problem.n_params)
-        score = _Scorer(
-            x=jac[order][:, keep], w=weights[order], n_off=int(free.sum()), criterion=criterion
-        )
-        estimated = problem.estimated_planes
-    else:
-        workspace = working_volume(setup.robot) if workspace is None else workspace
-        rows = map_rows(setup, level, candidates.plate_index, candidates.q, noise)
-        score = _level_scorer(rows, order, tcp_weight(setup, level, workspace), criterion)
-        estimated = rows.estimated_planes
+    if level is not None and workspace is None:
+        workspace = working_volume(setup.robot)
+    score, estimated, free = _scorer_of(
+        setup, candidates, order, noise, level, workspace, criterion
+    )
     x = score.x
-    if n < x.shape[1] and level is None:
-        raise InputError(
-            "count", f"{n} contacts are fewer than the {x.shape[1]} unknowns of this setup"
-        )
-    planes_first = MIN_PLATE_POSES * len(estimated)
-    if n < planes_first:
-        raise InputError(
-            "count",
-            f"{n} contacts are fewer than the {planes_first} that fix the poses of the "
-            f"{len(estimated)} estimated plates ({MIN_PLATE_POSES} each, as the solve needs)",
-        )
+    planes_first = _check_unknowns(n, x.shape[1], level, estimated)
     timing = cell_time or CellTime()
     q_sorted = candidates.q[order]
     plate_sorted = candidates.plate_index[order]
@@ -403,15 +369,10 @@ def select(
             f"fewer than the {needed} unknowns",
         )
     tolerance = 0.0 if level is None else LEVEL_PASS_TOLERANCE
-    chosen = _exchange(score, chosen, info, exchange_passes, keeps_planes, tolerance)
-    sel = np.array(chosen)
+    sel = np.array(_exchange(score, chosen, info, exchange_passes, keeps_planes, tolerance))
     if level is None:
-        cov = np.zeros((N_OFFSETS, N_OFFSETS))
-        if score.n_off:
-            free_idx = np.flatnonzero(free)
-            block = np.linalg.inv(score.information(sel))[: score.n_off, : score.n_off]
-            cov[np.ix_(free_idx, free_idx)] = block
-        return _design(candidates, order, sel, cov, free, criterion, timing, q_start)
+        assert free is not None
+        return _offsets_design(score, sel, free, candidates, order, criterion, timing, q_start)
     picked = order[sel]
     prediction = predict_posterior(
         setup,
@@ -426,6 +387,91 @@ def select(
     cov = np.where(np.outer(seen, seen), prediction.covariance[np.ix_(offsets, offsets)], 0.0)
     design = _design(candidates, order, sel, cov, seen, criterion, timing, q_start)
     return replace(design, prediction=prediction)
+
+
+def _offsets_design(
+    score: _Scorer,
+    sel: np.ndarray,
+    free: np.ndarray,
+    candidates: ContactPoses,
+    order: np.ndarray,
+    criterion: str,
+    timing: CellTime,
+    q_start: np.ndarray | None,
+) -> Design:
+    """Return the offsets' design of the chosen rows ``sel``: their covariance, the free ones."""
+    cov = np.zeros((N_OFFSETS, N_OFFSETS))
+    if score.n_off:
+        free_idx = np.flatnonzero(free)
+        block = np.linalg.inv(score.information(sel))[: score.n_off, : score.n_off]
+        cov[np.ix_(free_idx, free_idx)] = block
+    return _design(candidates, order, sel, cov, free, criterion, timing, q_start)
+
+
+def _check_unknowns(n: int, unknowns: int, level: Level | None, estimated: tuple) -> int:
+    """Refuse fewer contacts than the unknowns (offsets) or the plates need; return the latter."""
+    if n < unknowns and level is None:
+        raise InputError(
+            "count", f"{n} contacts are fewer than the {unknowns} unknowns of this setup"
+        )
+    planes_first = MIN_PLATE_POSES * len(estimated)
+    if n < planes_first:
+        raise InputError(
+            "count",
+            f"{n} contacts are fewer than the {planes_first} that fix the poses of the "
+            f"{len(estimated)} estimated plates ({MIN_PLATE_POSES} each, as the solve needs)",
+        )
+    return planes_first
+
+
+def _check_request(criterion: str, level: Level | None, n: int, candidates: ContactPoses) -> None:
+    """Refuse a criterion, a level or a count the design cannot serve, naming it."""
+    if criterion not in ("A", "D", "E"):
+        raise ValueError(f"criterion must be 'A', 'D' or 'E', got {criterion!r}")
+    if level is not None and criterion == "E":
+        raise InputError(
+            "criterion",
+            "E (the offsets' smallest eigenvalue) is for the offsets alone; a level's design "
+            "takes A (its predicted TCP error) or D",
+        )
+    check_counts(n_contacts=n)
+    if not 1 <= n <= len(candidates):
+        raise InputError(
+            "count",
+            f"{n} contacts asked for, but the candidate pool holds {len(candidates)} "
+            f"(the pool size; {candidates.n_skipped} candidates were skipped as unreachable)",
+        )
+
+
+def _scorer_of(
+    setup: CellSetup,
+    candidates: ContactPoses,
+    order: np.ndarray,
+    noise: NoiseModel,
+    level: Level | None,
+    workspace: np.ndarray | None,
+    criterion: str,
+) -> tuple[_Scorer, tuple[int, ...], np.ndarray | None]:
+    """Return the candidates' scorer, the estimated plates, and the free offsets (offsets only).
+
+    Without a level: the information of the offsets the setup identifies and
+    of the estimated plates. With one: its MAP rows at the nominal model,
+    scored by the predicted TCP error over ``workspace``.
+    """
+    if level is None:
+        jac, weights, problem = nominal_information(
+            setup, candidates.plate_index, candidates.q, noise
+        )
+        free = free_offsets(jac * np.sqrt(weights)[:, None], problem.estimated_planes, setup)
+        keep = identified_columns(free, problem.n_params)
+        score = _Scorer(
+            x=jac[order][:, keep], w=weights[order], n_off=int(free.sum()), criterion=criterion
+        )
+        return score, problem.estimated_planes, free
+    assert workspace is not None
+    rows = map_rows(setup, level, candidates.plate_index, candidates.q, noise)
+    score = _level_scorer(rows, order, tcp_weight(setup, level, workspace), criterion)
+    return score, rows.estimated_planes, None
 
 
 def _level_scorer(rows: MapRows, order: np.ndarray, weight: np.ndarray, criterion: str) -> _Scorer:
