@@ -18,7 +18,7 @@ import numpy as np
 
 from calibration.design.design import candidate_pool, select
 from calibration.design.model_advice import CELL_NOISE, ModelAdvice, model_advice
-from calibration.design.sampler import sample_contact_poses
+from calibration.design.sampler import ContactPoses, sample_contact_poses
 from calibration.errors import IKFailed, InputError, PoorObservability
 from calibration.identify.kinematic import workspace_configurations
 from calibration.identify.levels import LEVELS, Prior
@@ -181,6 +181,58 @@ def _variants(setup: CellSetup) -> list[tuple[str, CellSetup]]:
     return variants
 
 
+def _unidentified_reasons(
+    setup: CellSetup, pool: ContactPoses, free: np.ndarray
+) -> tuple[str, ...]:
+    """Return why each offset the poses of ``pool`` cannot identify is not identified, in words."""
+    if free.all():
+        return ()
+    state = chain_state(setup.robot, pool.q)
+    tcp = state.point(setup.probe.tcp_in_flange)
+    estimated = estimated_plates(setup, pool.plate_index)
+    return tuple(
+        explain(int(j), setup, pool.plate_index, state.axes, state.origins, tcp, estimated)
+        for j in np.flatnonzero(~free)
+    )
+
+
+def _suggestions(
+    setup: CellSetup,
+    rng: np.random.Generator,
+    pool_size: int,
+    q_std: float,
+    p_std: float,
+    workspace: np.ndarray,
+    pools: dict[str, ContactPoses],
+) -> list[Suggestion]:
+    """Return what each change of :func:`_variants` would give with 30 chosen contacts.
+
+    Each variant's candidate pool is kept in ``pools`` (by the change's
+    words) for the model level's advice to reuse.
+    """
+    suggestions = []
+    for change, variant in _variants(setup):
+        try:
+            variant_pool = pools[change] = candidate_pool(variant, pool_size, rng)
+        except IKFailed as exc:
+            suggestions.append(
+                Suggestion(change=f"{change}: not reachable ({exc})", identifiable=(False,) * 6)
+            )
+            continue
+        design = select(variant, variant_pool, 30, q_std=q_std, p_std=p_std)
+        suggestions.append(
+            Suggestion(
+                change=change,
+                identifiable=tuple(bool(v) for v in design.identifiable),
+                chosen_rms_rad=design.rms_error,
+                chosen_tcp_m=tcp_error_rms(
+                    variant.robot, variant.probe.tcp_in_flange, design.covariance, workspace
+                ),
+            )
+        )
+    return suggestions
+
+
 def advise(
     setup: CellSetup,
     rng: np.random.Generator,
@@ -215,37 +267,10 @@ def advise(
     candidates = candidate_pool(setup, pool_size, rng)
     workspace = workspace_configurations(setup.robot, 500, rng)
     _, free = predicted_covariance(setup, pool.q, pool.plate_index, noise)
-    reasons: tuple[str, ...] = ()
-    if not free.all():
-        state = chain_state(setup.robot, pool.q)
-        tcp = state.point(setup.probe.tcp_in_flange)
-        estimated = estimated_plates(setup, pool.plate_index)
-        reasons = tuple(
-            explain(int(j), setup, pool.plate_index, state.axes, state.origins, tcp, estimated)
-            for j in np.flatnonzero(~free)
-        )
+    reasons = _unidentified_reasons(setup, pool, free)
     predictions = _predict(setup, pool, candidates, counts, noise, workspace, rng)
-    suggestions = []
-    pools = {}
-    for change, variant in _variants(setup):
-        try:
-            variant_pool = pools[change] = candidate_pool(variant, pool_size, rng)
-        except IKFailed as exc:
-            suggestions.append(
-                Suggestion(change=f"{change}: not reachable ({exc})", identifiable=(False,) * 6)
-            )
-            continue
-        design = select(variant, variant_pool, 30, q_std=q_std, p_std=p_std)
-        suggestions.append(
-            Suggestion(
-                change=change,
-                identifiable=tuple(bool(v) for v in design.identifiable),
-                chosen_rms_rad=design.rms_error,
-                chosen_tcp_m=tcp_error_rms(
-                    variant.robot, variant.probe.tcp_in_flange, design.covariance, workspace
-                ),
-            )
-        )
+    pools: dict[str, ContactPoses] = {}
+    suggestions = _suggestions(setup, rng, pool_size, q_std, p_std, workspace, pools)
     level_advice = None
     if model is not None:
         level_advice = model_advice(
