@@ -246,6 +246,36 @@ def model_advice(
             "count", f"{contacts} contacts asked for, but the pool holds {len(candidates)}"
         )
     base = _prediction(designs[contacts])
+    suggestions = _model_suggestions(
+        setup, lv, base, motions, contacts, noise, rng, pool_size, pools
+    )
+    return ModelAdvice(
+        level=lv.name,
+        noise=noise,
+        contacts=contacts,
+        parameters=lv.size,
+        identified=base.n_identified,
+        tcp_error_m=base.tcp_error_m,
+        tcp_error_max_m=base.tcp_error_max_m,
+        classes=parameter_classes(base),
+        motions=tuple(_judged(m, base) for m in motions),
+        forecasts=tuple(forecasts),
+        suggestions=tuple(suggestions),
+    )
+
+
+def _model_suggestions(
+    setup: CellSetup,
+    lv: Level,
+    base: PosteriorPrediction,
+    motions: list[_MotionDirection],
+    contacts: int,
+    noise: NoiseModel,
+    rng: np.random.Generator,
+    pool_size: int,
+    pools: Mapping[str, ContactPoses] | None,
+) -> list[ModelSuggestion]:
+    """Return what each change of :func:`model_variants` would identify, against ``base``."""
     suggestions = []
     for change, variant in model_variants(setup):
         try:
@@ -262,19 +292,7 @@ def model_advice(
                 gains=_gains(base, prediction, motions),
             )
         )
-    return ModelAdvice(
-        level=lv.name,
-        noise=noise,
-        contacts=contacts,
-        parameters=lv.size,
-        identified=base.n_identified,
-        tcp_error_m=base.tcp_error_m,
-        tcp_error_max_m=base.tcp_error_max_m,
-        classes=parameter_classes(base),
-        motions=tuple(_judged(m, base) for m in motions),
-        forecasts=tuple(forecasts),
-        suggestions=tuple(suggestions),
-    )
+    return suggestions
 
 
 def _design(
