@@ -236,9 +236,7 @@ def compare(setup_path: Path, n: int, seed: int, tracker_noise: float) -> list[s
     """Return the comparison's lines for one probing run of ``n`` contacts at ``seed``."""
     from calibration.design.advise import workspace_configurations
     from calibration.design.design import candidate_pool
-    from calibration.identify.kinematic import solve_model
-    from calibration.models.kinematics import tcp_positions
-    from service.commands.cell import EMULATED_NOISE, model_tcp_error, probe_sim
+    from service.commands.cell import probe_sim
 
     probed = probe_sim(setup_path, n=n, seed=seed)
     setup, emulator = probed.setup, probed.emulator
@@ -248,7 +246,6 @@ def compare(setup_path: Path, n: int, seed: int, tracker_noise: float) -> list[s
             "estimate them with, so there is nothing to compare on this setup"
         )
     samples = probed.result.to_samples()
-    q_read = samples.q_read
     workspace = workspace_configurations(setup.robot, WORKSPACE, np.random.default_rng(seed + 1))
     task = candidate_pool(setup, TASK_REGION, np.random.default_rng(TASK_SEED + seed)).q
     lines = [
@@ -267,6 +264,17 @@ def compare(setup_path: Path, n: int, seed: int, tracker_noise: float) -> list[s
             "",
         )
     )
+    lines += _zerocal_rows(row, setup, samples, emulator, workspace, task)
+    lines += _figaroh_rows(row, setup, samples, emulator, workspace, task, seed, tracker_noise)
+    return lines
+
+
+def _zerocal_rows(row, setup, samples, emulator, workspace, task) -> list[str]:
+    """Return zerocal's rows: the offsets, auto and the geometric level on the plane contacts."""
+    from calibration.identify.kinematic import solve_model
+    from service.commands.cell import EMULATED_NOISE, model_tcp_error
+
+    lines: list[str] = []
     for model in ("offsets", "auto", "geometric"):
         start = time.perf_counter()
         result = solve_model(setup, samples, model=model, noise=EMULATED_NOISE)
@@ -283,6 +291,16 @@ def compare(setup_path: Path, n: int, seed: int, tracker_noise: float) -> list[s
                 f"predicted {predicted:.4f} mm",
             )
         )
+    return lines
+
+
+def _figaroh_rows(row, setup, samples, emulator, workspace, task, seed, tracker_noise) -> list[str]:
+    """Return FIGAROH's rows: full_params on the plane contacts, and on tracker positions."""
+    from calibration.models.kinematics import tcp_positions
+    from service.commands.cell import EMULATED_NOISE
+
+    lines: list[str] = []
+    q_read = samples.q_read
     normals = np.array([p.normal for p in setup.plates])[samples.plate_index]
     heights = np.array([p.plane_height(setup.probe.radius) for p in setup.plates])
     heights = heights[samples.plate_index]
