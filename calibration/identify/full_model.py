@@ -40,7 +40,6 @@ from calibration.models.frames import with_frame_errors
 from calibration.models.kinematics import (
     placement_frames,
     point_along_normals_twist_rows,
-    point_twist_jacobian,
 )
 from calibration.models.robots import N_JOINTS, RobotModel
 
@@ -157,6 +156,20 @@ class MapProblem:
         twist = point_along_normals_twist_rows(frames, tcp, normals)  # (n, 7, 6)
         offsets = np.einsum("nkc,kc->nk", twist[:, :N_JOINTS, 3:], self.axes)
         return tcp, np.concatenate([offsets, twist.reshape(len(tcp), -1)], axis=1)
+
+    def tcp_rows(
+        self, frame_errors: np.ndarray, offsets: np.ndarray, configurations: np.ndarray
+    ) -> np.ndarray:
+        """Return the TCP's derivative by the level's parameters at ``configurations``, (k, 3, m).
+
+        The arm with these placement errors, at ``configurations + offsets``
+        [rad]; base frame: the rows of the MAP problem along the base axes.
+        """
+        k = len(configurations)
+        axes = np.tile(np.eye(3), (k, 1))  # row 3 i + c: configuration i along base axis c
+        q = np.repeat(configurations + offsets, 3, axis=0)
+        _, rows = self.theta_rows(frame_errors, q, axes)
+        return (rows @ self.level.basis).reshape(k, 3, self.level.size)
 
     def evaluate(self, phi: np.ndarray, planes: Planes) -> MapState:
         """Return the residuals, rows and variances at ``phi`` and ``planes``."""
@@ -446,13 +459,9 @@ def tcp_error_prediction(
     included: at each configuration ``sqrt(trace(T C T^T))`` with ``T`` the
     TCP's derivative with respect to the level's parameters.
     """
-    offsets, _ = split_theta(fit.theta)
-    frames = placement_frames(fit.model(setup.robot), configurations + offsets)
-    tcp = frames[:, -1, :3, :3] @ setup.probe.tcp_in_flange + frames[:, -1, :3, 3]
-    twist = point_twist_jacobian(frames, tcp)  # (k, 3, 7, 6)
-    axes = setup.robot.joint_axes / np.linalg.norm(setup.robot.joint_axes, axis=1)[:, None]
-    joints = np.einsum("nikc,kc->nik", twist[:, :, :N_JOINTS, 3:], axes)
-    jac_theta = np.concatenate([joints, twist.reshape(len(tcp), 3, -1)], axis=2)
-    jac = jac_theta @ fit.level.basis  # (k, 3, m)
+    offsets, frame_errors = split_theta(fit.theta)
+    empty = ContactSamples(plate_index=np.zeros(0, dtype=int), q_read=np.zeros((0, N_JOINTS)))
+    problem = MapProblem(setup, empty, fit.level, None, fit.phi0)
+    jac = problem.tcp_rows(frame_errors, offsets, np.asarray(configurations, float))
     per_config = np.sqrt(np.einsum("nij,jk,nik->n", jac, fit.covariance, jac))
     return float(np.sqrt(np.mean(per_config**2))), float(per_config.max())

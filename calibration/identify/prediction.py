@@ -166,13 +166,9 @@ def tcp_jacobian(setup: CellSetup, level: Level, configurations: np.ndarray) -> 
         raise InputError(
             "workspace", f"configurations must have shape (k, 6), got {configurations.shape}"
         )
-    k = len(configurations)
     samples = ContactSamples(plate_index=np.zeros(0, dtype=int), q_read=np.zeros((0, 6)))
     problem = MapProblem(setup, samples, level, None, np.zeros(level.size))
-    axes = np.tile(np.eye(3), (k, 1))  # row 3 i + c: configuration i along base axis c
-    nominal = np.zeros((N_PLACEMENTS, TWIST))
-    _, rows = problem.theta_rows(nominal, np.repeat(configurations, 3, axis=0), axes)
-    return (rows @ level.basis).reshape(k, 3, level.size)
+    return problem.tcp_rows(np.zeros((N_PLACEMENTS, TWIST)), np.zeros(6), configurations)
 
 
 def tcp_weight(setup: CellSetup, level: Level, configurations: np.ndarray) -> np.ndarray:

@@ -239,18 +239,3 @@ def point_along_normals_twist_rows(
     rows[..., :3] = n_local
     rows[..., 3:] = np.cross(p_local, n_local)
     return rows
-
-
-def point_twist_jacobian(frames: np.ndarray, point: np.ndarray) -> np.ndarray:
-    """Return d(point)/d(twist) per placement, shape (n, 3, 7, 6) (see the function above)."""
-    rotation = frames[:, :, :3, :3]
-    lever = point[:, None, :] - frames[:, :, :3, 3]
-    p_local = np.einsum("nkji,nkj->nki", rotation, lever)
-    jac = np.empty((frames.shape[0], 3, frames.shape[1], 6))
-    jac[..., :3] = rotation.transpose(0, 2, 1, 3)  # (n, 3 rows of R, k, 3 columns)
-    # R (w x p_j) = -R [p_j]x w: column c of -[p_j]x is e_c x p_j.
-    for c in range(3):
-        unit = np.zeros(3)
-        unit[c] = 1.0
-        jac[..., 3 + c] = np.einsum("nkij,nkj->nik", rotation, np.cross(unit, p_local))
-    return jac
